@@ -67,7 +67,7 @@ def make_log(path: Path, minutes: float, scenario: str = "city-cycle", profile: 
     return reps * dur
 
 
-def replay_once(log: Path, variant: str, out: Path | None = None):
+def replay_once(log: Path, variant: str, out: Path | None = None, engine: str = "python"):
     from estimator.service.pipeline import Pipeline
     from estimator.service.replay import run_replay
     from estimator.service.setup import load_setup
@@ -75,7 +75,7 @@ def replay_once(log: Path, variant: str, out: Path | None = None):
     s = load_setup(None, {"estimator": {"variant": variant}})
     p = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec)
     t0, c0 = time.perf_counter(), time.process_time()
-    res = run_replay([log], p, out_path=out, collect=False)
+    res = run_replay([log], p, out_path=out, collect=False, engine=engine)
     return res, time.perf_counter() - t0, time.process_time() - c0, p
 
 
@@ -127,6 +127,20 @@ def core_only(log: Path | None, variant: str, feed: list | None = None):
                 core.update(name, t, v)
         steps += len(core.advance(t))
     return steps, len(feed), time.process_time() - c0
+
+
+def short_log(log: Path, td: Path, seconds: float = 5.0) -> Path:
+    """The first `seconds` of a candump log (warm-up runs)."""
+    out = td / "warmup.log"
+    with open(log) as f, open(out, "w") as g:
+        t0 = None
+        for line in f:
+            t = float(line[1:line.index(")")])
+            t0 = t if t0 is None else t0
+            if t - t0 > seconds:
+                break
+            g.write(line)
+    return out
 
 
 # ----------------------------------------------------------------------------------------- latency
@@ -188,6 +202,8 @@ def callgrind_target(which: str, log: str, variant: str) -> None:
     """What runs under valgrind: the whole replay, or the core alone fed the log's measurements."""
     if which == "replay":
         replay_once(Path(log), variant)
+    elif which == "compiled":  # numba's on-disk cache was filled by the warm-up run outside valgrind
+        replay_once(Path(log), variant, engine="compiled")
     else:                      # the feed was prepared outside valgrind: only the core is measured
         import pickle
 
@@ -218,8 +234,13 @@ def callgrind(short: Path, long: Path, variant: str) -> dict[str, int] | None:
         with open(str(log) + ".feed.pkl", "wb") as f:
             pickle.dump(feed_of(log, variant), f)
     out = {}
+    targets = TARGETS
+    from estimator.compiled._jit import HAVE_NUMBA
+
+    if variant == "improved" and HAVE_NUMBA:
+        targets = TARGETS + ("compiled",)
     with tempfile.TemporaryDirectory() as td:
-        for which in TARGETS:
+        for which in targets:
             for log in (short, long):
                 n = _instructions(vg, which, log, variant, td)
                 if n is None:
@@ -293,13 +314,34 @@ def main() -> int:
         print(f"   {'naive: LogReader + cantools':<34} {n_naive / t_naive:>10.0f} {dur / t_naive:>12.0f} "
               f"{1.0:>9.2f} {c_naive / n_naive * 1e6:>13.1f} {dur / c_naive:>16.0f} {1.0:>13.2f}")
         cpu_rows = []
-        for v in variants:
-            res, wall, cpu, p = replay_once(log, v)
+        runs = [(v, "python") for v in variants]
+        if "improved" in variants:
+            from estimator.compiled._jit import HAVE_NUMBA
+
+            if HAVE_NUMBA:
+                # compile (or load numba's on-disk cache) outside the timed run: a one-time cost per install
+                t_c = time.perf_counter()
+                replay_once(short_log(log, Path(td)), "improved", engine="compiled")
+                print(f"   (compiled engine: first use / cache load {time.perf_counter() - t_c:.1f} s, not in the "
+                      "timed runs)")
+                runs.append(("improved", "compiled"))
+            else:
+                print("   (numba not installed: no compiled-engine row)")
+        outs = {}
+        for v, engine in runs:
+            out = Path(td) / f"out-{v}-{engine}.log"
+            res, wall, cpu, p = replay_once(log, v, out=out, engine=engine)
+            outs[(v, engine)] = out
             fps = res.frames_in / wall
-            print(f"   {'estimator replay --variant ' + v:<34} {fps:>10.0f} {dur / wall:>12.0f} "
+            label = f"replay --variant {v} --engine {engine}"
+            print(f"   {label:<34} {fps:>10.0f} {dur / wall:>12.0f} "
                   f"{fps / (n_naive / t_naive):>9.2f} {cpu / res.frames_in * 1e6:>13.1f} {dur / cpu:>16.0f} "
                   f"{c_naive / cpu:>13.2f}")
-            cpu_rows.append((v, cpu / res.frames_in, p.stats["steps"], cpu))
+            if engine == "python":
+                cpu_rows.append((v, cpu / res.frames_in, p.stats["steps"], cpu))
+        if ("improved", "compiled") in outs and ("improved", "python") in outs:
+            same = outs[("improved", "compiled")].read_bytes() == outs[("improved", "python")].read_bytes()
+            print(f"   compiled vs python output log (improved): {'identical bytes' if same else 'DIFFERENT'}")
         print("   goals: improved >= 500x real time (hour log), >= 5x the naive loop")
 
         print("\n2. CPU time (process_time)")
@@ -329,6 +371,10 @@ def main() -> int:
                 print(f"   callgrind {v:<9} whole replay {per_frame:>8.0f} instr per input frame | core alone "
                       f"(update+advance) {per_step:>7.0f} instr per observer step  (4 s - 2 s log: "
                       f"{d_frames} frames, {st_l - st_s} steps; deterministic)")
+                if "compiled.long" in cg:
+                    per_c = (cg["compiled.long"] - cg["compiled.short"]) / d_frames
+                    print(f"   callgrind {v:<9} compiled replay {per_c:>8.0f} instr per input frame "
+                          f"({per_frame / per_c:.1f}x fewer than the reference path)")
     return 0
 
 

@@ -166,9 +166,50 @@ class ReplayResult:
         return 0.0 if self.t_first is None else self.t_last - self.t_first
 
 
+ENGINES = ("auto", "python", "compiled")
+
+
+class EngineError(ValueError):
+    """`--engine compiled` asked for where the compiled engine cannot run (one line: why)."""
+
+
+def compiled_unavailable(pipeline: Pipeline, logs=()) -> str | None:
+    """None when the compiled engine (estimator/compiled) reproduces this replay exactly, else why not."""
+    try:
+        from estimator.compiled._jit import HAVE_NUMBA
+        from estimator.compiled.engine import supported
+    except ImportError as e:        # pragma: no cover - a broken install
+        return f"compiled engine not importable ({e})"
+    if not HAVE_NUMBA:
+        return "numba is not installed (extra `accel`)"
+    why = supported(pipeline)
+    if why:
+        return why
+    from estimator.service.io.pycan import READ_SUFFIXES, _suffix
+
+    for path in logs:
+        if _suffix(str(path)) in READ_SUFFIXES:
+            return f"{path}: not a candump log (the compiled engine reads candump)"
+    return None
+
+
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True) -> ReplayResult:
-    """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump)."""
+               collect: bool = True, engine: str = "auto") -> ReplayResult:
+    """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump).
+
+    `engine`: "python" = the reference per-frame Pipeline; "compiled" = the compiled batch engine
+    (estimator/compiled, bit for bit the same frames; EngineError where it cannot run); "auto" = compiled
+    where it can run, else python."""
+    if engine not in ENGINES:
+        raise EngineError(f"unknown replay engine {engine!r} (auto, python, compiled)")
+    if engine != "python":
+        why = compiled_unavailable(pipeline, logs)
+        if why is None:
+            return _run_replay_compiled(logs, pipeline, out_path=out_path, channel=channel,
+                                        out_channel=out_channel, collect=collect)
+        if engine == "compiled":
+            raise EngineError(f"compiled replay engine unavailable: {why}")
+        log.debug("replay: reference engine (%s)", why)
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     if out_path:
         from estimator.service.io import LogError as IoLogError, open_writer
@@ -210,6 +251,101 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         res.estimates = est.arrays()
     if truth:
         res.truth = truth.arrays()
+    return res
+
+
+def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
+                         collect: bool = True) -> ReplayResult:
+    """run_replay through the compiled engine: whole logs as arrays, frames out as arrays."""
+    from estimator.compiled.engine import CompiledPipeline
+    from estimator.compiled.outputs_batch import estimates_from_events, truth_from_frames
+    from estimator.service.io import LogError as IoLogError
+    from estimator.service.io.candump_batch import format_candump_arrays, read_candump_arrays
+    from estimator.service.io.frames import FrameArrays
+    from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
+
+    res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
+    cp = CompiledPipeline(pipeline)
+    fout = writer = None
+    if out_path:
+        try:
+            if _suffix(str(out_path)) in WRITE_SUFFIXES:
+                from estimator.service.io import open_writer
+
+                writer = open_writer(str(out_path))
+            else:
+                fout = open(out_path, "wb")
+        except IoLogError as e:
+            raise LogError(str(e)) from None
+        except OSError as e:
+            raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
+    out_ch = out_channel
+    t_last = None
+    outs, truth_parts = [], []
+    codec = pipeline.out_codec
+    truth_ids = [codec.message(n).frame_id for n in (TRUTH_CLUTCH, TRUTH_DRIVELINE) if n in codec]
+
+    def emit(fb):
+        if not len(fb):
+            return
+        res.frames_out += len(fb)
+        if fout is not None:
+            fout.write(format_candump_arrays(fb.timestamp, fb.arbitration_id, fb.is_extended, fb.data,
+                                             fb.length, out_ch or "can0"))
+        elif writer is not None:
+            for j in range(len(fb)):
+                writer.write(can.Message(timestamp=float(fb.timestamp[j]), arbitration_id=int(fb.arbitration_id[j]),
+                                         is_extended_id=bool(fb.is_extended[j]), is_rx=False,
+                                         data=fb.data[j, :fb.length[j]].tobytes(), channel=out_ch or "can0"))
+        if collect:
+            outs.append(fb)
+
+    try:
+        for path in logs:
+            try:
+                fa, stats, _channels = read_candump_arrays(str(path), channel)
+            except IoLogError as e:
+                raise LogError(str(e)) from None
+            except (OSError, ValueError) as e:
+                raise LogError(f"cannot read log {path}: "
+                               f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+            res.log_stats.update(stats)
+            n = len(fa)
+            if n == 0:
+                continue
+            if res.frames_in == 0:
+                res.t_first = float(fa.timestamp[0])
+                if out_ch is None:
+                    ch = fa.channels[int(fa.channel[0])] if fa.channels else ""
+                    out_ch = ch if ch else "can0"
+            res.frames_in += n
+            tmax = float(fa.timestamp.max())
+            t_last = tmax if t_last is None or tmax > t_last else t_last
+            if collect and truth_ids:
+                sel = np.isin(fa.arbitration_id, truth_ids)
+                if sel.any():
+                    truth_parts.append(fa.take(np.flatnonzero(sel)))
+            emit(cp.feed(fa))
+        if t_last is not None:
+            emit(cp.finish(t_last))
+    finally:
+        if fout is not None:
+            fout.close()
+        if writer is not None:
+            writer.close()
+        cp.write_back()
+    res.t_last = t_last
+    res.inputs = pipeline.stats["frames_input"]
+    if collect:
+        if outs:
+            t_out = np.concatenate([fb.timestamp for fb in outs])
+            aid = np.concatenate([fb.arbitration_id for fb in outs])
+            data = np.concatenate([fb.data for fb in outs])
+        else:
+            t_out, aid, data = np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 8), np.uint8)
+        res.estimates = estimates_from_events(codec, pipeline.tx_ids, t_out, aid, data)
+        if truth_parts:
+            res.truth = truth_from_frames(codec, FrameArrays.concat(truth_parts))
     return res
 
 
