@@ -267,7 +267,11 @@ def test_sim_log_equals_reference(sim_msgs):
     assert (b.kind == 2).sum() > 1000 and b.crc_ok[b.kind == 2].all() and b.present.any()
 
 
-def test_corrupted_log_equals_reference(sim_msgs):
+@pytest.mark.parametrize("scalar", [False, True])
+def test_corrupted_log_equals_reference(sim_msgs, scalar, monkeypatch):
+    if scalar:      # the row-by-row path (multiplexed/float messages) on the same frames
+        monkeypatch.setattr(ib, "_vectorisable", lambda spec: False)
+        sim_msgs = sim_msgs[:4000]
     mp, ms = ours_factories()
     frames = corrupted(sim_msgs, Codec())
     b, exp = compare_inputs(mp, ms, frames)
@@ -450,7 +454,7 @@ def reference_frames(p, ev_kind, ev_t, ev_counter, ev_vals):
 
 
 @pytest.mark.parametrize("over", [None, {"tx": {"clutch_id": 0x200, "output_id": 0x18FF0001,
-                                                "status_id": 0x7FF}}])
+                                                "status_id": 0x800}}])
 def test_encode_events_equals_pipeline_frame(over):
     rng = random.Random(2)
     pref, pb = _pipelines(over)
@@ -526,3 +530,39 @@ def test_truth_equals_collector(sim_msgs):
         assert got[k].dtype == want[k].dtype and np.array_equal(bits(got[k]), bits(want[k])), k
     assert ob.truth_from_frames(codec, frame_arrays([m for m in frames if m.arbitration_id != tid][:50])) is None
     assert ref([m for m in frames if m.arbitration_id != tid][:50]) is None
+
+
+def test_custom_map_float_invalid_and_own_id_collision(sim_msgs, tmp_path):
+    """round(v, 6) exclusions on a scaled signal (0.1 bar/bit: 12.3, 100.1 bar are no value), and an
+    output ID equal to an input ID (own frames are checked first: never inputs)."""
+    import tomllib
+
+    from estimator.service.signal_map import MAPS_DIR, parse_signal_map
+
+    doc = tomllib.loads((MAPS_DIR / "ours.toml").read_text())
+    doc["measurements"]["p_brake"]["invalid"] = [12.3, 100.1]
+    smap = parse_signal_map(doc)
+    cfg = load_config(None, {"tx": {"clutch_id": 0x120}})
+    codec = Codec()
+
+    def make_stage(no_e2e):
+        return InputStage(codec, smap, no_e2e=no_e2e, timeout_factor=cfg.timeouts.factor)
+
+    def make_pipeline():
+        return Pipeline(cfg, CAL, codec, inputs=make_stage(False))
+
+    rng = random.Random(3)
+    spec = codec.message("ChassisData")
+    frames = []
+    for m in sim_msgs[:4000]:
+        if m.arbitration_id == spec.frame_id and rng.random() < 0.5:
+            data = bytearray(m.data)
+            _set_field(data, 16, 12, rng.choice((123, 1001, 124, 1000)))
+            data[0] = profile2_crc(data, spec.e2e.ids[data[1] & 0x0F])
+            m = msg(m.timestamp, m.arbitration_id, data)
+        frames.append(m)
+    b, _ = compare_inputs(make_pipeline, make_stage, frames)
+    pb = MIDX["p_brake"]
+    rows = b.msg == b.msg_names.index("ChassisData")
+    assert (rows & ~(b.present >> pb & 1).astype(bool)).sum() > 20 and (b.present >> pb & 1).sum() > 20
+    assert (b.kind[np.array([m.arbitration_id == 0x120 for m in frames])] == 1).all()
