@@ -490,7 +490,7 @@ def test_estimates_and_states_equal_collector(tmp_path):
     w = EstimateCollector(pref.out_codec, pref.tx_ids).arrays()
     assert all(e[k].shape == w[k].shape and e[k].dtype == w[k].dtype for k in w)
     # CSV: same bytes as replay.write_csv, also with awkward values
-    for est in (want, _awkward(want)):
+    for est in (want, _awkward(want), e):
         write_csv(tmp_path / "a.csv", est)
         ob.write_csv_arrays(tmp_path / "b.csv", est)
         assert (tmp_path / "a.csv").read_bytes() == (tmp_path / "b.csv").read_bytes()
@@ -566,3 +566,16 @@ def test_custom_map_float_invalid_and_own_id_collision(sim_msgs, tmp_path):
     rows = b.msg == b.msg_names.index("ChassisData")
     assert (rows & ~(b.present >> pb & 1).astype(bool)).sum() > 20 and (b.present >> pb & 1).sum() > 20
     assert (b.kind[np.array([m.arbitration_id == 0x120 for m in frames])] == 1).all()
+
+
+def test_empty_inputs_and_events():
+    from estimator.service.io.frames import FrameArrays
+
+    p = ours_factories()[0]()
+    b = ib.prepare_inputs(p, FrameArrays.empty())
+    assert b.n == 0 and b.value.shape == (0, len(MEASUREMENT_NAMES)) and len(b.msg_names) == 5
+    aid, ext, data, length = ob.encode_events(p, np.zeros(0, np.int8), np.zeros(0), np.zeros(0, np.int64),
+                                              np.zeros((0, 6)))
+    assert aid.shape == (0,) and data.shape == (0, 8)
+    assert ob.truth_from_frames(p.out_codec, FrameArrays.empty()) is None
+    assert ob.states_from_events(p.out_codec, p.tx_ids, np.zeros(0), aid, data) == []

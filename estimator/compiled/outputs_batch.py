@@ -142,10 +142,24 @@ def truth_from_frames(out_codec, fa) -> dict | None:
             "T_L": np.interp(t, td, col(dc, "TrueLoadTorque"))}
 
 
+def _format_column(a, fmt: str) -> list:
+    """`fmt % float(v)` of every value, formatted once per distinct bit pattern (-0.0 and NaNs kept)."""
+    a = np.ascontiguousarray(a, dtype=np.float64)
+    u, inv = np.unique(a.view(np.uint64), return_inverse=True)
+    strs = np.array([fmt % v for v in u.view(np.float64).tolist()], dtype=object)
+    return strs[inv.reshape(-1)].tolist()
+
+
 def write_csv_arrays(path, est: dict) -> None:
-    """The bytes of `replay.write_csv(path, est)` (csv module, \\r\\n lines), formatted in one pass."""
-    fmt = "%.6f,%d,%d,%g,%g,%g,%g,%g\r\n"
-    cols = [np.asarray(est[k]).tolist() for k in EST_FIELDS]
+    """The bytes of `replay.write_csv(path, est)` (csv module, \\r\\n lines): t as %.6f, step and valid
+    as ints (truncated, as int()), the torques as %g (f"{v:g}" is the same formatting)."""
+    t = np.asarray(est["t"], dtype=np.float64).tolist()
+    cols = [["%.6f" % v for v in t],
+            _format_column(np.trunc(np.asarray(est["step"], dtype=np.float64)), "%d"),
+            _format_column(np.asarray(est["valid"]).astype(np.float64), "%d")]
+    cols += [_format_column(est[k], "%g") for k in EST_FIELDS[3:]]
+    body = "\r\n".join(map(",".join, zip(*cols)))
     with open(path, "w", newline="") as f:
         f.write(",".join(EST_FIELDS) + "\r\n")
-        f.write("".join([fmt % row for row in zip(*cols)]))
+        if body:
+            f.write(body + "\r\n")
