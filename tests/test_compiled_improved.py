@@ -8,6 +8,7 @@ check also runs in a subprocess with CTE_NO_NUMBA=1 (the kernels as plain Python
 """
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import struct
@@ -232,32 +233,96 @@ def replay(cal, rec, observers, P=None):
     return total
 
 
-def make_logs(dirpath: Path, names=None):
-    """vehicle-sim logs (generated in parallel) -> {scenario: path}."""
+def _sim_cmd(name, args, path):
+    return [sys.executable, "-m", "vehicle_sim", "--scenario", name, *args, "--log", str(path)]
+
+
+def start_logs(dirpath: Path, names=None, only_first=False):
+    """Start vehicle-sim for the missing logs -> ({scenario: path}, [(process, part, path)]). Each log is
+    written beside its final name and renamed when complete (the directory may be a persistent cache)."""
     procs, paths = [], {}
     for name, args in SCENARIOS:
         if names is not None and name not in names:
             continue
         path = dirpath / f"{name}.log"
         paths[name] = path
-        if not path.exists():
-            procs.append(subprocess.Popen([sys.executable, "-m", "vehicle_sim", "--scenario", name, *args,
-                                           "--log", str(path)], stdout=subprocess.DEVNULL,
-                                          stderr=subprocess.PIPE))
-    for pr in procs:
-        _, err = pr.communicate(timeout=120)
+        if not path.exists() and not (only_first and procs):
+            part = dirpath / f"{name}.part{os.getpid()}.log"
+            procs.append((subprocess.Popen(_sim_cmd(name, args, part), stdout=subprocess.DEVNULL,
+                                           stderr=subprocess.PIPE), part, path))
+    return paths, procs
+
+
+def finish_logs(procs):
+    for pr, part, path in procs:
+        _, err = pr.communicate(timeout=600)
         assert pr.returncode == 0, err.decode()
+        part.replace(path)
+
+
+def make_logs(dirpath: Path, names=None):
+    paths, procs = start_logs(dirpath, names)
+    finish_logs(procs)
+    return paths
+
+
+def _sim_key() -> str:
+    """Logs depend on the simulator's sources and the scenario arguments only."""
+    import vehicle_sim
+
+    h = hashlib.sha256(repr(SCENARIOS).encode())
+    for f in sorted(Path(vehicle_sim.__file__).resolve().parent.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+def warm_up():
+    """Compile the kernels (numba) with the argument types the tests use."""
+    kern = Kernel(load_calibration())
+    kern.step([100.0] * len(MEASUREMENT_NAMES), [0.0] * len(MEASUREMENT_NAMES), list(range(15)), 0.001)
+    kern.output(0.002)
+    kern.reset()
+
+
+def _start_pure_python(log_dir: Path):
+    env = dict(os.environ, CTE_NO_NUMBA="1")
+    here = Path(__file__).resolve().parent
+    code = ("import sys; sys.path.insert(0, %r); import test_compiled_improved as t; "
+            "print(t.pure_python_selfcheck(%r))" % (str(here), str(log_dir)))
+    return subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=str(here.parent))
+
+
+@pytest.fixture(scope="module")
+def logs(request, tmp_path_factory):
+    """The scenarios' logs, kept in pytest's cache directory (keyed on the simulator's sources)."""
+    pytest.importorskip("vehicle_sim")
+    cache = getattr(request.config, "cache", None)
+    d = cache.mkdir(f"cte_improved_logs_{_sim_key()}") if cache is not None else \
+        tmp_path_factory.mktemp("cte_logs")
+    # one simulator first (on a cold numba cache it compiles and caches the plant for the others), the
+    # kernels compile meanwhile, then the rest in parallel
+    _, first = start_logs(d, only_first=True)
+    warm_up()
+    finish_logs(first)
+    paths, rest = start_logs(d)
+    finish_logs(rest)
     return paths
 
 
 @pytest.fixture(scope="module")
-def logs(tmp_path_factory):
-    pytest.importorskip("vehicle_sim")
-    return make_logs(tmp_path_factory.mktemp("cte_logs"))
+def pure_python_run(logs):
+    """The CTE_NO_NUMBA=1 self-check, started as soon as the logs exist (runs beside the other tests)."""
+    proc = _start_pure_python(next(iter(logs.values())).parent)
+    yield proc
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
 
 
 @pytest.fixture(scope="module")
-def captured(logs):
+def captured(logs, pure_python_run):
     """{(cal name, scenario): (cal, rec, observers)}"""
     out = {}
     for cname, mk in CALS.items():
@@ -322,6 +387,40 @@ def test_meta():
         req, settle = K.improved_meta(cal, DT)
         assert tuple(MEASUREMENT_NAMES[i] for i in req) == obs.required
         assert settle == obs.settle_time
+
+
+def _half_way_h(k):
+    """An h with h * 1e5 == k + 0.5 exactly (round-half-even territory), or None."""
+    h = (k + 0.5) * 1e-5
+    for _ in range(8):
+        x = h * 1e5
+        if x == k + 0.5:
+            return h
+        h = np.nextafter(h, np.inf if x < k + 0.5 else -np.inf)
+    return None
+
+
+def test_uio_gains_equal_discrete_gains_incl_round_half_even():
+    hs = [_half_way_h(k) for k in range(0, 4000, 3)]
+    half = [float(h) for h in hs if h is not None]
+    assert len(half) > 300
+    rng = np.random.default_rng(5)
+    hs = half + [1e-9, 4e-6, 5e-6, 6e-6, 1e-5, 1e-3, 0.25, 3.0] + list(rng.uniform(1e-6, 0.05, 500))
+    for mk in (load_calibration, perturbed_calibration, coarse_coast_calibration):
+        cal = mk()
+        uio = ImprovedObserver(cal, DT).uio
+        P = K.improved_params(cal, DT)
+        for h in hs:
+            k1, k2 = K._uio_gains(P, float(h))
+            r1, r2 = uio.gains(float(h))
+            assert (_bits(float(k1)), _bits(float(k2))) == (_bits(r1), _bits(r2)), (h, k1, r1)
+    # half-way cases round to even: 2m + 0.5 -> 2m, not 2m + 1 (a round-half-up port fails here)
+    from estimator.observers.uio import discrete_gains
+    k, h = next((k, h) for k in range(2, 4000, 2) if (h := _half_way_h(k)) is not None)
+    im = cal.improved
+    g = K._uio_gains(P, float(h))
+    assert g == discrete_gains(cal.driveline.J_t, im.omega_n_c, im.zeta_c, k * 1e-5)
+    assert g != discrete_gains(cal.driveline.J_t, im.omega_n_c, im.zeta_c, (k + 1) * 1e-5)
 
 
 # ------------------------------------------------------------------ hand-built sequences
@@ -435,6 +534,18 @@ def test_duplicate_samples_in_one_step(hcal):
         tw.step()
         tw.check_state(f"dup {j}")
     assert tw.obs.tr["omega_t"].n > 60
+
+
+def test_signed_zero_speeds(hcal):
+    """Standstill samples 0.0 then -0.0: the first slope is 0.0 + s in the reference (-0.0 -> 0.0)."""
+    tw = Twin(hcal)
+    tw.frame(w_e=80.0, w_t=0.0, w_s1=0.0, w_s2=0.0, w_out=0.0, v=0.0)
+    tw.frame(w_e=80.0, w_t=-0.0, w_s1=-0.0, w_s2=-0.0, w_out=-0.0, v=-0.0)
+    tw.check_state("signed zero")
+    for j in range(5):
+        tw.frame(w_e=80.0, w_t=-0.0, w_s1=0.0, w_s2=-0.0, w_out=-0.0, v=0.0)
+        tw.coast(2)
+        tw.check_state(f"signed zero {j}")
 
 
 @pytest.mark.parametrize("gears", [
@@ -575,16 +686,11 @@ def pure_python_selfcheck(log_dir: str) -> str:
     return f"OK {steps}"
 
 
-def test_pure_python_mode(logs, tmp_path):
-    env = dict(os.environ, CTE_NO_NUMBA="1")
-    here = Path(__file__).resolve().parent
-    code = ("import sys; sys.path.insert(0, %r); import test_compiled_improved as t; "
-            "print(t.pure_python_selfcheck(%r))" % (str(here), str(next(iter(logs.values())).parent)))
-    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300,
-                       cwd=str(here.parent))
-    assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip().startswith("OK"), r.stdout
-    assert int(r.stdout.split()[-1]) > 10000
+def test_pure_python_mode(pure_python_run):
+    out, err = pure_python_run.communicate(timeout=300)
+    assert pure_python_run.returncode == 0, err[-3000:]
+    assert out.strip().startswith("OK"), out
+    assert int(out.split()[-1]) > 10000
 
 
 def test_numba_is_used_when_available():
