@@ -270,7 +270,7 @@ def test_sim_log_equals_reference(sim_msgs):
 @pytest.mark.parametrize("scalar", [False, True])
 def test_corrupted_log_equals_reference(sim_msgs, scalar, monkeypatch):
     if scalar:      # the row-by-row path (multiplexed/float messages) on the same frames
-        monkeypatch.setattr(ib, "_vectorisable", lambda spec: False)
+        monkeypatch.setattr(ib, "_vectorisable", lambda codec, spec: False)
         sim_msgs = sim_msgs[:4000]
     mp, ms = ours_factories()
     frames = corrupted(sim_msgs, Codec())
@@ -381,22 +381,37 @@ def test_ford_map_equals_reference():
 
 @pytest.mark.parametrize("dbc", [None, "hyundai_2015_ccan.dbc", "ford_lincoln_base_pt.dbc"])
 def test_vector_decoder_equals_scalar(dbc):
+    """Every message numpy decodes (multiplexed ones included) against the reference decoder
+    (Codec.decode_spec: the generated one, or cantools), random payloads: values, int/float types,
+    which signals a frame has, and the frames cantools refuses."""
+    from dbc.codec import DecodeError
+
     codec = Codec(None if dbc is None else shared_file("dbc", dbc))
     rng = np.random.default_rng(1)
-    n = 0
+    n = n_mux = n_bad = 0
     for spec in codec.messages:
-        if not ib._vectorisable(spec):
+        if not ib._vectorisable(codec, spec):
             continue
-        D = rng.integers(0, 256, (300, spec.length), dtype=np.uint8)
-        got = ib._decode_vec(codec, spec, D)
+        D = rng.integers(0, 256, (200, spec.length), dtype=np.uint8)
+        got, pres, bad = ib._decode_vec(codec, spec, D)
         for r in range(D.shape[0]):
-            ref = spec._dec(bytes(D[r]))
+            if bad is not None and bad[r]:
+                with pytest.raises(DecodeError):
+                    codec.decode_spec(spec, bytes(D[r]))
+                n_bad += 1
+                continue
+            ref = codec.decode_spec(spec, bytes(D[r]))
+            have = {name for name, m in pres.items() if m is None or m[r]}
+            assert have == set(ref), (spec.name, have ^ set(ref))
             for name, v in ref.items():
                 g = got[name][r]
                 assert type(v) is (int if got[name].dtype.kind == "i" else float), (spec.name, name)
                 assert g == v and (isinstance(v, int) or bits(g) == bits(v)), (spec.name, name, g, v)
         n += 1
+        n_mux += spec._dec is None
     assert n >= 3
+    if dbc == "hyundai_2015_ccan.dbc":
+        assert n_mux >= 2 and ib._vectorisable(codec, codec.message("EMS12"))
 
 
 # ------------------------------------------------------------------------------------------ outputs
@@ -579,3 +594,85 @@ def test_empty_inputs_and_events():
     assert aid.shape == (0,) and data.shape == (0, 8)
     assert ob.truth_from_frames(p.out_codec, FrameArrays.empty()) is None
     assert ob.states_from_events(p.out_codec, p.tx_ids, np.zeros(0), aid, data) == []
+
+
+_MUX_DBC = '''VERSION ""
+
+NS_ :
+
+BS_:
+
+BU_: ECU
+
+BO_ 1280 MuxMsg: 8 ECU
+ SG_ MuxSel M : 0|2@1+ (1,0) [0|3] "" ECU
+ SG_ SigA m0 : 8|16@1+ (0.25,0) [0|16000] "rpm" ECU
+ SG_ SigB m1 : 8|16@1- (0.5,-10) [-1000|1000] "Nm" ECU
+ SG_ Cnt m0 : 56|4@1+ (1,0) [0|15] "" ECU
+ SG_ Root : 24|8@1+ (1,0) [0|200] "%" ECU
+ SG_ Wide : 32|20@1+ (0.001,0) [0|1000] "" ECU
+
+BA_DEF_ BO_ "GenMsgCycleTime" INT 0 10000;
+BA_ "GenMsgCycleTime" BO_ 1280 10;
+'''
+
+
+def _mux_codec(tmp_path, complete: bool):
+    text = _MUX_DBC + ('VAL_ 1280 MuxSel 0 "a" 1 "b" 2 "c" 3 "d" ;\n' if complete else "")
+    p = tmp_path / f"mux{int(complete)}.dbc"
+    p.write_text(text)
+    return Codec(p)
+
+
+def _mux_map():
+    from estimator.service.signal_map import parse_signal_map
+
+    return parse_signal_map({
+        "messages": {"MuxMsg": {"counter": "Cnt"}},
+        "measurements": {"omega_e": {"signal": "MuxMsg.SigA", "unit": "rpm"},
+                         "T_e_ecu": {"signal": "MuxMsg.SigB", "unit": "Nm", "invalid": [-10.0, 0.5]},
+                         "pedal": {"signal": "MuxMsg.Root", "unit": "%"},
+                         "a_x": {"signal": "MuxMsg.Wide", "unit": "m/s2", "invalid": [0.123]}}})
+
+
+def test_multiplexed_message_vectorised(tmp_path):
+    """A multiplexed message (signals present for some multiplexer values only, its alive counter in one
+    branch) through the vectorised path equals the reference; a DBC whose multiplexer values lack
+    branches (cantools raises on them) is declined by supported() and its refused rows found."""
+    from dbc.codec import DecodeError
+
+    codec = _mux_codec(tmp_path, True)
+    spec = codec.message("MuxMsg")
+    assert spec._dec is None and ib._vectorisable(codec, spec)
+    cfg = load_config(None, {})
+
+    def make_stage(no_e2e):
+        return InputStage(codec, _mux_map(), no_e2e=no_e2e, timeout_factor=cfg.timeouts.factor)
+
+    def make_pipeline():
+        return Pipeline(cfg, CAL, codec, inputs=make_stage(False))
+
+    rng = random.Random(1)
+    frames = []
+    for k in range(3000):
+        data = bytearray(rng.randrange(256) for _ in range(8))
+        if rng.random() < 0.2:
+            _set_field(data, 8, 16, rng.choice((0, 1, 21, 20)))          # SigB -10.0 / 0.5 (invalid) ...
+        if rng.random() < 0.2:
+            _set_field(data, 32, 20, rng.choice((123, 124, 1000001)))    # Wide 0.123 (invalid), out of range
+        frames.append(msg(0.001 * k, 1280, data if rng.random() > 0.02 else data[:7]))
+    b, _ = compare_inputs(make_pipeline, make_stage, frames)
+    mux = b.msg == 0
+    assert (b.counter[mux] == -1).sum() > 500 and (b.counter[mux] >= 0).sum() > 500
+    for name in ("omega_e", "T_e_ecu", "pedal", "a_x"):
+        has = (b.present >> MIDX[name] & 1).astype(bool)
+        assert has.sum() > 50 and (mux & b.dlc_ok & ~has).sum() > 200, name
+    # without branches for multiplexer values 2 and 3
+    codec2 = _mux_codec(tmp_path, False)
+    p2 = Pipeline(cfg, CAL, codec2, inputs=InputStage(codec2, _mux_map()))
+    assert "multiplexer" in ib.supported(p2)
+    D = np.frombuffer(b"".join(bytes(f.data) for f in frames if len(f.data) == 8), np.uint8).reshape(-1, 8)
+    _, _, bad = ib._decode_vec(codec2, codec2.message("MuxMsg"), D)
+    assert np.array_equal(bad, (D[:, 0] & 3) >= 2)
+    with pytest.raises(DecodeError):
+        codec2.decode_spec(codec2.message("MuxMsg"), bytes(D[np.flatnonzero(bad)[0]]))

@@ -75,6 +75,10 @@ def supported(pipeline) -> str | None:
     for st in inputs.rx._states.values():
         if len(st.range) > _MAX_RANGE:
             return f"{st.name}: {len(st.range)} range-checked signals (bitmask holds {_MAX_RANGE})"
+    for st in inputs.rx._states.values():
+        why = _mux_may_raise(inputs.rx.codec, st.spec)
+        if why:
+            return why
     for entries in (inputs.smap._entries or {}).values():
         for e in entries:
             if e[1] not in MEAS_INDEX:
@@ -86,16 +90,61 @@ def supported(pipeline) -> str | None:
     return None
 
 
+def _mux_may_raise(codec, spec) -> str | None:
+    """A reason when cantools may refuse a frame of this multiplexed message (a multiplexer value it has no
+    branch for: the reference decoder raises there, on frames the compiled path might only skip)."""
+    if spec._dec is not None:
+        return None
+    cmsg = codec.db.get_message_by_frame_id(spec.frame_id)
+    if not cmsg.is_multiplexed():
+        return None
+    for name, ids in _mux_tree(cmsg).items():
+        c = cmsg.get_signal_by_name(name)
+        if c.length > 16 or c.is_float:
+            return f"{spec.name}.{name}: wide multiplexer (values without a branch make the decoder raise)"
+        lo, hi = (-(1 << (c.length - 1)), 1 << (c.length - 1)) if c.is_signed else (0, 1 << c.length)
+        if any(int(c.conversion.raw_to_scaled(r, False)) not in ids for r in range(lo, hi)):
+            return f"{spec.name}.{name}: multiplexer values without a branch (the reference decoder raises)"
+    return None
+
+
 # ------------------------------------------------------------------------------------------ decoding
-def _vectorisable(spec) -> bool:
-    return (spec._dec is not None and spec.fast and spec.length <= 8
-            and all(s.length <= _MAX_VEC_BITS for s in spec.signals))
+def _vectorisable(codec, spec) -> bool:
+    """Integer signals of <= 52 bits in <= 8 bytes, multiplexed or not (no float signals, no containers)."""
+    if not spec.signals or spec.length > 8 or any(s.is_float or s.length > _MAX_VEC_BITS for s in spec.signals):
+        return False
+    if spec._dec is not None:
+        return True
+    cmsg = codec.db.get_message_by_frame_id(spec.frame_id)
+    return not cmsg.is_container and all(s.byte_order in ("little_endian", "big_endian") for s in spec.signals)
 
 
-def _decode_vec(codec, spec, D) -> dict:
-    """The generated scalar decoder (dbc.codec._gen_decoder) over rows D (k, length) uint8, both byte
-    orders: int64 for the signals it returns as ints (integer scale and offset), else float64
-    raw * scale + offset (the same float operations)."""
+def _mux_tree(cmsg) -> dict:
+    """cantools' decode tree (Message._create_codec) as per-signal rules: signal -> (multiplexer signal,
+    ids it is decoded for), multiplexer -> the ids cantools accepts (a frame with another value raises)."""
+    by_parent: dict = {}
+    for c in cmsg.signals:
+        by_parent.setdefault(c.multiplexer_signal, []).append(c)
+    accepted = {}
+    for c in cmsg.signals:
+        if c.is_multiplexer:
+            ids = set()
+            for ch in by_parent.get(c.name, []):
+                if ch.multiplexer_ids is not None:
+                    ids.update(ch.multiplexer_ids)
+            if c.conversion.choices:
+                ids.update(c.conversion.choices.keys())
+            if ids:
+                accepted[c.name] = ids
+    return accepted
+
+
+def _decode_vec(codec, spec, D):
+    """Rows D (k, length) uint8 decoded as the reference decoder does (the generated one of dbc.codec,
+    or cantools' for multiplexed messages): int64 for the signals it returns as ints (integer scale and
+    offset), else float64 raw * scale + offset (the same float operations). Returns (values, present,
+    bad): present[signal] a bool mask (None: in every row), bad a mask of the rows cantools refuses
+    (a multiplexer value it does not know: left to the scalar path, which raises as the reference)."""
     from dbc.codec import _bit_position, _is_identity
 
     k, L = D.shape[0], spec.length
@@ -122,10 +171,47 @@ def _decode_vec(codec, spec, D) -> dict:
         if _is_identity(csig):
             out[s.name] = raw
         elif type(sc) is int and type(off) is int and abs(sc) * 2 ** s.length + abs(off) < 2 ** 52:
-            out[s.name] = raw * sc + off      # Python int arithmetic in the generated decoder: ints
+            out[s.name] = raw * sc + off      # Python int arithmetic in the decoders: ints
         else:
             out[s.name] = raw.astype(np.float64) * sc + off
-    return out
+    present: dict = {s.name: None for s in spec.signals}
+    bad = None
+    if cmsg.is_multiplexed():
+        accepted = _mux_tree(cmsg)
+        by_name = {c.name: c for c in cmsg.signals}
+        mux_no = {}                    # int(decoded multiplexer value), as Message._get_mux_number
+        bad = np.zeros(k, dtype=bool)
+
+        def pres(name):
+            """Presence mask of a signal (None: always), from its multiplexer's presence and value."""
+            if name in done:
+                return present[name]
+            c = by_name[name]
+            parent = c.multiplexer_signal
+            if parent is not None:
+                pm = pres(parent)
+                if parent not in mux_no:
+                    v = out[parent]
+                    mux_no[parent] = v if v.dtype.kind == "i" else np.trunc(v)
+                if c.multiplexer_ids is None:
+                    m = np.zeros(k, dtype=bool)
+                else:
+                    m = np.isin(mux_no[parent], np.array(sorted(c.multiplexer_ids), dtype=np.int64))
+                    if pm is not None:
+                        m &= pm
+                present[name] = m
+            done.add(name)
+            return present[name]
+
+        done: set = set()
+        for name in list(present):
+            pres(name)
+        for name, ids in accepted.items():
+            pm = pres(name)
+            v = out[name]
+            nb = ~np.isin(v if v.dtype.kind == "i" else np.trunc(v), np.array(sorted(ids), dtype=np.int64))
+            bad |= nb if pm is None else (nb & pm)
+    return out, present, bad
 
 
 def _round6_in(v: np.ndarray, invalid: frozenset) -> np.ndarray:
@@ -205,8 +291,16 @@ def prepare_inputs(pipeline, fa) -> InputBatch:
             crc_ok[rows] = True
         entries = entries_of.get(st.name, ())
         meas_by_sig = inputs._meas.get(st.name, {})
-        if _vectorisable(spec):
-            _message_vec(codec, st, D, rows, entries, meas_by_sig, counter, present, value, invalid_meas,
+        if _vectorisable(codec, spec):
+            sig, pres, bad = _decode_vec(codec, spec, D)
+            if bad is not None and bad.any():       # rows the reference's decoder refuses: as it does
+                _message_rows(st, D[bad], rows[bad], entries, smap, meas_by_sig, counter, present, value,
+                              invalid_meas, n_range, range_sig)
+                keep = ~bad
+                D, rows = D[keep], rows[keep]
+                sig = {k_: v[keep] for k_, v in sig.items()}
+                pres = {k_: (None if v is None else v[keep]) for k_, v in pres.items()}
+            _message_vec(st, sig, pres, rows, entries, meas_by_sig, counter, present, value, invalid_meas,
                          n_range, range_sig)
         else:
             _message_rows(st, D, rows, entries, smap, meas_by_sig, counter, present, value, invalid_meas,
@@ -241,17 +335,19 @@ def prepare_inputs(pipeline, fa) -> InputBatch:
     )
 
 
-def _message_vec(codec, st, D, rows, entries, meas_by_sig, counter, present, value, invalid_meas,
+def _message_vec(st, sig, pres, rows, entries, meas_by_sig, counter, present, value, invalid_meas,
                  n_range, range_sig) -> None:
-    """One message's rows, vectorised (non-multiplexed integer signals, <= 8 bytes)."""
-    sig = _decode_vec(codec, st.spec, D)
+    """One message's rows, vectorised: `sig` the decoded columns, `pres` their presence masks."""
     k = rows.shape[0]
     if st.counter_sig is not None:
         c = np.zeros(k, dtype=np.int64)
+        absent = np.zeros(k, dtype=bool)
         for name, sc, off, shift in st.counter_parts:
             v = sig[name]
             c |= np.rint((v - off) / sc).astype(np.int64) << shift
-        counter[rows] = np.where(c < 0, -1, c % st.counter_mod).astype(np.int16)
+            if pres[name] is not None:
+                absent |= ~pres[name]
+        counter[rows] = np.where((c < 0) | absent, -1, c % st.counter_mod).astype(np.int16)
     bad_of: dict[str, np.ndarray] = {}
     nr = np.zeros(k, dtype=np.int16)
     rs = np.zeros(k, dtype=np.int64)
@@ -261,6 +357,8 @@ def _message_vec(codec, st, D, rows, entries, meas_by_sig, counter, present, val
         b = ~((lo <= v) & (v <= hi))
         if bad:
             b |= np.isin(v, np.array(sorted(bad), dtype=np.float64))
+        if pres[name] is not None:
+            b &= pres[name]
         if b.any():
             bad_of[name] = b
             nr += b
@@ -271,12 +369,14 @@ def _message_vec(codec, st, D, rows, entries, meas_by_sig, counter, present, val
     n_range[rows] = nr
     range_sig[rows] = rs
     invalid_meas[rows] = inv_m
-    pres = np.zeros(k, dtype=np.uint32)
+    pbits = np.zeros(k, dtype=np.uint32)
     for sname, meas, kf, off, is_int, invalid, values in entries:
         v = sig.get(sname)
         if v is None:
             continue
         ok = ~bad_of[sname] if sname in bad_of else np.ones(k, dtype=bool)
+        if pres[sname] is not None:
+            ok &= pres[sname]
         if invalid:
             ok &= ~_round6_in(v, invalid)
         x = kf * v + off
@@ -288,9 +388,9 @@ def _message_vec(codec, st, D, rows, entries, meas_by_sig, counter, present, val
                 for a, b in values.items():
                     x[orig == a] = b
         mi = MEAS_INDEX[meas]
-        pres |= ok.astype(np.uint32) << np.uint32(mi)
+        pbits |= ok.astype(np.uint32) << np.uint32(mi)
         value[rows, mi] = np.where(ok, x, 0.0)
-    present[rows] = pres
+    present[rows] = pbits
 
 
 def _message_rows(st, D, rows, entries, smap, meas_by_sig, counter, present, value, invalid_meas,
