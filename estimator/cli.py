@@ -76,6 +76,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", metavar="OUT.csv", help="CSV of the decoded estimates")
     p.add_argument("--channel", help="only frames of this channel (multi-channel logs)")
     p.add_argument("--report", metavar="DIR", help="accuracy report (needs SimTruth frames in the log)")
+    p.add_argument("--engine", choices=("auto", "python", "compiled"), default="auto",
+                   help="auto (default): the compiled engine where it applies (numba installed, variant "
+                        "improved, candump logs), else python; both give the same frames bit for bit")
     _common(p)
 
     d = sub.add_parser("demo", help="sim + estimator on an in-process virtual bus; accuracy + plots")
@@ -162,7 +165,8 @@ def cmd_run(a) -> int:
 
 def cmd_replay(a) -> int:
     from estimator.service.pipeline import Pipeline
-    from estimator.service.replay import LogError, report, run_replay, write_csv
+    from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay, \
+        write_csv
 
     s = _load(a)
     _setup_logging(s.config.logging.level if not a.log_level else a.log_level)
@@ -170,11 +174,17 @@ def cmd_replay(a) -> int:
         if p.severity == "warning":
             log.debug("signal map: %s", p)
     pipe = Pipeline(s.config, s.calibration, s.codec)
+    if a.engine == "compiled":
+        why = compiled_unavailable(pipe, a.logs)
+        if why:
+            raise CliError(f"--engine compiled: {why}", EXIT_CONFIG)
     t0 = time.perf_counter()
     try:
-        res = run_replay(a.logs, pipe, out_path=a.out, channel=a.channel)
+        res = run_replay(a.logs, pipe, out_path=a.out, channel=a.channel, engine=a.engine)
     except LogError as e:
         raise CliError(str(e), EXIT_LOG) from None
+    except EngineError as e:
+        raise CliError(str(e), EXIT_CONFIG) from None
     wall = time.perf_counter() - t0
     st = pipe.stats
     ids = ", ".join(f"0x{i:X}" for i in sorted(pipe.inputs.input_ids))
