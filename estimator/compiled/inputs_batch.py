@@ -8,10 +8,11 @@ is one of our own IDs / an input frame / ignored, the checked message, DLC and C
 counter the check would use, and the decoded, range-checked, mapped measurements as they would be for an
 *accepted* frame (whether it is accepted depends on the alive-counter/timeout history: the sequential
 kernel decides that). Bit for bit: the same float operations in the same order as the reference code
-(the generated decoders of dbc.codec, the generated apply of signal_map), Python's half-even round as
-np.rint, Python's round(v, 6) on each distinct value. Messages numpy cannot decode exactly (multiplexed,
-float signals, > 8 bytes, fields wider than 52 bits) go row by row through the reference's own scalar
-decoder (`_State.dec`), also exact.
+(the generated decoders of dbc.codec, cantools' for multiplexed messages — its decode tree as presence
+masks —, the generated apply of signal_map), Python's half-even round as np.rint, Python's round(v, 6)
+once per distinct value. Messages numpy cannot decode exactly (float signals, > 8 bytes, fields wider
+than 52 bits, containers) go row by row through the reference's own scalar decoder (`_State.dec`) and
+the same range rule and `smap.apply`, also exact.
 
 Measurement order: ``present``/``value``/``invalid_meas`` are indexed by
 `estimator.observers.base.MEASUREMENT_NAMES`; ``order_of_msg[m]`` lists the measurements in the order
