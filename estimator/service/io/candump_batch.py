@@ -54,12 +54,19 @@ _HEXCHARS = np.frombuffer(b"0123456789ABCDEF", np.uint8).copy()
 
 
 @njit
-def _ns_to_seconds(sec, fns):
-    """(sec * 10**9 + fns) / 10**9 rounded like Python's int / int (correctly, half to even)."""
+def _shift(sec):
+    """52 - the binade of sec (>= 2**23): the quotient's bits below the point, see _ns_to_seconds."""
+    return 53 - math.frexp(float(sec))[1]
+
+
+@njit
+def _ns_to_seconds(sec, fns, s):
+    """(sec * 10**9 + fns) / 10**9 rounded like Python's int / int (correctly, half to even); s =
+    _shift(sec) (only used from 2**53 ns on)."""
     n = sec * 1000000000 + fns
     if n < 9007199254740992:           # 2**53: both operands exact doubles, IEEE division is exact-rounded
         return n / 1e9
-    s = 53 - math.frexp(float(sec))[1]  # 52 - binade of the quotient (= binade of sec, >= 2**23 here)
+    # the quotient lies in sec's binade [2**e, 2**(e+1)): k = round(n / 1e9 * 2**s), s = 52 - e
     num = fns << s
     q = num // 1000000000
     r = num - q * 1000000000
@@ -80,75 +87,91 @@ def _same(buf, a, b, c, d):
 
 
 @njit
-def _parse(buf, i, n, hexv, ws, f_data, nf):
-    """The fast regex at buf[i:] (a line start). Returns (ok, end of the line's content, sec, fns, arb,
-    ext, rx, nb, channel start, channel end); data bytes go to f_data[nf] (cleared again if not ok)."""
+def _parse(buf, i, hexv, ws, f_data, nf):
+    """The fast regex at buf[i:] (a line start; the line must end in \\n or \\r, every loop stops there).
+    Returns (ok, end of the line's content if ok, sec, fns, arb, ext, rx, nb, channel start, channel end);
+    data bytes go to f_data[nf] (row zero-filled after the data if ok)."""
+    if buf[i] != 40:                                   # (
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
+    i += 1
+    st = i
     sec = 0
+    d = np.int64(buf[i]) - 48
+    while 0 <= d <= 9:
+        sec = sec * 10 + d
+        i += 1
+        d = np.int64(buf[i]) - 48
+    if i == st or i - st > 18 or sec > _SEC_MAX or buf[i] != 46:
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
+    i += 1
+    st = i
     fns = 0
-    arb = 0
-    nb = 0
-    if i >= n or buf[i] != 40:                         # (
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
-    i += 1
-    st = i
-    while i < n and 48 <= buf[i] <= 57:
-        if sec > _SEC_MAX:
-            return False, i, sec, fns, arb, False, True, nb, 0, 0
-        sec = sec * 10 + np.int64(buf[i] - 48)
+    d = np.int64(buf[i]) - 48
+    while 0 <= d <= 9 and i - st < 9:
+        fns = fns * 10 + d
         i += 1
-    if i == st or sec > _SEC_MAX or i >= n or buf[i] != 46:
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
-    i += 1
-    st = i
-    k = 0
-    while i < n and 48 <= buf[i] <= 57:
-        if k < 9:
-            fns = fns * 10 + np.int64(buf[i] - 48)
-            k += 1
+        d = np.int64(buf[i]) - 48
+    k = i - st
+    while 0 <= d <= 9:
         i += 1
-    if i == st or i + 1 >= n or buf[i] != 41 or buf[i + 1] != 32:
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
+        d = np.int64(buf[i]) - 48
+    if i == st or buf[i] != 41 or buf[i + 1] != 32:
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
     while k < 9:
         fns *= 10
         k += 1
     i += 2
     cha = i
-    while i < n and not ws[buf[i]]:
-        if buf[i] >= 128:                              # Unicode rules of \S: the reader's own regex decides
-            return False, i, sec, fns, arb, False, True, nb, 0, 0
+    c = buf[i]
+    while not ws[c]:
+        if c >= 128:                                   # Unicode rules of \S: the reader's own regex decides
+            return False, i, 0, 0, 0, False, True, 0, 0, 0
         i += 1
+        c = buf[i]
     chb = i
-    if chb == cha or i >= n or buf[i] != 32:
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
+    if chb == cha or c != 32:
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
     i += 1
     st = i
-    while i < n and i - st < 9 and hexv[buf[i]] >= 0:
-        arb = arb * 16 + hexv[buf[i]]
+    arb = 0
+    h = hexv[buf[i]]
+    while h >= 0 and i - st < 9:
+        arb = arb * 16 + h
         i += 1
+        h = hexv[buf[i]]
     nh = i - st
-    if not ((nh == 3 or nh == 8) and i < n and buf[i] == 35):
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
+    if not ((nh == 3 or nh == 8) and buf[i] == 35):
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
     ext = nh == 8
     if ext and (arb & _ERR_FLAG) != 0:                 # error frame: the reader's careful path
-        return False, i, sec, fns, arb, False, True, nb, 0, 0
+        return False, i, 0, 0, 0, False, True, 0, 0, 0
     i += 1
-    while nb < 8 and i + 1 < n and hexv[buf[i]] >= 0 and hexv[buf[i + 1]] >= 0:
-        f_data[nf, nb] = hexv[buf[i]] * 16 + hexv[buf[i + 1]]
+    nb = 0
+    while nb < 8:
+        hi = hexv[buf[i]]
+        if hi < 0:
+            break
+        lo = hexv[buf[i + 1]]
+        if lo < 0:
+            break
+        f_data[nf, nb] = hi * 16 + lo
         nb += 1
         i += 2
     rx = True
-    if i + 1 < n and buf[i] == 32 and (buf[i + 1] == 82 or buf[i + 1] == 84):
+    c = buf[i]
+    if c == 32 and (buf[i + 1] == 82 or buf[i + 1] == 84):
         rx = buf[i + 1] != 84
         i += 2
-    if i < n and (buf[i] == 10 or buf[i] == 13):       # the regex needs the newline
+        c = buf[i]
+    if c == 10 or c == 13:                             # the regex needs the newline
+        for j in range(nb, 8):
+            f_data[nf, j] = 0
         return True, i, sec, fns, arb, ext, rx, nb, cha, chb
-    for j in range(nb):
-        f_data[nf, j] = 0
-    return False, i, sec, fns, arb, False, True, 0, 0, 0
+    return False, i, 0, 0, 0, False, True, 0, 0, 0
 
 
 @njit
-def _scan(buf, cap, hexv, ws):
+def _scan(buf, cap, hexv, ws, max_ch):
     """One pass over the log's bytes (lines end at \\n, \\r\\n or \\r, as in a text file read with
     universal newlines). Fast lines -> frame columns; other lines -> runs (start, end, first line index)
     for the reader's own code."""
@@ -161,17 +184,25 @@ def _scan(buf, cap, hexv, ws):
     f_rx = np.empty(cap, np.bool_)
     f_len = np.empty(cap, np.int64)
     f_ch = np.empty(cap, np.int32)
-    f_data = np.zeros((cap, 8), np.uint8)
+    f_data = np.empty((cap, 8), np.uint8)     # rows written whole (zeros after the data)
     runs = np.empty((cap + 1, 3), np.int64)
-    tab = np.empty((16, 3), np.int64)      # channel table: start, end (in buf), first line
+    tab = np.empty((max_ch, 3), np.int64)  # channel table: start, end (in buf), first line
     nch = 0
     nf = 0
     nr = 0
     lineno = 0
     last = -1
+    last_sec = -1
+    shift = 0
+    lim = n                                # lines starting before lim end in \\n or \\r
+    while lim > 0 and buf[lim - 1] != 10 and buf[lim - 1] != 13:
+        lim -= 1
     pos = 0
     while pos < n:
-        ok, e, sec, fns, arb, ext, rx, nb, cha, chb = _parse(buf, pos, n, hexv, ws, f_data, nf)
+        if pos < lim:
+            ok, e, sec, fns, arb, ext, rx, nb, cha, chb = _parse(buf, pos, hexv, ws, f_data, nf)
+        else:                              # the last line, without newline: not for the regex
+            ok, e, sec, fns, arb, ext, rx, nb, cha, chb = False, n, 0, 0, 0, False, True, 0, 0, 0
         if not ok:
             e = pos
             while e < n and buf[e] != 10 and buf[e] != 13:
@@ -191,10 +222,9 @@ def _scan(buf, cap, hexv, ws):
                         c = j
                         break
                 if c < 0:
-                    if nch == len(tab):
-                        t2 = np.empty((2 * nch, 3), np.int64)
-                        t2[:nch] = tab
-                        tab = t2
+                    if nch == len(tab):    # more channels than FrameArrays can number: caller raises
+                        return (nf, f_line, f_ns, f_ts, f_arb, f_ext, f_rx, f_len, f_ch, f_data, runs[:nr],
+                                tab, -1)
                     tab[nch, 0] = cha
                     tab[nch, 1] = chb
                     tab[nch, 2] = lineno
@@ -203,7 +233,10 @@ def _scan(buf, cap, hexv, ws):
             last = c
             f_line[nf] = lineno
             f_ns[nf] = sec * 1000000000 + fns
-            f_ts[nf] = _ns_to_seconds(sec, fns)
+            if sec != last_sec:
+                last_sec = sec
+                shift = _shift(sec) if sec >= 8388608 else 0
+            f_ts[nf] = _ns_to_seconds(sec, fns, shift)
             f_arb[nf] = arb & _ERR_MASK
             f_ext[nf] = ext
             f_rx[nf] = rx
@@ -302,12 +335,12 @@ def _read_bytes(raw: bytes, reader: CandumpReader):
     scanner does not take."""
     buf = np.frombuffer(raw, np.uint8)
     (nf, f_line, f_ns, f_ts, f_arb, f_ext, f_rx, f_len, f_ch, f_data, runs, tab,
-     nlines) = _scan(buf, len(buf) // _MIN_FAST + 1, _HEXV, _WS)
+     nlines) = _scan(buf, len(buf) // _MIN_FAST + 1, _HEXV, _WS, MAX_CHANNELS)
     del buf                              # (an mmap cannot close while exported)
+    if nlines < 0:
+        raise ValueError(f"more than {MAX_CHANNELS} channels in one log")
     f_line, f_ch = f_line[:nf], f_ch[:nf]
     names = [raw[a:b].decode("ascii") for a, b, _ in tab]
-    if len(names) > MAX_CHANNELS:
-        raise ValueError(f"more than {MAX_CHANNELS} channels in one log")
     stats, channels, want = reader.stats, reader.channels, reader.channel
 
     # the reader's state as its __iter__ sets it up
@@ -362,8 +395,8 @@ def _read_bytes(raw: bytes, reader: CandumpReader):
     if keep is not None:
         fast = fast.take(keep)
         f_line = f_line[keep]
-    if not slow_msgs:
-        return _compact_channels(fast), stats, channels
+    if not slow_msgs:                    # the table is in order of first appearance already
+        return fast, stats, channels
     slow = FrameArrays.from_messages(slow_msgs)
     both = FrameArrays.concat([fast, slow])
     order = np.argsort(np.concatenate([f_line, np.array(slow_lines, np.int64)]), kind="stable")

@@ -167,7 +167,11 @@ def _compact_channels(fa: FrameArrays) -> FrameArrays:
     if not len(fa):
         fa.channels = []
         return fa
-    used, first = np.unique(fa.channel, return_index=True)
+    used = np.flatnonzero(np.bincount(fa.channel, minlength=len(fa.channels)))
+    if len(used) <= 64:                  # a few O(n) passes beat a sort of the whole column
+        first = np.array([np.argmax(fa.channel == c) for c in used])
+    else:
+        used, first = np.unique(fa.channel, return_index=True)
     order = used[np.argsort(first)]
     if len(order) == len(fa.channels) and np.array_equal(order, np.arange(len(order))):
         return fa
