@@ -14,7 +14,7 @@ import pytest
 from test_bus_shared import SHARED
 
 from estimator.compiled._jit import HAVE_NUMBA
-from estimator.service.io import CandumpReader, CandumpWriter, LogMessage, open_log, open_writer
+from estimator.service.io import CandumpReader, CandumpWriter, LogMessage, open_log, open_log_arrays, open_writer
 from estimator.service.io.candump_batch import format_candump_arrays, read_candump_arrays
 from estimator.service.io.frames import FrameArrays
 
@@ -297,6 +297,22 @@ def test_sources_path_binary_text(tmp_path):
         read_candump_arrays(tmp_path / "missing.log")
 
 
+def test_open_log_arrays_candump_and_gzip(tmp_path):
+    import gzip
+    raw = fuzz_log(6, n=600)
+    for name, write in (("f.log", lambda p: p.write_bytes(raw)),
+                        ("f.log.gz", lambda p: p.write_bytes(gzip.compress(raw)))):
+        p = tmp_path / name
+        write(p)
+        for ch in (None, "can1"):
+            src = open_log(p, channel=ch)
+            ref = list(src)
+            fa, stats, chans = open_log_arrays(p, channel=ch)
+            assert_frames_equal(fa, ref)
+            assert list(stats.items()) == list(src.stats.items())
+            assert list(chans.items()) == list(src.channels.items())
+
+
 def test_concat_and_messages(tmp_path):
     a = tmp_path / "a.log"
     b = tmp_path / "b.log"
@@ -376,6 +392,13 @@ def test_from_messages_python_can_formats(tmp_path, ext):
     with open_writer(out) as w:
         for m in msgs:
             w.write(m)
+    want = "1" if ext != "csv" else "nosuch"          # python-can's csv keeps no channel
+    src = open_log(out, channel=want)
+    ref = list(src)
+    assert len(ref) == (0 if ext == "csv" else len([m for m in msgs if m.channel == 1]))
+    fa, stats, chans = open_log_arrays(out, channel=want)
+    assert stats == src.stats and chans == src.channels
+    assert_frames_equal(fa, ref, full_messages=False)
     ref = list(open_log(out))
     assert len(ref) == len(msgs)
     fa = FrameArrays.from_messages(open_log(out))
