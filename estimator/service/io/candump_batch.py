@@ -280,10 +280,7 @@ def _head_lines(raw, n: int = 200) -> list[str]:
         if k >= len(raw) or text.count("\n") >= n:
             break
         k *= 4
-    lines = list(_lines_of(text))[:n]
-    if k < len(raw) and lines and not lines[-1].endswith("\n"):
-        lines.pop()                      # a line cut by the chunk (only when fewer than n lines fit)
-    return lines
+    return list(_lines_of(text))[:n]     # (a chunk short of the file holds n whole lines)
 
 
 def _fallback(reader: CandumpReader):
