@@ -617,6 +617,28 @@ def test_coast_branch_kappa_nodes(hcal):
         assert any(k != 1.0 for k in tw.obs.kappa_ecu_cn)
 
 
+def test_speed_ratio_exactly_on_table_nodes(hcal):
+    """SR exactly on a converter / coast-scale node: the searches' equal-to-node path (bisect_right gives
+    the node's own segment with weight 0)."""
+    tw = Twin(hcal)
+    tw.frame(w_e=150.0, w_t=120.0, w_s1=120.0)
+    for j in range(40):                          # learn the coast nodes unevenly first
+        tw.frame(w_e=100.0, w_t=104.0 + 1.7 * j, w_s1=104.0 + 1.7 * j, T_e=-30.0 - 2.0 * j)
+    on_node = 0
+    nodes = list(hcal.torque_converter.speed_ratio) + list(tw.obs.sr_c)
+    for node in nodes:
+        for w_e in (100.0, 160.0, 250.0):
+            w_t = node * w_e
+            if w_t / w_e != node:
+                continue
+            on_node += 1
+            for _ in range(3):                   # constant speeds: the trackers give exactly w_t / w_e
+                tw.frame(w_e=w_e, w_t=w_t, w_s1=w_t, T_e=-40.0 if node > 1.0 else 90.0)
+            tw.coast(2)
+    tw.check_state("on nodes")
+    assert on_node > 20
+
+
 def _fuzz(cal, seed, n_steps):
     """Random sample arrivals around moving operating points: gear changes and odd gear values, slips
     that give every mode, SR > 1, low speeds, duplicates, late stamps, coasts and resets."""
