@@ -389,7 +389,7 @@ def _read_bytes(raw: bytes, reader: CandumpReader):
                        is_fd=np.zeros(nf, bool), brs=np.zeros(nf, bool), esi=np.zeros(nf, bool),
                        dlc=f_len[:nf], length=f_len[:nf].copy(), data=f_data[:nf],
                        channel=f_ch.astype(np.int16), channels=names)
-    if keep is not None:
+    if keep is not None and nkeep < nf:
         fast = fast.take(keep)
         f_line = f_line[keep]
     if not slow_msgs:                    # the table is in order of first appearance already
