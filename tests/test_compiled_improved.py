@@ -22,7 +22,8 @@ import pytest
 
 from estimator.calibration import calibration_from_dict, default_calibration_path, load_calibration
 from estimator.compiled import improved_kernel as K
-from estimator.compiled._jit import HAVE_NUMBA
+from estimator.compiled._jit import HAVE_NUMBA, njit
+from estimator.compiled.improved_kernel import imp_events, imp_output, imp_reset
 from estimator.core import EstimatorCore
 from estimator.observers.base import MEASUREMENT_NAMES, Measurements
 from estimator.observers.improved import ImprovedObserver
@@ -132,26 +133,34 @@ class Kernel:
         st["low"] += int(I[K.I_INIT] and I[K.I_LOW])
 
     def assert_state(self, obs: ImprovedObserver, where):
-        """Internal state equal to the reference observer's (catches what outputs hide)."""
-        S, I = self.S, self.I
-        assert bool(I[K.I_INIT]) == obs.init, where
-        pairs = [(S[K.S_BETA], obs.beta), (S[K.S_DRIFT], obs.drift), (S[K.S_DTH], obs.dth),
-                 (S[K.S_KAPPA], obs.kappa), (S[K.S_KAPPA_ECU], obs.kappa_ecu), (S[K.S_KAPPA_C], obs.kappa_c),
-                 (S[K.S_KAPPA_ECU_C], obs.kappa_ecu_c), (S[K.S_T_L], obs.T_L), (S[K.S_T_T], obs.T_t),
-                 (S[K.S_UIO_TC], obs.uio.T_c_hat), (S[K.S_UIO_W], obs.uio.omega_t_hat),
-                 (S[K.S_J_O_NOW], obs._J_o_now), (S[K.S_T_BETA_LAST], obs._t_beta_last)]
-        pairs += list(zip(S[K.S_KN:], obs.kappa_ecu_cn))
-        names = ("omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "omega_w")
-        for k, nm in enumerate(names):
-            tr = obs.tr[nm]
-            b = K.S_TRACKS + 3 * k
-            pairs += [(S[b], tr.ts), (S[b + 1], tr.y), (S[b + 2], tr.slope)]
-            assert I[K.I_TRACK_N + k] == tr.n, (where, nm)
-        assert len(S) - K.S_KN == len(obs.kappa_ecu_cn)
-        bad = [(float(a), b) for a, b in pairs if _bits(float(a)) != _bits(b)]
-        assert not bad, (where, bad)
-        assert (I[K.I_MODE_KIND], S[K.S_MODE_IA], S[K.S_MODE_IB], bool(I[K.I_MODE_OK])) == obs.mode, where
-        assert bool(I[K.I_SHIFTING]) == obs.shifting, where
+        assert_state(self.S, self.I, obs, where)
+
+
+def assert_state(S, I, obs: ImprovedObserver, where):
+    """Internal state equal to the reference observer's (catches what outputs hide)."""
+    assert bool(I[K.I_INIT]) == obs.init, where
+    pairs = [(S[K.S_BETA], obs.beta), (S[K.S_DRIFT], obs.drift), (S[K.S_DTH], obs.dth),
+             (S[K.S_KAPPA], obs.kappa), (S[K.S_KAPPA_ECU], obs.kappa_ecu), (S[K.S_KAPPA_C], obs.kappa_c),
+             (S[K.S_KAPPA_ECU_C], obs.kappa_ecu_c), (S[K.S_T_L], obs.T_L), (S[K.S_T_T], obs.T_t),
+             (S[K.S_UIO_TC], obs.uio.T_c_hat), (S[K.S_UIO_W], obs.uio.omega_t_hat),
+             (S[K.S_J_O_NOW], obs._J_o_now), (S[K.S_T_BETA_LAST], obs._t_beta_last),
+             (S[K.S_T_UIO], obs.t_uio), (S[K.S_T_A], obs.t_a), (S[K.S_A_O], obs.a_o), (S[K.S_B_OO], obs.b_oo),
+             (S[K.S_A_W], obs.a_w), (S[K.S_B_WW], obs.b_ww), (S[K.S_TW_RATE], obs.tw_rate),
+             (S[K.S_TW_SLOPE], obs.tw_slope), (S[K.S_T_REF_LAST], obs._t_ref_last),
+             (S[K.S_T_L_LAST], obs._t_L_last)]
+    pairs += list(zip(S[K.S_KN:], obs.kappa_ecu_cn))
+    names = ("omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "omega_w")
+    for k, nm in enumerate(names):
+        tr = obs.tr[nm]
+        b = K.S_TRACKS + 3 * k
+        pairs += [(S[b], tr.ts), (S[b + 1], tr.y), (S[b + 2], tr.slope)]
+        assert I[K.I_TRACK_N + k] == tr.n, (where, nm)
+    assert len(S) - K.S_KN == len(obs.kappa_ecu_cn)
+    bad = [(float(a), b) for a, b in pairs if _bits(float(a)) != _bits(b)]
+    assert not bad, (where, bad)
+    assert (I[K.I_MODE_KIND], S[K.S_MODE_IA], S[K.S_MODE_IB], bool(I[K.I_MODE_OK])) == obs.mode, where
+    assert bool(I[K.I_SHIFTING]) == obs.shifting, where
+    assert bool(I[K.I_LOW]) == obs.low and bool(I[K.I_UIO_INIT]) == obs.uio.initialised, where
 
 
 # ------------------------------------------------------------------ real data: capture and replay
@@ -362,6 +371,66 @@ def test_data_reach_the_ecu_paths(captured):
         moved["beta"] += obs.beta != 0.0
         moved["low"] += obs.low
     assert moved["kappa"] >= 4 and moved["coast_nodes"] >= 2 and moved["beta"] >= 6, moved
+
+
+def pack(rec):
+    """A captured call sequence as arrays for a compiled driver: op (0 step, 1 coasted output, 2 reset,
+    3 new observer), t, value/stamp rows, new samples (CSR: offsets + flat indices); + reference rows."""
+    ops, ts, vals, stamps, news, refs = [], [], [], [], [], []
+    blank = [0.0] * len(MEASUREMENT_NAMES)
+    for r in rec:
+        if r[0] in ("new", "reset"):
+            ops.append(3 if r[0] == "new" else 2)
+            ts.append(0.0), vals.append(blank), stamps.append(blank), news.append([])
+        elif r[0] == "step":
+            ops.append(0)
+            ts.append(r[4]), vals.append(r[1]), stamps.append(r[2]), news.append(r[3])
+            refs.append(_ref_row(r[5]))
+        else:
+            _, k0, t0, dtg, n, outs = r
+            for j in range(1, n + 1):
+                ops.append(1)
+                ts.append(t0 + (k0 + j) * dtg), vals.append(blank), stamps.append(blank), news.append([])
+            refs += [_ref_row(o) for o in outs]
+    off = np.zeros(len(ops) + 1, dtype=np.int64)
+    off[1:] = np.cumsum([len(x) for x in news])
+    flat = np.array([i for x in news for i in x], dtype=np.int64)
+    return (np.array(ops, dtype=np.int64), np.array(ts), np.array(vals), np.array(stamps), off, flat,
+            np.array(refs))
+
+
+@njit
+def drive(P, S, I, ops, ts, vals, stamps, off, flat, out_all):
+    """The kernels called from compiled code, as the pipeline kernel does; one output row per step."""
+    out = np.zeros(9)
+    row = 0
+    for i in range(len(ops)):
+        op = ops[i]
+        if op >= 2:
+            imp_reset(P, S, I)
+            continue
+        n = off[i + 1] - off[i]
+        if op == 0 and n > 0:
+            imp_events(P, S, I, vals[i], stamps[i], flat[off[i]:off[i + 1]], n, ts[i])
+        imp_output(P, S, I, ts[i], out)
+        for j in range(9):
+            out_all[row, j] = out[j]
+        row += 1
+    return row
+
+
+def test_called_from_compiled_code(captured):
+    for sname in ("upshift-1-2", "downshift-2-1-coast", "tip-out"):
+        cal, rec, observers = captured["perturbed", sname]
+        ops, ts, vals, stamps, off, flat, refs = pack(rec)
+        P = K.improved_params(cal, DT)
+        S, I = K.new_state(P)
+        got = np.zeros_like(refs)
+        assert drive(P, S, I, ops, ts, vals, stamps, off, flat, got) == len(refs) > 2000
+        bad = [i for i, (a, b) in enumerate(zip(got.tolist(), refs.tolist()))
+               if [_bits(x) for x in a] != [_bits(x) for x in b]]
+        assert not bad, (sname, bad[:5], got[bad[0]].tolist(), refs[bad[0]].tolist())
+        assert_state(S, I, observers[-1], sname)
 
 
 def test_one_ulp_off_is_detected(captured):
