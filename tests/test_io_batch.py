@@ -1,7 +1,6 @@
 """Batch log I/O (estimator.service.io.candump_batch, frames): arrays equal to the per-message reader and
 writer, frame by frame, attribute by attribute, with the reader's stats, channels and warnings."""
 import io
-import logging
 import os
 import random
 import subprocess
@@ -91,11 +90,10 @@ SAMPLE_FILES = sorted(p.name for p in SAMPLES.iterdir()) if SAMPLES.is_dir() els
 @pytest.mark.parametrize("name", SAMPLE_FILES)
 def test_shared_samples_equal_reader(name, caplog):
     path = SAMPLES / name
-    fa, msgs, r = check_path(path, caplog=caplog)
-    present = next(iter(r.channels), None)
-    if present is not None:
+    _, _, r = check_path(path, caplog=caplog)
+    for present in r.channels:                        # every channel in the file (dash-l-any: two)
         fa, _, r2 = check_path(path, channel=present, caplog=caplog)
-        assert len(fa) == r2.stats["frames"]
+        assert len(fa) == r2.stats["frames"] == r.channels[present]
     check_path(path, channel="nosuch9", caplog=caplog)
     for mode in ("zero", "delta"):
         check_path(path, time_mode=mode, caplog=caplog)
@@ -107,7 +105,7 @@ def test_vehicle_sim_log(tmp_path, caplog):
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "vehicle_sim"]
     subprocess.run(cmd + ["--scenario", "upshift-1-2", "--duration", "1.5", "--log", str(log)], check=True,
                    capture_output=True, timeout=120)
-    fa, msgs, r = check_path(log, caplog=caplog)
+    fa, _, r = check_path(log, caplog=caplog)
     assert len(fa) > 500 and r.stats["garbage"] == 0
     check_path(log, channel="vcan0")
     check_path(log, channel="can7")
@@ -127,7 +125,7 @@ def _ts(rng):
     elif k < 0.7:
         sec = str(rng.randrange(0, 10_000))
     elif k < 0.8:
-        sec = "%03d" % rng.randrange(0, 1000)
+        sec = f"{rng.randrange(0, 1000):03d}"
     elif k < 0.9:
         sec = str(rng.choice([9_007_199, 9_007_200, 8_388_608, 16_777_215, 16_777_216, 2**31 - 1, 2**31,
                               4_294_967_295, 9_223_372_035]))
@@ -175,7 +173,7 @@ def _other(rng):
         return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))).replace(b"\n", b"").replace(b"\r", b"")
     if k == 10:     # screen formats (relative stamps, absolute, none)
         n = rng.randrange(0, 9)
-        return f"({'%03d.%06d' % (rng.randrange(0, 3), rng.randrange(10**6))})  vcan0  {_hex(rng, 3)}   [{n}]  " + \
+        return f"({rng.randrange(0, 3):03d}.{rng.randrange(10**6):06d})  vcan0  {_hex(rng, 3)}   [{n}]  " + \
             " ".join(_hex(rng, 2) for _ in range(n))
     if k == 11:
         n = rng.randrange(0, 9)
@@ -226,8 +224,8 @@ def fuzz_log(seed: int, n: int = 1500, p_other: float = 0.3) -> bytes:
 def test_fuzzed_logs(tmp_path, seed, caplog):
     p = tmp_path / f"fuzz{seed}.log"
     p.write_bytes(fuzz_log(seed, p_other=[0.3, 0.05, 0.9, 0.5][seed % 4]))
-    fa, msgs, r = check_path(p, caplog=caplog)
-    assert r.stats["garbage"] > 0 and len(msgs) > 100
+    fa, _, r = check_path(p, caplog=caplog)
+    assert r.stats["garbage"] > 0 and len(fa) > 100
     check_path(p, channel="can1", caplog=caplog)
     check_path(p, channel="nosuch", caplog=caplog)
     check_path(p, time_mode="delta")
@@ -439,7 +437,7 @@ def test_without_numba(tmp_path):
         paths.append(str(p))
     env = dict(os.environ, CTE_NO_NUMBA="1")
     r = subprocess.run([sys.executable, "-c", _NO_NUMBA_CHECK, str(Path(__file__).parent)] + paths,
-                       env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
+                       check=False, env=env, capture_output=True, text=True, timeout=120, cwd=ROOT)
     assert r.returncode == 0 and r.stdout.strip().endswith("OK"), r.stderr[-3000:]
 
 

@@ -4,8 +4,8 @@
 order, every attribute equal) plus the reader's ``stats`` and ``channels`` afterwards, including its
 warnings about bad lines. How:
 
-* the file is read whole as bytes; newlines are translated as the reader's text file does (universal
-  newlines: ``\\r\\n`` and ``\\r`` -> ``\\n``); undecodable bytes are left to the reader's own code;
+* the file's bytes are scanned whole (memory-mapped); lines end where the reader's text file (universal
+  newlines) ends them: ``\\n``, ``\\r\\n``, ``\\r``; undecodable bytes are left to the reader's own code;
 * a compiled scanner (numba) takes exactly the lines the reader's fast regex ``_FAST_RE`` takes: classic
   log-format lines ``(sec.frac) iface ID#HEX`` with an optional `` R``/`` T``, 3- or 8-digit IDs (not error
   frames), 0-8 data bytes, ending in a newline, ASCII; timestamps parsed as integers the same way, and
@@ -27,7 +27,6 @@ import io
 import math
 import mmap
 import os
-from collections import Counter
 
 import numpy as np
 
@@ -35,9 +34,9 @@ from estimator.compiled._jit import HAVE_NUMBA, njit
 
 from .base import LogError
 from .candump import CandumpReader, _lines_of, format_frame
-from .frames import MAX_CHANNELS, FrameArrays, _compact_channels
+from .frames import MAX_CHANNELS, FrameArrays
 
-__all__ = ["read_candump_arrays", "format_candump_arrays"]
+__all__ = ["format_candump_arrays", "read_candump_arrays"]
 
 _ERR_FLAG = 0x20000000
 _ERR_MASK = 0x1FFFFFFF
@@ -210,8 +209,7 @@ def _scan(buf, cap, hexv, ws, max_ch):
         end = e + 1
         if e < n and buf[e] == 13 and e + 1 < n and buf[e + 1] == 10:
             end = e + 2
-        if end > n:
-            end = n
+        end = min(end, n)
         if ok:
             c = -1
             if last >= 0 and _same(buf, tab[last, 0], tab[last, 1], cha, chb):
@@ -284,8 +282,7 @@ def _head_lines(raw, n: int = 200) -> list[str]:
 
 
 def _fallback(reader: CandumpReader):
-    fa = _compact_channels(FrameArrays.from_messages(reader))
-    return fa, reader.stats, reader.channels
+    return FrameArrays.from_messages(reader), reader.stats, reader.channels
 
 
 def read_candump_arrays(path_or_file, channel=None, time_mode: str = "auto", quiet: bool = False):
@@ -301,14 +298,13 @@ def read_candump_arrays(path_or_file, channel=None, time_mode: str = "auto", qui
             return _fallback(CandumpReader(path, channel=channel, time_mode=time_mode, quiet=quiet))
         reader = CandumpReader(io.StringIO(), channel=channel, time_mode=time_mode, name=path, quiet=quiet)
         try:
-            f = open(path, "rb")
+            with open(path, "rb") as f:
+                try:                     # the page cache scanned in place (no copy of a 60 MB log)
+                    raw = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
+                except (OSError, ValueError):  # empty file, pipe, special file
+                    raw = f.read()
         except OSError as e:
             raise LogError(f"cannot open log {path}: {e.strerror or e}") from None
-        with f:
-            try:                         # the page cache scanned in place (no copy of a 60 MB log)
-                raw = mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ)
-            except (OSError, ValueError):  # empty file, pipe, special file
-                raw = f.read()
         try:
             return _read_bytes(raw, reader)
         finally:

@@ -13,8 +13,8 @@ None -> "").
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
-from typing import Iterable
 
 import numpy as np
 
@@ -48,7 +48,7 @@ class FrameArrays:
         return len(self.ts_ns)
 
     @classmethod
-    def empty(cls, width: int = 8) -> "FrameArrays":
+    def empty(cls, width: int = 8) -> FrameArrays:
         z = np.zeros(0, np.int64)
         b = np.zeros(0, bool)
         return cls(ts_ns=z, timestamp=np.zeros(0, np.float64), arbitration_id=z.copy(),
@@ -56,7 +56,7 @@ class FrameArrays:
                    data=np.zeros((0, max(8, width)), np.uint8), channel=np.zeros(0, np.int16), channels=[])
 
     @classmethod
-    def from_messages(cls, msgs: Iterable) -> "FrameArrays":
+    def from_messages(cls, msgs: Iterable) -> FrameArrays:
         """Any python-can reader's messages (or `LogMessage`s) -> columns; one pass, plain Python."""
         ts_ns, ts, arb, dlc, length, chan = [], [], [], [], [], []
         flags = {k: [] for k in _BOOL_COLS}
@@ -112,7 +112,7 @@ class FrameArrays:
                    channel=np.array(chan, dtype=np.int16), channels=list(names))
 
     @classmethod
-    def concat(cls, parts: list["FrameArrays"]) -> "FrameArrays":
+    def concat(cls, parts: list[FrameArrays]) -> FrameArrays:
         """Parts back to back (channel names merged in order of first appearance, data widened)."""
         parts = list(parts)
         if not parts:
@@ -139,7 +139,7 @@ class FrameArrays:
                 for k in _COLS if k not in ("data", "channel")}
         return cls(**cols, data=data, channel=np.concatenate(chans).astype(np.int16), channels=list(names))
 
-    def take(self, idx) -> "FrameArrays":
+    def take(self, idx) -> FrameArrays:
         """The frames at `idx` (index array or boolean mask), channel list reduced to those used."""
         cols = {k: getattr(self, k)[idx] for k in _COLS}
         return _compact_channels(type(self)(**cols, channels=list(self.channels)))
