@@ -12,8 +12,14 @@ operation (same order, association and branches; Python's ``min``/``max`` via :f
     imp_events(P, S, I, value, stamp, new, n_new, t)   # == ImprovedObserver._events(meas)
     imp_output(P, S, I, t, out)           # out[:9] = what step() returns after its events
 
+One ``ImprovedObserver.step(meas)`` is ``imp_events`` (only when samples arrived: n_new > 0) then
+``imp_output(t)``; ``coast(meas, dt, n)`` is ``imp_output`` at ``t0 + (k0 + j) * dt`` for j = 1..n. Before
+initialisation ``imp_output`` gives the reference's all-zero output (ok = 0.0).
+
 Measurement indices are positions in ``estimator.observers.base.MEASUREMENT_NAMES``. Parity tests:
-tests/test_compiled_improved.py (numba and, with ``CTE_NO_NUMBA=1``, plain Python).
+tests/test_compiled_improved.py (numba and, with ``CTE_NO_NUMBA=1``, plain Python). Bit-identity also
+relies on numba calling the same libm (exp, cos) as CPython for scalars (true without SVML; the tests
+would show otherwise).
 """
 from __future__ import annotations
 
@@ -141,6 +147,9 @@ def improved_params(cal, dt) -> np.ndarray:
     uio, tc = o.uio, o.tc
     n_g, n_tc, n_c = o.n_gears, tc.n, len(o.sr_c)
     idx = {n: i for i, n in enumerate(MEASUREMENT_NAMES)}
+    assert len(MEASUREMENT_NAMES) == N_MEAS and [idx[n] for n in (
+        "omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "T_e_ecu", "gear_actual", "gear_target")] \
+        == [M_OMEGA_E, M_OMEGA_T, M_OMEGA_S1, M_OMEGA_S2, M_OMEGA_OUT, M_T_E_ECU, M_GEAR_ACTUAL, M_GEAR_TARGET]
     sc = [0.0] * P_N_SCALARS
     sc[P_N_GEARS] = n_g
     sc[P_I_F], sc[P_R_W], sc[P_K_O], sc[P_B_O] = o.i_f, o.r_w, o.k_o, o.b_o
