@@ -50,9 +50,17 @@ if HAVE_NUMBA:
     _drop_stale_cache()
 
 
-def njit(fn):
-    """``numba.njit(cache=True)`` when numba is available, else the function unchanged."""
+def njit(fn=None, *, inline: bool = False):
+    """``numba.njit(cache=True)`` when numba is available, else the function unchanged.
+
+    ``inline=True``: numba-IR inlining (``inline="always"``) for small helpers called in the hot loops: a
+    real call costs an NRT incref + decref of every array argument (atomic operations, ~10 ns each),
+    which dominated the pipeline kernel before its helpers were inlined."""
+    if fn is None:
+        return lambda f: njit(f, inline=inline)
     if HAVE_NUMBA:
+        if inline:
+            return _numba.njit(cache=True, inline="always")(fn)
         return _numba.njit(cache=True)(fn)
     return fn
 

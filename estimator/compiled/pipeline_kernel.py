@@ -174,7 +174,7 @@ def core_reset(PS, PF, MV, MS, MVAL, P, S, I):
     PS[C_STEPS] = 0
 
 
-@njit
+@njit(inline=True)
 def core_update(PS, PF, QT, QI, QV, idx, t, value):
     """EstimatorCore.update (the caller made room in the queue)."""
     if t - t != 0.0 or value - value != 0.0:
@@ -193,13 +193,13 @@ def core_update(PS, PF, QT, QI, QV, idx, t, value):
     PS[QLEN] = n + 1
 
 
-@njit
+@njit(inline=True)
 def core_mark_invalid(PS, MVAL, idx):
     MVAL[idx] = 0
     PS[TF_VALID] = 0
 
 
-@njit
+@njit(inline=True)
 def _fresh_until(CF, REQ, MS, MVAL):
     for j in range(REQ.shape[0]):
         if MVAL[REQ[j]] == 0:
@@ -226,7 +226,7 @@ def _sort_pending(PS, QT, QI, QV):
     PS[UNSORTED] = 0
 
 
-@njit
+@njit(inline=True)
 def _k_last_at_or_before(t0, dt, x):
     if x == np.inf:
         return 1 << 62
@@ -238,7 +238,7 @@ def _k_last_at_or_before(t0, dt, x):
     return k
 
 
-@njit
+@njit(inline=True)
 def _k_first_at_or_after(t0, dt, x):
     k = int(math.ceil((x - t0) / dt))
     while t0 + (k - 1) * dt >= x:
@@ -248,7 +248,7 @@ def _k_first_at_or_after(t0, dt, x):
     return k
 
 
-@njit
+@njit(inline=True)
 def core_advance(CF, REQ, P, PS, PF, EST, MV, MS, MVAL, QT, QI, QV, S, I, NEW, OUT, now):
     """EstimatorCore.advance(now) + Pipeline._advance: returns the number of steps computed; the last
     one's estimate goes to EST (and PS[EVER_VALID]) like `last_estimate`."""
@@ -361,7 +361,7 @@ def core_advance(CF, REQ, P, PS, PF, EST, MV, MS, MVAL, QT, QI, QV, S, I, NEW, O
     return n_steps
 
 
-@njit
+@njit(inline=True)
 def _one(PS, PF, P, S, I, MV, MS, NEW, n_new, t_k, fresh):
     """EstimatorCore._one; True when its estimate is the invalid zero one."""
     if not fresh:
@@ -380,12 +380,12 @@ def _one(PS, PF, P, S, I, MV, MS, NEW, n_new, t_k, fresh):
 
 
 # ============================================================================== RxChecker / InputStage
-@njit
+@njit(inline=True)
 def _count(RC, m, kind, n):
     RC[m, kind] += n
 
 
-@njit
+@njit(inline=True)
 def _silent_before(MI, MT, RL, RT, RC, m, t):
     """RxChecker._silent_before."""
     if RL[m, RL_TIMED_OUT] == 1:
@@ -397,7 +397,7 @@ def _silent_before(MI, MT, RL, RT, RC, m, t):
     return False
 
 
-@njit
+@njit(inline=True)
 def _alive(CI, MI, MT, RL, RT, RC, m, c, t):
     """RxChecker._alive: A_OK, A_SKIPPED (accepted) or the kind to reject with."""
     last = RL[m, RL_LAST_COUNTER]
@@ -423,7 +423,7 @@ def _alive(CI, MI, MT, RL, RT, RC, m, c, t):
     return kind
 
 
-@njit
+@njit(inline=True)
 def rx_check(CI, MI, MT, RL, RT, RC, PS, m, t, dlc_ok, crc_ok, counter, n_range):
     """RxChecker.check_raw for a frame of checked message m: True = accepted."""
     PS[RX_FRAMES] += 1
@@ -461,7 +461,7 @@ def rx_check(CI, MI, MT, RL, RT, RC, PS, m, t, dlc_ok, crc_ok, counter, n_range)
     return True
 
 
-@njit
+@njit(inline=True)
 def e2e_errors(RC):
     s = 0
     for m in range(RC.shape[0]):
@@ -471,7 +471,7 @@ def e2e_errors(RC):
 
 
 # ============================================================================== Pipeline
-@njit
+@njit(inline=True)
 def _emit(PS, EV, kind, t, v0, v1, v2, v3, v4, v5):
     """Pipeline._frame: the frame as an event (encoded afterwards), its alive counter."""
     n = PS[N_EV]
@@ -490,17 +490,17 @@ def _emit(PS, EV, kind, t, v0, v1, v2, v3, v4, v5):
     PS[ST_TX] += 1
 
 
-@njit
+@njit(inline=True)
 def _est_valid(CI, PS, EST):
     return EST[E_VALID] != 0.0 and (PS[TMASK] & CI[C_REQUIRED_MASK]) == 0
 
 
-@njit
+@njit(inline=True)
 def _fin(x):
     return x - x == 0.0
 
 
-@njit
+@njit(inline=True)
 def estimate_frames(CI, PS, EST, EV, t, force):
     """Pipeline._estimate_frames."""
     if EST[E_HAS] == 0.0:
@@ -525,7 +525,7 @@ def estimate_frames(CI, PS, EST, EV, t, force):
     _emit(PS, EV, EV_OUTPUT, t, valid, s, d, e, 0.0, 0.0)
 
 
-@njit
+@njit(inline=True)
 def status_frame(CI, PS, RC, EV, t):
     """Pipeline._status_frame."""
     e2e = e2e_errors(RC)
@@ -534,7 +534,7 @@ def status_frame(CI, PS, RC, EV, t):
           float(min(e2e, 65535)), float(CI[C_DBC_HASH]), float(CI[C_CAL_HASH]))
 
 
-@njit
+@njit(inline=True)
 def update_state(CI, PS, RC, EST):
     """Pipeline._update_state."""
     if EST[E_HAS] == 0.0 or (PS[EVER_VALID] == 0 and PS[TMASK] == 0):
@@ -557,7 +557,7 @@ def reset_observers(PS, PF, EST, MV, MS, MVAL, P, S, I):
     PS[ST_RESETS] += 1
 
 
-@njit
+@njit(inline=True)
 def tick(CI, CF, MI, MT, MM, MO, REQ, P, PS, PF, EST, MV, MS, MVAL, QT, QI, QV, RL, RT, RC, EV, S, I, NEW,
          OUT, k):
     """Pipeline._tick(k)."""
@@ -608,7 +608,7 @@ def tick(CI, CF, MI, MT, MM, MO, REQ, P, PS, PF, EST, MV, MS, MVAL, QT, QI, QV, 
         status_frame(CI, PS, RC, EV, g)
 
 
-@njit
+@njit(inline=True)
 def _room(CI, PS, EV, QT, until_us):
     """Would the ticks up to until_us + one frame fit the event buffer and the sample queue?"""
     per = CI[C_PERIOD_US]
@@ -628,7 +628,7 @@ def _room(CI, PS, EV, QT, until_us):
     return 0
 
 
-@njit
+@njit(inline=True)
 def _compact_queue(PS, QT, QI, QV):
     pos, n = PS[QPOS], PS[QLEN]
     if pos == 0:
@@ -641,7 +641,7 @@ def _compact_queue(PS, QT, QI, QV):
     PS[QPOS] = 0
 
 
-@njit
+@njit(inline=True)
 def run_grid(CI, CF, MI, MT, MM, MO, REQ, P, PS, PF, EST, MV, MS, MVAL, QT, QI, QV, RL, RT, RC, EV, S, I, NEW,
              OUT, until_us):
     """Pipeline._run_grid."""
