@@ -86,12 +86,12 @@ def _same(buf, a, b, c, d):
 
 
 @njit
-def _parse(buf, i, hexv, ws, f_data, nf):
+def _parse(buf, i, hexv, ws, f_data, nf, out):
     """The fast regex at buf[i:] (a line start; the line must end in \\n or \\r, every loop stops there).
-    Returns (ok, end of the line's content if ok, sec, fns, arb, ext, rx, nb, channel start, channel end);
-    data bytes go to f_data[nf] (row zero-filled after the data if ok)."""
+    Returns the end of the line's content if it is a frame, else -1; the frame's fields go to out (sec,
+    fns, arb, ext, rx, nb, channel start, channel end), its data to f_data[nf] (zero-filled after)."""
     if buf[i] != 40:                                   # (
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     i += 1
     st = i
     sec = 0
@@ -101,7 +101,7 @@ def _parse(buf, i, hexv, ws, f_data, nf):
         i += 1
         d = np.int64(buf[i]) - 48
     if i == st or i - st > 18 or sec > _SEC_MAX or buf[i] != 46:
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     i += 1
     st = i
     fns = 0
@@ -115,7 +115,7 @@ def _parse(buf, i, hexv, ws, f_data, nf):
         i += 1
         d = np.int64(buf[i]) - 48
     if i == st or buf[i] != 41 or buf[i + 1] != 32:
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     while k < 9:
         fns *= 10
         k += 1
@@ -124,12 +124,12 @@ def _parse(buf, i, hexv, ws, f_data, nf):
     c = buf[i]
     while not ws[c]:
         if c >= 128:                                   # Unicode rules of \S: the reader's own regex decides
-            return False, i, 0, 0, 0, False, True, 0, 0, 0
+            return -1
         i += 1
         c = buf[i]
     chb = i
     if chb == cha or c != 32:
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     i += 1
     st = i
     arb = 0
@@ -140,10 +140,10 @@ def _parse(buf, i, hexv, ws, f_data, nf):
         h = hexv[buf[i]]
     nh = i - st
     if not ((nh == 3 or nh == 8) and buf[i] == 35):
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     ext = nh == 8
     if ext and (arb & _ERR_FLAG) != 0:                 # error frame: the reader's careful path
-        return False, i, 0, 0, 0, False, True, 0, 0, 0
+        return -1
     i += 1
     nb = 0
     while nb < 8:
@@ -165,8 +165,16 @@ def _parse(buf, i, hexv, ws, f_data, nf):
     if c == 10 or c == 13:                             # the regex needs the newline
         for j in range(nb, 8):
             f_data[nf, j] = 0
-        return True, i, sec, fns, arb, ext, rx, nb, cha, chb
-    return False, i, 0, 0, 0, False, True, 0, 0, 0
+        out[0] = sec
+        out[1] = fns
+        out[2] = arb
+        out[3] = ext
+        out[4] = rx
+        out[5] = nb
+        out[6] = cha
+        out[7] = chb
+        return i
+    return -1
 
 
 @njit
@@ -191,6 +199,7 @@ def _scan(buf, cap, hexv, ws, max_ch):
     nr = 0
     lineno = 0
     last = -1
+    out = np.zeros(8, np.int64)
     last_sec = -1
     shift = 0
     lim = n                                # lines starting before lim end in \\n or \\r
@@ -198,10 +207,8 @@ def _scan(buf, cap, hexv, ws, max_ch):
         lim -= 1
     pos = 0
     while pos < n:
-        if pos < lim:
-            ok, e, sec, fns, arb, ext, rx, nb, cha, chb = _parse(buf, pos, hexv, ws, f_data, nf)
-        else:                              # the last line, without newline: not for the regex
-            ok, e, sec, fns, arb, ext, rx, nb, cha, chb = False, n, 0, 0, 0, False, True, 0, 0, 0
+        e = _parse(buf, pos, hexv, ws, f_data, nf, out) if pos < lim else -1   # (a last line without
+        ok = e >= 0                                                            # newline: not for the regex)
         if not ok:
             e = pos
             while e < n and buf[e] != 10 and buf[e] != 13:
@@ -211,6 +218,7 @@ def _scan(buf, cap, hexv, ws, max_ch):
             end = e + 2
         end = min(end, n)
         if ok:
+            sec, fns, arb, ext, rx, nb, cha, chb = out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7]
             c = -1
             if last >= 0 and _same(buf, tab[last, 0], tab[last, 1], cha, chb):
                 c = last
