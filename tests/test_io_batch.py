@@ -245,6 +245,19 @@ def test_edge_files(tmp_path, text, caplog):
     check_path(p, channel="vcan0", caplog=caplog)
 
 
+def test_control_characters_where_the_regex_has_none(tmp_path, caplog):
+    """Every ASCII control character (and a few others) at each place of a log line: taken, or left to
+    the reader's own code, exactly as the reader's regex does (\\s also matches \\x1c-\\x1f there)."""
+    chars = [bytes([c]) for c in range(32) if c not in (10, 13)] + [b" ", b"\x7f", b"\xc2\x85", b"\xc2\xa0", b"#", b"("]
+    forms = [b"(1.0) vcan0 123#01%s\n", b"(1.0) vc%san0 123#01\n", b"(1.0)%svcan0 123#01\n", b"(1.0) vcan0 123#01 R%s\n",
+             b"(1.0) vcan0%s123#01\n", b"(1.%s0) vcan0 123#01\n", b"(1.0) vcan0 12%s3#01\n", b"(1.0) vcan0 123#0%s1\n",
+             b"%s(1.0) vcan0 123#01\n", b"(1.0) vcan0 123#01 %s\n"]
+    p = tmp_path / "ctl.log"
+    p.write_bytes(b"".join(f % c for c in chars for f in forms) + b"(2.0) vcan0 123#02\n")
+    fa, _, r = check_path(p, caplog=caplog)
+    assert 0 < len(fa) < len(chars) * len(forms) and r.stats["garbage"] > 0
+
+
 def test_timestamps_exact_division(tmp_path):
     """float timestamps == Python's int / int (correctly rounded), also beyond 2**53 ns and at ties."""
     rng = random.Random(5)
