@@ -260,7 +260,8 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
     from estimator.compiled.engine import CompiledPipeline
     from estimator.compiled.outputs_batch import estimates_from_events, truth_from_frames
     from estimator.service.io import LogError as IoLogError
-    from estimator.service.io.candump_batch import format_candump_arrays, read_candump_arrays
+    from estimator.service.io import open_log_arrays
+    from estimator.service.io.candump_batch import format_candump_arrays
     from estimator.service.io.frames import FrameArrays
     from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
 
@@ -303,7 +304,7 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
     try:
         for path in logs:
             try:
-                fa, stats, _channels = read_candump_arrays(str(path), channel)
+                fa, stats, _channels = open_log_arrays(str(path), channel)
             except IoLogError as e:
                 raise LogError(str(e)) from None
             except (OSError, ValueError) as e:
