@@ -78,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="DIR", help="accuracy report (needs SimTruth frames in the log)")
     p.add_argument("--engine", choices=("auto", "python", "compiled"), default="auto",
                    help="auto (default): the compiled engine where it applies (numba installed, variant "
-                        "improved, candump logs), else python; both give the same frames bit for bit")
+                        "improved, candump logs; already compiled or logs >= 32 MB), else python; both give "
+                        "the same frames bit for bit")
     _common(p)
 
     d = sub.add_parser("demo", help="sim + estimator on an in-process virtual bus; accuracy + plots")

@@ -215,3 +215,17 @@ def test_auto_picks_compiled_and_compiled_refuses_what_it_cannot_do(logs):
         run_replay([str(logs["tip-out"])], pipeline(estimator__variant="paper"), engine="compiled")
     with pytest.raises(EngineError, match="unknown replay engine"):
         run_replay([str(logs["tip-out"])], pipeline(), engine="fast")
+
+
+def test_cli_engine_choice(logs, tmp_path, capsys):
+    from estimator.cli import main
+
+    code = main(["replay", str(logs["tip-out"]), "--variant", "paper", "--engine", "compiled"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "--engine compiled" in err[0] and "paper" in err[0]
+    outs = {}
+    for engine in ("python", "compiled", "auto"):
+        out = tmp_path / f"{engine}.log"
+        assert main(["replay", str(logs["tip-out"]), "--out", str(out), "--engine", engine]) == 0
+        outs[engine] = out.read_bytes()
+    assert outs["python"] == outs["compiled"] == outs["auto"] and outs["python"]

@@ -65,4 +65,15 @@ def njit(fn=None, *, inline: bool = False):
     return fn
 
 
-__all__ = ["HAVE_NUMBA", "njit"]
+def cache_warm(module: str, function: str) -> bool:
+    """True when numba's on-disk cache next to this package holds a compiled `module.function` for the
+    current sources (stale files were dropped at import), i.e. its first use will not compile."""
+    if not HAVE_NUMBA:
+        return False
+    from pathlib import Path
+
+    cache = Path(__file__).resolve().parent / "__pycache__"
+    return any(cache.glob(f"{module}.{function}-*.nbi"))
+
+
+__all__ = ["HAVE_NUMBA", "cache_warm", "njit"]

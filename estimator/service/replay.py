@@ -193,17 +193,39 @@ def compiled_unavailable(pipeline: Pipeline, logs=()) -> str | None:
     return None
 
 
+#: logs at least this large (bytes) take the compiled engine under "auto" even when numba still has to
+#: compile it (~50 s once; the reference replays ~1 MB of candump per second)
+AUTO_COMPILE_BYTES = 32 << 20
+
+
+def _compiled_pays_off(logs) -> bool:
+    from estimator.compiled._jit import cache_warm
+
+    if cache_warm("pipeline_kernel", "run_frames"):
+        return True
+    total = 0
+    for path in logs:
+        try:
+            total += Path(path).stat().st_size
+        except OSError:
+            pass
+    return total >= AUTO_COMPILE_BYTES
+
+
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
                collect: bool = True, engine: str = "auto") -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump).
 
     `engine`: "python" = the reference per-frame Pipeline; "compiled" = the compiled batch engine
     (estimator/compiled, bit for bit the same frames; EngineError where it cannot run); "auto" = compiled
-    where it can run, else python."""
+    where it can run and numba's cache is warm (or the logs are large enough to pay for compiling it),
+    else python."""
     if engine not in ENGINES:
         raise EngineError(f"unknown replay engine {engine!r} (auto, python, compiled)")
     if engine != "python":
         why = compiled_unavailable(pipeline, logs)
+        if why is None and engine == "auto" and not _compiled_pays_off(logs):
+            why = "numba has not compiled the kernels yet and the logs are small (use --engine compiled)"
         if why is None:
             return _run_replay_compiled(logs, pipeline, out_path=out_path, channel=channel,
                                         out_channel=out_channel, collect=collect)
