@@ -75,7 +75,20 @@ def write_log(arrays, codec, path, channel: str = "vcan0") -> int:
         return len(t)
     import can
 
-    w = can.Logger(str(p))
+    try:
+        w = can.Logger(str(p))
+    except ImportError as e:        # e.g. .mf4 without asammdf (python-can raises a bare NotImplemented)
+        raise ValueError(f"{e} (for .mf4: pip install asammdf)") from None
+    except NotImplementedError as e:
+        raise ValueError(f"{str(e).splitlines()[0] if str(e) else 'format not supported'} "
+                         "(for .mf4: pip install asammdf)") from None
+    mdf, t0 = getattr(w, "_mdf", None), getattr(w, "_start_time", None)
+    if mdf is not None and t0 is not None:
+        # python-can's MF4Writer stores its start time as naive local time: readers in another time zone
+        # would shift every frame; the same instant in UTC is unambiguous
+        from datetime import datetime, timezone
+
+        mdf.header.start_time = datetime.fromtimestamp(t0, timezone.utc)
     n = 0
     try:
         for m in iter_messages(arrays, codec, channel):
