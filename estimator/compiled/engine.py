@@ -58,23 +58,23 @@ def _config(pipeline):
     rx = inputs.rx
     states = list(rx._states.values())
     n_msg = len(states)
-    CI = np.zeros(K.N_CI, np.int64)
-    CI[K.C_PERIOD_US] = pipeline.period_us
-    CI[K.C_STATUS_EVERY] = pipeline.status_every
-    CI[K.C_SILENCE_US] = pipeline.silence_us
-    CI[K.C_EVERY_INPUT] = 1 if pipeline.every_input else 0
-    CI[K.C_N_MSG] = n_msg
-    CI[K.C_REQUIRED_MASK] = inputs.required_mask
-    CI[K.C_STUCK_AFTER] = rx.stuck_after
+    CI = np.zeros(12, np.int64)          # Z[48:60], K.C_* - 48
+    CI[K.C_PERIOD_US - 48] = pipeline.period_us
+    CI[K.C_STATUS_EVERY - 48] = pipeline.status_every
+    CI[K.C_SILENCE_US - 48] = pipeline.silence_us
+    CI[K.C_EVERY_INPUT - 48] = 1 if pipeline.every_input else 0
+    CI[K.C_N_MSG - 48] = n_msg
+    CI[K.C_REQUIRED_MASK - 48] = inputs.required_mask
+    CI[K.C_STUCK_AFTER - 48] = rx.stuck_after
     from estimator.service.pipeline import VARIANT_CODES
 
-    CI[K.C_VARIANT] = VARIANT_CODES[pipeline.variant]
-    CI[K.C_DBC_HASH] = pipeline.dbc_hash
-    CI[K.C_CAL_HASH] = pipeline.cal_hash
-    CF = np.zeros(K.N_CF, np.float64)
-    CF[K.CF_DT] = core.dt
-    CF[K.CF_TIMEOUT] = core.timeout
-    CF[K.CF_SETTLE] = core.settle_time
+    CI[K.C_VARIANT - 48] = VARIANT_CODES[pipeline.variant]
+    CI[K.C_DBC_HASH - 48] = pipeline.dbc_hash
+    CI[K.C_CAL_HASH - 48] = pipeline.cal_hash
+    CF = np.zeros(4, np.float64)          # F[8:12], K.CF_* - 8
+    CF[K.CF_DT - 8] = core.dt
+    CF[K.CF_TIMEOUT - 8] = core.timeout
+    CF[K.CF_SETTLE - 8] = core.settle_time
     MI = np.zeros((max(n_msg, 1), K.N_MI), np.int64)
     MT = np.zeros(max(n_msg, 1), np.float64)
     MM = np.full((max(n_msg, 1), K.N_MEAS), -1, np.int64)
@@ -137,12 +137,12 @@ class CompiledPipeline:
         while True:
             i_new = K.run_frames(*k.arrays(), ib.kind, ib.msg, ib.t_us, ib.dlc_ok, ib.crc_ok, ib.counter,
                                  ib.present, ib.value, ib.invalid_meas, ib.n_range, accepted, i)
-            if k.PS[K.N_EV]:
+            if k.Z[K.N_EV]:
                 parts.append(k.take_events())
             if i_new >= n:
                 break
             # the events are flushed; if the next frame still does not fit, grow what is too small
-            room = K._room(k.CI, k.PS, k.EV, k.QT, int(ib.t_us[i_new]))
+            room = k.room(int(ib.t_us[i_new]))
             if room == 1:
                 k.grow_events()
             elif room == 2:
@@ -158,11 +158,11 @@ class CompiledPipeline:
         now_us = round(now * 1e6)
         parts = []
         while not K.run_tick(*k.arrays(), now_us):
-            if k.PS[K.N_EV]:
+            if k.Z[K.N_EV]:
                 parts.append(k.take_events())
             else:
                 k.grow_events()
-        if k.PS[K.N_EV]:
+        if k.Z[K.N_EV]:
             parts.append(k.take_events())
         ev = np.concatenate(parts) if parts else np.zeros((0, K.N_EVCOL))
         return self._events_to_frames(ev)
