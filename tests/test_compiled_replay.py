@@ -229,3 +229,24 @@ def test_cli_engine_choice(logs, tmp_path, capsys):
         assert main(["replay", str(logs["tip-out"]), "--out", str(out), "--engine", engine]) == 0
         outs[engine] = out.read_bytes()
     assert outs["python"] == outs["compiled"] == outs["auto"] and outs["python"]
+
+
+def test_auto_takes_compiled_only_once_it_is_compiled_for_this_cpu(logs, tmp_path, monkeypatch):
+    import estimator.compiled._jit as jit
+    import estimator.service.replay as rp
+
+    ran = []
+    real = rp._run_replay_compiled
+    monkeypatch.setattr(rp, "_run_replay_compiled", lambda *a, **k: ran.append(1) or real(*a, **k))
+    run_replay([str(logs["tip-out"])], pipeline(), engine="compiled")
+    assert jit.cache_warm()                                   # a compiled run leaves the marker
+    ran.clear()
+    run_replay([str(logs["tip-out"])], pipeline(), engine="auto")
+    assert ran == [1]
+    monkeypatch.setattr(jit, "cache_warm", lambda: False)     # e.g. another CPU model: small log -> python
+    ran.clear()
+    run_replay([str(logs["tip-out"])], pipeline(), engine="auto")
+    assert ran == []
+    monkeypatch.setattr(rp, "AUTO_COMPILE_BYTES", 1)          # ... unless the logs are large
+    run_replay([str(logs["tip-out"])], pipeline(), engine="auto")
+    assert ran == [1]

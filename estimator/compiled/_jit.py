@@ -23,22 +23,31 @@ if not os.environ.get("CTE_NO_NUMBA"):
         HAVE_NUMBA = False
 
 
-def _drop_stale_cache() -> None:
+SOURCES_DIGEST = ""
+
+
+def _sources_digest() -> str:
     import hashlib
     from pathlib import Path
 
-    here = Path(__file__).resolve().parent
     h = hashlib.sha256()
-    for f in sorted(here.glob("*.py")):
+    for f in sorted(Path(__file__).resolve().parent.glob("*.py")):
         h.update(f.name.encode())
         h.update(f.read_bytes())
-    digest = h.hexdigest()
-    cache = here / "__pycache__"
+    return h.hexdigest()
+
+
+def _drop_stale_cache() -> None:
+    from pathlib import Path
+
+    global SOURCES_DIGEST
+    SOURCES_DIGEST = digest = _sources_digest()
+    cache = Path(__file__).resolve().parent / "__pycache__"
     stamp = cache / "numba_sources.sha256"
     try:
         if stamp.exists() and stamp.read_text().strip() == digest:
             return
-        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")):
+        for f in list(cache.glob("*.nbi")) + list(cache.glob("*.nbc")) + list(cache.glob("compiled-*.ok")):
             f.unlink()
         cache.mkdir(exist_ok=True)
         stamp.write_text(digest)
@@ -65,15 +74,45 @@ def njit(fn=None, *, inline: bool = False):
     return fn
 
 
-def cache_warm(module: str, function: str) -> bool:
-    """True when numba's on-disk cache next to this package holds a compiled `module.function` for the
-    current sources (stale files were dropped at import), i.e. its first use will not compile."""
-    if not HAVE_NUMBA:
-        return False
+def _host_key() -> str:
+    """numba version + this CPU (name and features: numba's cache is only valid for the CPU it was
+    compiled for; a VM with another CPU model recompiles) + the package's sources."""
+    import hashlib
+
+    import llvmlite.binding as llvm
+
+    key = f"{_numba.__version__}|{llvm.get_host_cpu_name()}|{llvm.get_host_cpu_features().flatten()}|" \
+          f"{SOURCES_DIGEST}"
+    return hashlib.sha256(key.encode()).hexdigest()[:16]
+
+
+def _marker():
     from pathlib import Path
 
-    cache = Path(__file__).resolve().parent / "__pycache__"
-    return any(cache.glob(f"{module}.{function}-*.nbi"))
+    return Path(__file__).resolve().parent / "__pycache__" / f"compiled-{_host_key()}.ok"
 
 
-__all__ = ["HAVE_NUMBA", "cache_warm", "njit"]
+def cache_warm() -> bool:
+    """True when the compiled engine has run on this CPU with these sources (numba's on-disk cache then
+    holds its kernels: the next use loads them in well under a second instead of compiling)."""
+    if not HAVE_NUMBA:
+        return False
+    try:
+        return _marker().exists()
+    except Exception:       # pragma: no cover - llvmlite without the host queries
+        return False
+
+
+def mark_warm() -> None:
+    """Called after a compiled run: its kernels are in numba's cache for this CPU."""
+    if not HAVE_NUMBA:
+        return
+    try:
+        m = _marker()
+        m.parent.mkdir(exist_ok=True)
+        m.touch()
+    except Exception:       # read-only install: auto then decides by log size only
+        pass
+
+
+__all__ = ["HAVE_NUMBA", "cache_warm", "mark_warm", "njit"]

@@ -201,7 +201,7 @@ AUTO_COMPILE_BYTES = 32 << 20
 def _compiled_pays_off(logs) -> bool:
     from estimator.compiled._jit import cache_warm
 
-    if cache_warm("pipeline_kernel", "run_frames"):
+    if cache_warm():
         return True
     total = 0
     for path in logs:
@@ -357,6 +357,9 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
         if writer is not None:
             writer.close()
         cp.write_back()
+    from estimator.compiled._jit import mark_warm
+
+    mark_warm()
     res.t_last = t_last
     res.inputs = pipeline.stats["frames_input"]
     if collect:
