@@ -211,10 +211,25 @@ def callgrind_target(which: str, log: str, variant: str) -> None:
             core_only(None, variant, pickle.load(f))
 
 
+# numba's cache is per CPU model and valgrind reports another one (haswell here): the compiled target is
+# built for a generic x86-64 (same code natively and under valgrind), compiled natively first
+_GENERIC = {"NUMBA_CPU_NAME": "generic"}
+
+
+def _target_env(which: str) -> dict:
+    import os
+
+    return dict(os.environ, **_GENERIC) if which == "compiled" else dict(os.environ)
+
+
 def _instructions(vg: str, which: str, log: Path, variant: str, td: str) -> int | None:
+    if which == "compiled":      # warm numba's cache for the generic CPU, natively, outside valgrind
+        subprocess.run([sys.executable, __file__, "--callgrind-target", which, "--log", str(log), "--variant",
+                        variant], capture_output=True, text=True, timeout=3600, env=_target_env(which))
     r = subprocess.run([vg, "--tool=callgrind", f"--callgrind-out-file={td}/cg.{which}.{log.stem}",
                         sys.executable, __file__, "--callgrind-target", which, "--log", str(log),
-                        "--variant", variant], capture_output=True, text=True, timeout=3600)
+                        "--variant", variant], capture_output=True, text=True, timeout=3600,
+                       env=_target_env(which))
     m = re.search(r"Collected : (\d+)", r.stderr)
     if not m:
         print(f"callgrind {which} failed: {r.stderr[-400:]}", file=sys.stderr)
@@ -261,7 +276,7 @@ def main() -> int:
     ap.add_argument("--no-callgrind", action="store_true")
     ap.add_argument("--callgrind-all", action="store_true", help="callgrind every variant (slow)")
     ap.add_argument("--variants", default=",".join(VARIANTS))
-    ap.add_argument("--callgrind-target", choices=TARGETS)
+    ap.add_argument("--callgrind-target", choices=TARGETS + ("compiled",))
     ap.add_argument("--log")
     ap.add_argument("--variant", default="improved")
     a = ap.parse_args()
@@ -374,7 +389,8 @@ def main() -> int:
                 if "compiled.long" in cg:
                     per_c = (cg["compiled.long"] - cg["compiled.short"]) / d_frames
                     print(f"   callgrind {v:<9} compiled replay {per_c:>8.0f} instr per input frame "
-                          f"({per_frame / per_c:.1f}x fewer than the reference path)")
+                          f"({per_frame / per_c:.1f}x fewer than the reference path; numba code for a generic "
+                          "x86-64, NUMBA_CPU_NAME=generic)")
     return 0
 
 

@@ -182,6 +182,13 @@ def test_compiled_equals_reference_other_configs(logs, over, tmp_path):
     assert_same(both([logs["faulty"]], tmp_path, **over))
 
 
+def test_chunked_feeding_changes_nothing(logs, tmp_path, monkeypatch):
+    import estimator.service.replay as rp
+
+    monkeypatch.setattr(rp, "FEED_CHUNK", 997)          # chunk seams everywhere, mid-period
+    assert_same(both([logs["faulty"]], tmp_path))
+
+
 def test_two_logs_back_to_back_and_channel_choice(logs, tmp_path):
     assert_same(both([logs["upshift-1-2"], logs["faulty2"]], tmp_path))
     assert_same(both([logs["upshift-1-2"]], tmp_path, channel="vcan0"))

@@ -193,6 +193,8 @@ def compiled_unavailable(pipeline: Pipeline, logs=()) -> str | None:
     return None
 
 
+#: frames per call of the compiled engine (its per-frame arrays are ~200 bytes a frame)
+FEED_CHUNK = 1 << 18
 #: logs at least this large (bytes) take the compiled engine under "auto" even when numba still has to
 #: compile it (~50 s once; the reference replays ~1 MB of candump per second)
 AUTO_COMPILE_BYTES = 32 << 20
@@ -348,7 +350,8 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
                 sel = np.isin(fa.arbitration_id, truth_ids)
                 if sel.any():
                     truth_parts.append(fa.take(np.flatnonzero(sel)))
-            emit(cp.feed(fa))
+            for a in range(0, n, FEED_CHUNK):      # bounded memory: the input stage's arrays per chunk
+                emit(cp.feed(fa.take(slice(a, a + FEED_CHUNK)) if n > FEED_CHUNK else fa))
         if t_last is not None:
             emit(cp.finish(t_last))
     finally:
