@@ -336,7 +336,7 @@ def main() -> int:
             if HAVE_NUMBA:
                 # compile (or load numba's on-disk cache) outside the timed run: a one-time cost per install
                 t_c = time.perf_counter()
-                replay_once(short_log(log, Path(td)), "improved", engine="compiled")
+                replay_once(short_log(log, Path(td)), "improved", out=Path(td) / "warm-out.log", engine="compiled")
                 print(f"   (compiled engine: first use / cache load {time.perf_counter() - t_c:.1f} s, not in the "
                       "timed runs)")
                 runs.append(("improved", "compiled"))
