@@ -257,3 +257,75 @@ def test_auto_takes_compiled_only_once_it_is_compiled_for_this_cpu(logs, tmp_pat
     monkeypatch.setattr(rp, "AUTO_COMPILE_BYTES", 1)          # ... unless the logs are large
     run_replay([str(logs["tip-out"])], pipeline(), engine="auto")
     assert ran == [1]
+
+
+def hyundai_log(tmp: Path, seed: int) -> Path:
+    """A production DBC's bus (Hyundai C-CAN, frames encoded by cantools): its own alive counters
+    (one split into LSB/MSB signals), a multiplexed message, faults (lost, repeated, a timeout, silence)."""
+    import math
+
+    import cantools
+
+    from estimator.service.signal_map import load_signal_map
+    from tests.test_bus_shared import SHARED
+
+    path = SHARED / "dbc" / "hyundai_2015_ccan.dbc"
+    if not path.exists():
+        pytest.skip("shared Hyundai DBC absent")
+    db = cantools.database.load_file(str(path))
+    smap = load_signal_map("hyundai_2015_ccan")
+    rng = random.Random(seed)
+    mapped = {m.signal: m for m in smap.mappings.values()}
+    rows = []
+    for name in smap.messages:
+        m = db.get_message_by_name(name)
+        period = smap.cycle_times[name]
+        ctr = smap.counters.get(name)
+        parts = [ctr] if isinstance(ctr, str) else list(ctr or [])
+        widths = [m.get_signal_by_name(p).length for p in parts]
+        for k in range(int(7.0 / period)):
+            t = 0.0123 + k * period + rng.uniform(-2e-4, 2e-4)
+            vals = {s.name: (s.minimum if s.minimum is not None and s.minimum > 0 else 0) for s in m.signals}
+            for s in m.signals:
+                if s.name in mapped and not s.is_multiplexer:
+                    hi = s.maximum if s.maximum is not None else 1000
+                    vals[s.name] = min(hi, abs(hi) * (0.3 + 0.1 * math.sin(0.7 * t + len(s.name))))
+            c = k
+            for p, w in zip(parts, widths):
+                vals[p] = c & ((1 << w) - 1)
+                c >>= w
+            try:
+                data = m.encode(vals, strict=False)
+            except Exception:               # a multiplexed message: encode one branch only
+                mux = [s for s in m.signals if s.is_multiplexer]
+                keep = {s.name: vals[s.name] for s in m.signals
+                        if s.is_multiplexer or s.multiplexer_ids is None or 0 in s.multiplexer_ids}
+                for s in mux:
+                    keep[s.name] = 0
+                data = m.encode(keep, strict=False)
+            if 2.0 < t < 2.3 and name == "TCU11":
+                continue                    # TCU11 times out
+            if 3.0 < t < 5.5:
+                continue                    # all silent
+            r = rng.random()
+            if r < 0.01:
+                continue                    # lost: counter skipped
+            rows.append((t, m.frame_id, data))
+            if r < 0.015:
+                rows.append((t + 1e-5, m.frame_id, data))     # repeated
+    rows.sort(key=lambda x: x[0])
+    out = tmp / f"hyundai-{seed}.log"
+    out.write_text("".join(f"({t:.6f}) can0 {i:03X}#{bytes(d).hex().upper()}\n" for t, i, d in rows))
+    return out
+
+
+def test_compiled_equals_reference_on_a_production_dbc(tmp_path):
+    from tests.test_bus_shared import SHARED
+
+    log = hyundai_log(tmp_path, 5)
+    over = {"files__dbc": str(SHARED / "dbc" / "hyundai_2015_ccan.dbc"), "files__signal_map": "hyundai_2015_ccan"}
+    res = both([log], tmp_path, **over)
+    assert_same(res)
+    c = res["python"][1].inputs.rx.counts
+    assert c["counter_skipped"] > 0 and c["counter_repeated"] > 0 and c["timeout"] > 0, c
+    assert res["python"][1].stats["frames_input"] > 1000 and res["python"][1].stats["resumes"] > 0
