@@ -166,8 +166,7 @@ def cmd_run(a) -> int:
 
 def cmd_replay(a) -> int:
     from estimator.service.pipeline import Pipeline
-    from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay, \
-        write_csv
+    from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay
 
     s = _load(a)
     _setup_logging(s.config.logging.level if not a.log_level else a.log_level)
@@ -211,7 +210,9 @@ def cmd_replay(a) -> int:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
     if a.csv:
         try:
-            write_csv(a.csv, res.estimates)
+            from estimator.compiled.outputs_batch import write_csv_arrays   # numpy only: write_csv's bytes, faster
+
+            write_csv_arrays(a.csv, res.estimates)
         except OSError as e:
             raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
