@@ -605,7 +605,7 @@ def reset_observers(Z, F, MV, MS, P, S, I):
     Z[ST_RESETS] += 1
 
 
-@njit(inline=True)
+@njit
 def tick(Z, F, EV, P, S, I, MV, MS, NEW, OUT, k):
     """Pipeline._tick(k)."""
     g_us = k * Z[C_PERIOD_US]
