@@ -230,6 +230,20 @@ def test_cli_engine_choice(logs, tmp_path, capsys):
     code = main(["replay", str(logs["tip-out"]), "--variant", "paper", "--engine", "compiled"])
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "--engine compiled" in err[0] and "paper" in err[0]
+    import can
+
+    asc = tmp_path / "x.asc"
+    with can.Logger(str(asc)) as w:
+        for line in logs["tip-out"].read_text().splitlines()[:50]:
+            ts, _ch, frame = line.split()[:3]
+            ident, data = frame.split("#")
+            w.on_message_received(can.Message(timestamp=float(ts[1:-1]), arbitration_id=int(ident, 16),
+                                              data=bytes.fromhex(data), is_extended_id=False))
+    code = main(["replay", str(asc), "--engine", "compiled"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "not a candump log" in err[0]
+    assert main(["replay", str(asc)]) == 0                   # auto: the reference reads it
+    capsys.readouterr()
     outs = {}
     for engine in ("python", "compiled", "auto"):
         out = tmp_path / f"{engine}.log"
