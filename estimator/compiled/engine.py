@@ -47,7 +47,6 @@ class FrameBatch:
     is_extended: np.ndarray      # bool
     data: np.ndarray             # uint8 (n, 8)
     length: np.ndarray           # int64
-    events: np.ndarray           # (n, 9) kernel events (kind, t, counter, values)
 
     def __len__(self) -> int:
         return int(self.timestamp.shape[0])
@@ -114,17 +113,16 @@ class CompiledPipeline:
         P = improved_params(pipeline.calibration, pipeline.core.dt)
         self.k = K.Kernel(CI, CF, MI, MT, MM, MO, REQ, P)
         self.range_by_signal: Counter = Counter()
-        self._base_stats = dict(pipeline.stats)
 
     # ---------------------------------------------------------------------------------------------
     def _events_to_frames(self, ev: np.ndarray) -> FrameBatch:
         if ev.shape[0] == 0:
             z = np.zeros(0)
             return FrameBatch(z, z.astype(np.int64), z.astype(bool), np.zeros((0, 8), np.uint8),
-                              z.astype(np.int64), ev)
+                              z.astype(np.int64))
         aid, ext, data, length = self._encode(self.pipeline, ev[:, K.EV_KIND].astype(np.int8), ev[:, K.EV_T],
                                               ev[:, K.EV_COUNTER].astype(np.int64), ev[:, K.EV_V0:])
-        return FrameBatch(ev[:, K.EV_T].copy(), aid, ext, data, length, ev)
+        return FrameBatch(ev[:, K.EV_T].copy(), aid, ext, data, length)
 
     def feed(self, fa) -> FrameBatch:
         """Pipeline.on_frame for every frame of `fa` (FrameArrays), in order."""
@@ -183,8 +181,8 @@ class CompiledPipeline:
     def write_back(self) -> None:
         """Put the kernel's stats and counts into the reference objects (CLI summaries read them)."""
         p, k = self.pipeline, self.k
-        for name, v in k.stats().items():
-            p.stats[name] = self._base_stats.get(name, 0) + v
+        for name, v in k.stats().items():        # the kernel's counts since the last write-back
+            p.stats[name] = p.stats.get(name, 0) + v
         rx = p.inputs.rx
         rx._frames += int(k.PS[K.RX_FRAMES])
         rx._ok += int(k.PS[K.RX_OK])
@@ -204,7 +202,6 @@ class CompiledPipeline:
         p.state = int(k.PS[K.STATE])
         p.timeout_mask = int(k.PS[K.TMASK])
         p.silent = bool(k.PS[K.SILENT])
-        self._base_stats = dict(p.stats)
         k.PS[K.ST_RX:K.ST_RX + len(K.STAT_NAMES)] = 0
         k.PS[K.RX_FRAMES] = 0
         k.PS[K.RX_OK] = 0
