@@ -166,6 +166,7 @@ def cmd_run(a) -> int:
 
 def cmd_replay(a) -> int:
     from estimator.service.pipeline import Pipeline
+    from estimator.service.outputs import OutputError
     from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay
 
     s = _load(a)
@@ -178,13 +179,20 @@ def cmd_replay(a) -> int:
         why = compiled_unavailable(pipe, a.logs)
         if why:
             raise CliError(f"--engine compiled: {why}", EXIT_CONFIG)
+    plan = _output_plan(a.logs)
+    out = _checked(plan.file, a.out, "--out")
+    csv_path = _checked(plan.file, a.csv, "--csv")
+    _checked(plan.directory, a.report, "--report")
     t0 = time.perf_counter()
     try:
-        res = run_replay(a.logs, pipe, out_path=a.out, channel=a.channel, engine=a.engine)
+        with _interruptible(plan, "replay"), plan.writing(out) as tmp:
+            res = run_replay(a.logs, pipe, out_path=tmp, channel=a.channel, engine=a.engine)
     except LogError as e:
-        raise CliError(str(e), EXIT_LOG) from None
+        raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except EngineError as e:
         raise CliError(str(e), EXIT_CONFIG) from None
+    except OutputError as e:
+        raise CliError(str(e), EXIT_LOG) from None
     wall = time.perf_counter() - t0
     st = pipe.stats
     ids = ", ".join(f"0x{i:X}" for i in sorted(pipe.inputs.input_ids))
@@ -196,9 +204,12 @@ def cmd_replay(a) -> int:
               + (f"; {st['frames_rejected']} input-ID frames rejected ({pipe.inputs.error_counts()})"
                  if st["frames_rejected"] else ""), file=sys.stderr)
     else:
-        speed = res.duration / wall if wall > 0 else float("inf")
+        covered = pipe.covered or res.duration     # (the compiled engine keeps its time base to itself)
+        speed = covered / wall if wall > 0 else float("inf")
+        jumps = (f", {st['time_outliers']} time outliers dropped" if st["time_outliers"] else "") + \
+            (f", {st['time_jumps']} time discontinuities" if st["time_jumps"] else "")
         print(f"estimator replay: {res.frames_in} frames ({res.inputs} inputs, {st['frames_rejected']} "
-              f"rejected, {st['late_frames']} late) over {res.duration:.3f} s of log -> "
+              f"rejected, {st['late_frames']} late{jumps}) over {covered:.3f} s of log -> "
               f"{res.frames_out} frames out, {len(res.estimates['t'])} estimates "
               f"({np.mean(res.estimates['valid']) * 100 if len(res.estimates['t']) else 0:.1f} % valid); "
               f"{wall:.2f} s wall = {speed:.0f}x real time", file=sys.stderr)
@@ -208,11 +219,12 @@ def cmd_replay(a) -> int:
     skipped = {k: v for k, v in res.log_stats.items() if v and k not in ("frames", "lines")}
     if skipped:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
-    if a.csv:
+    if csv_path:
         try:
             from estimator.compiled.outputs_batch import write_csv_arrays   # numpy only: write_csv's bytes, faster
 
-            write_csv_arrays(a.csv, res.estimates)
+            with plan.writing(csv_path) as tmp:
+                write_csv_arrays(tmp, res.estimates)
         except OSError as e:
             raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
@@ -283,8 +295,11 @@ def cmd_report(a) -> int:
     s = _load(a)
     _setup_logging(s.config.logging.level)
     pipe = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec)
+    plan = _output_plan(a.logs)
+    _checked(plan.directory, a.out, "--out")
     try:
-        res = run_replay(a.logs, pipe, channel=a.channel)
+        with _interruptible(plan, "report"):
+            res = run_replay(a.logs, pipe, channel=a.channel)
     except LogError as e:
         raise CliError(str(e), EXIT_LOG) from None
     if res.truth is None:
@@ -300,6 +315,70 @@ def cmd_report(a) -> int:
     return EXIT_OK
 
 
+# ------------------------------------------------------------------------------------ output files
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143     # 128 + signal number, as shells report a killed process
+
+
+class Interrupted(Exception):
+    """SIGINT / SIGTERM during a long command: stop, keep what was done, exit 128 + signal."""
+
+    def __init__(self, code: int, message: str):
+        super().__init__(message)
+        self.code = code
+
+
+def _output_plan(inputs):
+    from estimator.service.outputs import OutputPlan
+
+    return OutputPlan(inputs)
+
+
+def _checked(check, path, what: str):
+    """An output path checked before any work (exit 2 if refused by rule, 3 if it cannot be written)."""
+    from estimator.service.outputs import OutputError
+
+    try:
+        return check(path, what)
+    except OutputError as e:
+        raise CliError(str(e), EXIT_CONFIG if e.usage else EXIT_LOG) from None
+
+
+def _partial_note(plan) -> str:
+    return f"; what was done is kept in {', '.join(map(str, plan.partials))}" if plan.partials else ""
+
+
+class _interruptible:
+    """SIGINT (KeyboardInterrupt) and SIGTERM stop the command cleanly: outputs in progress are kept as
+    NAME.partial (OutputPlan.writing), one line says so, the exit code is 130 / 143."""
+
+    def __init__(self, plan, what: str):
+        self.plan, self.what = plan, what
+
+    def __enter__(self):
+        import signal
+
+        def on_term(signum, frame):
+            raise Interrupted(EXIT_SIGTERM, "SIGTERM")
+
+        try:
+            self._old = signal.signal(signal.SIGTERM, on_term)
+        except ValueError:          # not the main thread (tests calling main() from a thread)
+            self._old = None
+        return self
+
+    def __exit__(self, et, ev, tb):
+        import signal
+
+        if self._old is not None:
+            signal.signal(signal.SIGTERM, self._old)
+        if et is KeyboardInterrupt:
+            ev = Interrupted(EXIT_SIGINT, "SIGINT")
+        if isinstance(ev, Interrupted):
+            raise Interrupted(ev.code, f"{self.what} interrupted ({ev}){_partial_note(self.plan)}"
+                              + ("" if self.plan.partials else "; no output written")) from None
+        return False
+
+
 COMMANDS = {"run": cmd_run, "replay": cmd_replay, "demo": cmd_demo, "check-config": cmd_check_config,
             "report": cmd_report}
 
@@ -312,8 +391,11 @@ def main(argv=None) -> int:
     except CliError as e:
         print(f"estimator: error: {e}", file=sys.stderr)
         return e.code
+    except Interrupted as e:
+        print(f"estimator: {e}", file=sys.stderr)
+        return e.code
     except KeyboardInterrupt:
-        return 130
+        return EXIT_SIGINT
     except Exception as e:  # noqa: BLE001 - never a traceback for the user, unless --debug
         if a.debug:
             raise

@@ -66,6 +66,7 @@ class TimeoutConfig:
     factor: float
     silence: float
     tick_margin: float
+    horizon: float
 
 
 @dataclass(frozen=True)
@@ -192,6 +193,10 @@ def _validate(c: Config) -> None:
     _between("timeouts.factor", c.timeouts.factor, 1.0, 100.0)
     _between("timeouts.silence", c.timeouts.silence, 0.05, 3600.0)
     _between("timeouts.tick_margin", c.timeouts.tick_margin, 0.0, 0.1)
+    _between("timeouts.horizon", c.timeouts.horizon, 1.0, 86400.0)
+    if not c.timeouts.horizon > c.timeouts.silence:
+        raise ConfigError(f"timeouts.horizon ({c.timeouts.horizon:g} s) must be longer than timeouts.silence "
+                          f"({c.timeouts.silence:g} s)")
     _between("metrics.port", c.metrics.port, 1, 65535)
     if c.recording.max_bytes < 0:
         raise ConfigError(f"recording.max_bytes must be >= 0, got {c.recording.max_bytes}")

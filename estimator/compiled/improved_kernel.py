@@ -437,7 +437,7 @@ def _initialise(P, S, I, value, t):
     S[S_A_O] = _track_at(P, S, TR_OUT, t) / i_f
     S[S_B_OO] = S[bo + 2] / i_f
     bm = P[P_BETA_MAX]
-    if S[S_A_O] > 5.0:
+    if S[S_A_O] > 5.0 and S[bo + 1] / i_f > 5.0:      # ImprovedObserver._initialise (issue 12.1)
         S[S_BETA] = _pmax(-bm, _pmin(bm, S[bw + 1] / (S[bo + 1] / i_f) - 1.0))
     S[S_A_W] = _track_at(P, S, TR_W, t) / (1.0 + S[S_BETA])
     S[S_B_WW] = S[bw + 2] / (1.0 + S[S_BETA])

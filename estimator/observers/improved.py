@@ -370,7 +370,9 @@ class ImprovedObserver(ObserverBase):
         to, tw = tr["omega_out"], tr["omega_w"]
         self.a_o, self.b_oo = to.at(t) / self.i_f, to.slope / self.i_f
         bm = self.beta_max
-        if self.a_o > 5.0:
+        # the ratio needs the last output-shaft sample itself above 5 rad/s, not only its extrapolation
+        # (a sample of 0 after one of -2000 rpm extrapolates far above: issue 12.1, ZeroDivisionError)
+        if self.a_o > 5.0 and to.y / self.i_f > 5.0:
             self.beta = max(-bm, min(bm, tw.y / (to.y / self.i_f) - 1.0))
         self.a_w, self.b_ww = tw.at(t) / (1.0 + self.beta), tw.slope / (1.0 + self.beta)
         self._set_twist_rate()

@@ -83,6 +83,11 @@ class InputStage:
         invalid = [meas for m in sorted(newly) for meas in self._meas[m].values()]
         return mask, invalid
 
+    def restart_time(self) -> None:
+        """A new time base: every message timed out as at start (RxChecker.restart_time)."""
+        self.rx.restart_time()
+        self._timed_out = set(self.rx.messages)
+
     @property
     def e2e_errors(self) -> int:
         return self.rx.e2e_errors

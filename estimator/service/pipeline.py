@@ -88,8 +88,13 @@ class Pipeline:
         self.stats: dict[str, int] = {
             "frames_rx": 0, "frames_input": 0, "frames_rejected": 0, "frames_ignored": 0,
             "frames_own": 0, "late_frames": 0, "frames_tx": 0, "estimates": 0, "steps": 0,
-            "resumes": 0, "resets": 0,
+            "resumes": 0, "resets": 0, "time_outliers": 0, "time_jumps": 0,
         }
+        self.horizon_us = round(config.timeouts.horizon * 1e6)
+        self._held: tuple[can.Message, int] | None = None   # a frame beyond the horizon, until the next
+        self._t_end_us: int | None = None  # latest stamp seen within the horizon (incl. our own frames)
+        self._base_start_us: int | None = None  # first input frame of the current time base
+        self._covered_us = 0                     # input time covered by earlier time bases
         self.step_time_ns = 0          # time spent in core.advance, if the shell gave a timer (metrics)
         self._timer = timer
         self.core = self._core_factory(calibration, self.variant, config.estimator.dt)
@@ -134,13 +139,84 @@ class Pipeline:
         advances on every input frame."""
         stats = self.stats
         stats["frames_rx"] += 1
-        aid = msg.arbitration_id
-        if aid in self._own_ids:
+        t_us = round(msg.timestamp * 1e6)
+        if msg.arbitration_id in self._own_ids:
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             stats["frames_own"] += 1
+            self._note_end(t_us)
             return []
-        t_us = round(msg.timestamp * 1e6)
+        last = self._last_us
+        if last is not None and abs(t_us - last) > self.horizon_us:
+            return self._discontinuity(msg, t_us)
+        if self._held is not None:      # back within the horizon: the held frame was an outlier
+            self._held = None
+            stats["time_outliers"] += 1
+        return self._take(msg, t_us)
+
+    def finish(self) -> list[can.Message]:
+        """End of the input (replay): tick to the end of the time base (the latest stamp seen within the
+        horizon, our own frames' included, as the live daemon's last tick); a held frame was an outlier."""
+        if self._held is not None:
+            self._held = None
+            self.stats["time_outliers"] += 1
+        end = self.end_time
+        return [] if end is None else self.on_tick(end)
+
+    @property
+    def end_time(self) -> float | None:
+        """Latest stamp (s) of a frame within the horizon of the time base (None before the first input)."""
+        if self._last_us is None:
+            return None
+        return max(self._last_us, self._t_end_us or self._last_us) / 1e6
+
+    @property
+    def covered(self) -> float:
+        """Seconds of input time covered by the time base(s) so far (a discontinuity starts a new one)."""
+        cur = 0 if self._base_start_us is None else round(self.end_time * 1e6) - self._base_start_us
+        return (self._covered_us + cur) / 1e6
+
+    def _note_end(self, t_us: int) -> None:
+        last = self._last_us
+        if last is not None and abs(t_us - last) <= self.horizon_us and \
+                (self._t_end_us is None or t_us > self._t_end_us):
+            self._t_end_us = t_us
+
+    def _discontinuity(self, msg: can.Message, t_us: int) -> list[can.Message]:
+        """A frame beyond the horizon of the time base (docs/service.md, "Time discontinuities"). It is held;
+        the next frame decides: back near the time base -> the held one was an outlier (dropped, counted);
+        near the held one -> the time base restarts there (counted): the old one is finished as the live
+        daemon would have (its grid up to silence), then both frames are taken on the new one."""
+        self.frame_time = t_us / 1e6
+        held = self._held
+        if held is not None and abs(t_us - held[1]) <= self.horizon_us:
+            self._held = None
+            out = self._restart_time_base()
+            out += self._take(*held)
+            out += self._take(msg, t_us)
+            return out
+        if held is not None:
+            self.stats["time_outliers"] += 1
+        self._held = (msg, t_us)
+        return []
+
+    def _restart_time_base(self) -> list[can.Message]:
+        out = []
+        self._covered_us += round(self.end_time * 1e6) - self._base_start_us    # (before finishing it)
+        if self._last_input_us is not None and not self.silent:
+            out = self._run_grid(self._last_input_us + self.silence_us + self.period_us)
+        self.stats["time_jumps"] += 1
+        self._base_start_us = None
+        self._last_us = self._next_k = self._last_input_us = self._t_end_us = None
+        self.inputs.restart_time()
+        if not self.silent:         # (a resume resets them otherwise)
+            self.reset_observers()
+        return out
+
+    def _take(self, msg: can.Message, t_us: int) -> list[can.Message]:
+        """A frame on the time base (within the horizon): grid instants up to it, then the frame."""
+        stats = self.stats
+        aid = msg.arbitration_id
         last = self._last_us
         if last is not None:
             if t_us < last:
@@ -152,6 +228,8 @@ class Pipeline:
             out = []
         t = t_us / 1e6
         self.frame_time = t
+        if last is not None and (self._t_end_us is None or t_us > self._t_end_us):
+            self._t_end_us = t_us
         if aid not in self.inputs.input_ids or msg.is_extended_id != self.inputs.extended[aid]:
             stats["frames_ignored"] += 1     # not ours (11/29-bit IDs are different frames)
             return out
@@ -161,6 +239,7 @@ class Pipeline:
             return out
         stats["frames_input"] += 1
         if last is None:                # the input time base starts with the first input frame
+            self._base_start_us = t_us
             self._last_us = t_us
             self._next_k = t_us // self.period_us + 1
         self._last_input_us = t_us
@@ -223,6 +302,11 @@ class Pipeline:
         if self._next_k is None:
             return out
         while self._next_k * self.period_us <= until_us:
+            if self.silent:         # nothing happens at a silent instant: skip to the last one
+                k_last = until_us // self.period_us
+                self._next_k = k_last + 1
+                self._last_us = k_last * self.period_us
+                break
             k = self._next_k
             self._next_k += 1
             self._tick(k, out)

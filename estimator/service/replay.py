@@ -13,9 +13,11 @@ which is exactly what the live daemon did -> a recording of `estimator run` repl
 from __future__ import annotations
 
 import csv
+import gzip
 import logging
-from collections import Counter
 import sys
+import zlib
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,9 +56,17 @@ def _frames(path, channel, stats=None):
             stats.update(getattr(src, "stats", {}))
     except IoLogError as e:
         raise LogError(str(e)) from None
-    except (OSError, ValueError) as e:    # UnicodeDecodeError is a ValueError
-        raise LogError(f"cannot read log {path}: {str(e).splitlines()[0] if str(e) else type(e).__name__}") \
-            from None
+    except (OSError, ValueError, EOFError, zlib.error) as e:  # UnicodeDecodeError is a ValueError;
+        raise LogError(_read_error(path, e)) from None            # EOFError/zlib.error: a broken .gz
+
+
+def _read_error(path, e: BaseException) -> str:
+    why = str(e).splitlines()[0] if str(e) else type(e).__name__
+    if isinstance(e, EOFError):
+        why = f"truncated compressed file ({why})"
+    elif isinstance(e, (zlib.error, gzip.BadGzipFile)):
+        why = f"corrupt compressed data ({why})"
+    return f"cannot read log {path}: {why}"
 
 
 class EstimateCollector:
@@ -229,8 +239,13 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         if why is None and engine == "auto" and not _compiled_pays_off(logs):
             why = "numba has not compiled the kernels yet and the logs are small (use --engine compiled)"
         if why is None:
-            return _run_replay_compiled(logs, pipeline, out_path=out_path, channel=channel,
-                                        out_channel=out_channel, collect=collect)
+            try:
+                return _run_replay_compiled(logs, pipeline, out_path=out_path, channel=channel,
+                                            out_channel=out_channel, collect=collect)
+            except _Discontinuous as e:
+                why = str(e)
+                pipeline.__init__(pipeline.config, pipeline.calibration, pipeline.codec, pipeline.variant,
+                                  out_codec=pipeline.out_codec)      # fresh state for the reference
         if engine == "compiled":
             raise EngineError(f"compiled replay engine unavailable: {why}")
         log.debug("replay: reference engine (%s)", why)
@@ -264,11 +279,15 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
                 out = on_frame(msg)
                 if out:
                     _emit(out, writer, est, out_ch, res)
-        if t_last is not None:
-            _emit(pipeline.on_tick(t_last), writer, est, out_ch or "can0", res)
+        _emit(pipeline.finish(), writer, est, out_ch or "can0", res)
+    except OSError as e:        # reading errors are LogErrors by now: this is the output (ENOSPC, EIO)
+        raise LogError(f"cannot write {out_path}: {e.strerror or e}") from None
     finally:
         if writer is not None:
-            writer.close()
+            try:
+                writer.close()
+            except OSError:
+                pass
     res.t_last = t_last
     res.inputs = pipeline.stats["frames_input"]
     if est is not None:
@@ -276,6 +295,28 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
     if truth:
         res.truth = truth.arrays()
     return res
+
+
+class _Discontinuous(Exception):
+    """The log's stamps jump beyond the horizon: the compiled engine leaves it to the reference."""
+
+
+def _check_continuous(stamps, pipeline: Pipeline, carry: list) -> None:
+    """Raise _Discontinuous if any stamp lies beyond the pipeline's horizon from the running maximum before
+    it (a superset of what Pipeline treats as a discontinuity; the compiled kernel has no such rule)."""
+    if not len(stamps):
+        return
+    t = np.round(np.asarray(stamps, dtype=float) * 1e6).astype(np.int64)
+    prev = np.maximum.accumulate(t)
+    before = np.empty_like(prev)
+    before[0] = t[0] if carry[0] is None else carry[0]
+    before[1:] = prev[:-1]
+    if carry[0] is not None:
+        before = np.maximum(before, carry[0])
+    h = pipeline.horizon_us
+    if np.any(t > before + h) or np.any(t < before - h):
+        raise _Discontinuous("time stamps jump beyond timeouts.horizon (the reference engine handles that)")
+    carry[0] = int(before[-1] if before[-1] > t[-1] else t[-1])
 
 
 def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
@@ -306,6 +347,7 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
             raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
     out_ch = out_channel
     t_last = None
+    carry = [None]              # running max stamp (us) over the logs, for _check_continuous
     outs, truth_parts = [], []
     codec = pipeline.out_codec
     truth_ids = [codec.message(n).frame_id for n in (TRUTH_CLUTCH, TRUTH_DRIVELINE) if n in codec]
@@ -331,9 +373,9 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
                 fa, stats, _channels = open_log_arrays(str(path), channel)
             except IoLogError as e:
                 raise LogError(str(e)) from None
-            except (OSError, ValueError) as e:
-                raise LogError(f"cannot read log {path}: "
-                               f"{str(e).splitlines()[0] if str(e) else type(e).__name__}") from None
+            except (OSError, ValueError, EOFError, zlib.error) as e:
+                raise LogError(_read_error(path, e)) from None
+            _check_continuous(fa.timestamp, pipeline, carry)
             res.log_stats.update(stats)
             n = len(fa)
             if n == 0:
@@ -354,11 +396,15 @@ def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=Non
                 emit(cp.feed(fa.take(slice(a, a + FEED_CHUNK)) if n > FEED_CHUNK else fa))
         if t_last is not None:
             emit(cp.finish(t_last))
+    except OSError as e:        # reading errors are LogErrors by now: this is the output (ENOSPC, EIO)
+        raise LogError(f"cannot write {out_path}: {e.strerror or e}") from None
     finally:
-        if fout is not None:
-            fout.close()
-        if writer is not None:
-            writer.close()
+        for f in (fout, writer):
+            if f is not None:
+                try:
+                    f.close()
+                except OSError:
+                    pass
         cp.write_back()
     from estimator.compiled._jit import mark_warm
 

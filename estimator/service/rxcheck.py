@@ -311,6 +311,13 @@ class RxChecker:
             return True
         return False
 
+    def restart_time(self) -> None:
+        """The caller's time base restarted (a confirmed discontinuity): every message is timed out as
+        before its first frame (no timeout counted) and its counter only resynchronises at its next frame."""
+        for st in self._states.values():
+            st.last_t = None
+            st.timed_out = True
+
     def timed_out(self, now: float) -> set[str]:
         """Messages whose last accepted frame is older than their timeout at `now` (or never received)."""
         out = set()
