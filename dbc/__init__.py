@@ -6,6 +6,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import _compiled  # noqa: F401  (compiled kernel or plain Python: decided once, first)
+
 DBC_PATH = Path(__file__).with_name("clutch_torque.dbc")
 
 

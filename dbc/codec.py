@@ -77,6 +77,8 @@ class SignalSpec:
     hi: float
     invalid_values: frozenset = frozenset()   # physical values whose DBC choice means "invalid"/"SNA"
     receivers: tuple[str, ...] = ()
+    mux_signal: str | None = None            # the multiplexer selecting this signal (None: always present)
+    mux_ids: tuple[int, ...] = ()            # ... and the multiplexer values that select it
 
     def in_range(self, value: float) -> bool:
         return self.lo <= value <= self.hi and value not in self.invalid_values
@@ -136,7 +138,8 @@ def _signal_spec(sig) -> SignalSpec:
     )
     return SignalSpec(sig.name, sig.start, sig.length, sig.byte_order, sig.is_signed, sig.is_float,
                       sig.scale, sig.offset, mn, mx, sig.unit or "", lo, hi, invalid,
-                      tuple(sig.receivers or ()))
+                      tuple(sig.receivers or ()), getattr(sig, "multiplexer_signal", None),
+                      tuple(sig.multiplexer_ids or ()))
 
 
 def _attr(msg, name):

@@ -1,0 +1,44 @@
+cimport cython
+from libc.math cimport floor, ceil
+from estimator.kernel._contract cimport *
+from estimator.kernel.observers.base cimport Measurements, Observer
+
+cdef class EstimatorCore:
+    cdef public object cal
+    cdef public str variant
+    cdef public double dt, timeout, settle_time
+    cdef public Observer observer
+    cdef public tuple required
+    cdef public long long samples, late, nonfinite
+    cdef double q_t[QUEUE_CAPACITY]
+    cdef int q_i[QUEUE_CAPACITY]
+    cdef double q_v[QUEUE_CAPACITY]
+    cdef public Measurements meas
+    cdef public int q_pos, q_len
+    cdef public double t_last, t_done, t0, settle_start, tf, last_t
+    cdef public bint anchored, fresh_state, tf_known, last_valid
+    cdef public long long k, last_k
+    cdef public double T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat
+
+    cpdef void reset(self)
+    @cython.locals(j=int)
+    cpdef void put(self, int i, double t, double value)
+    @cython.locals(k=cython.longlong, n=int, j=int)
+    cdef void _make_room(self)
+    cpdef void invalidate(self, int i)
+    @cython.locals(m=Measurements, lo=double, i=int)
+    cdef double _fresh_until(self)
+    @cython.locals(t0=double, dt=double, k=cython.longlong)
+    cdef long long _k_last_at_or_before(self, double x)
+    @cython.locals(t0=double, dt=double, k=cython.longlong)
+    cdef long long _k_first_at_or_after(self, double x)
+    cpdef long long advance_to(self, double now)
+    @cython.locals(t0=double, dt=double, obs=Observer, meas=Measurements, k_first=cython.longlong,
+                   k_now=cython.longlong, k=cython.longlong, t_k=double, pos=int, i=int, n=cython.longlong,
+                   n_s=cython.longlong, n_f=cython.longlong, t_fresh=double, j=cython.longlong)
+    cdef long long _run(self, double now, list record) except? -1
+    @cython.locals(meas=Measurements)
+    cdef void _one(self, long long k, double t_k, bint fresh, list record)
+    @cython.locals(o=Observer)
+    cdef void _keep(self, long long k, double t_k, bint fresh)
+    cdef void _keep_invalid(self, long long k, double t_k)

@@ -1,0 +1,248 @@
+"""Input stage: receive checks (checks.py) + the signal map -> canonical measurement samples. Pure,
+deterministic, counted.
+
+    stage = InputStage(codec, smap, no_e2e=False, timeout_factor=3.0)
+    n = stage.take(arbitration_id, data, length, t)   # kernel: -1 rejected, else n samples in
+                                                      # sample_meas/sample_val/sample_ok[0:n]
+    stage.on_frame(arbitration_id, data, t)           # Python: [(measurement, SI value | None)] | None
+    stage.timeouts(now) -> (InputTimeoutMask, [measurements whose message just timed out])
+
+A sample with ok = False marks its measurement invalid (a signal out of range or flagged invalid by the
+DBC). Samples of one frame come in the signal map's order, the invalid ones last.
+"""
+from __future__ import annotations
+
+import math
+
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
+    from estimator.kernel.contract import K_COUNTER_SKIPPED, K_OK, MAX_SAMPLES, N_KINDS
+from dbc.layout import MessageLayout
+
+if not cython.compiled:                # compiled: cimported C functions (inputs.pxd)
+    from dbc.layout import round_half_even
+from estimator.kernel.checks import MessageCheck
+from estimator.kernel.contract import E2E_KINDS, KIND_NAMES, MEASUREMENT_INDEX, MEASUREMENT_NAMES
+
+# InputTimeoutMask bit per message (DBC comment of EstimatorStatus.InputTimeoutMask); messages of a
+# foreign DBC get the next free bits in signal-map order.
+MASK_BITS = {"EngineData": 0, "TransmissionSpeeds": 1, "TransmissionOutput": 2, "WheelSpeeds": 3,
+             "ChassisData": 4}
+# without these the observers cannot run (paper: engine, turbine, output-shaft and wheel speeds)
+REQUIRED = frozenset({"omega_e", "omega_t", "omega_out", "v_w_fl", "v_w_fr", "v_w_rl", "v_w_rr"})
+INTEGER_MEASUREMENTS = frozenset({"gear_actual", "gear_target"})
+_E2E = tuple(KIND_NAMES.index(k) for k in E2E_KINDS)
+
+
+class MapEntry:
+    """One mapped measurement: SI = factor * DBC value + offset (integers rounded, optionally remapped)."""
+
+    def __init__(self, signal, meas: int, factor: float, offset: float, is_int: bool, invalid, remap):
+        self.signal = signal                    # dbc.layout.SignalLayout
+        self.meas = meas
+        self.factor = factor
+        self.offset = offset
+        self.is_int = is_int
+        self.invalid = tuple(invalid)           # DBC values (rounded to 1e-6) meaning "no valid value"
+        self.remap = dict(remap) if remap else None
+
+
+class InputMessage:
+    """An input message: its receive checks, its mapped measurements, its timeout-mask bit."""
+
+    def __init__(self, check: MessageCheck, entries: list, bit: int):
+        self.check = check
+        self.name = check.name
+        self.frame_id = check.layout.frame_id
+        self.extended = check.layout.extended
+        self.entries = entries
+        self.bit = bit
+        self.was_timed_out = True
+
+
+class InputStage:
+    def __init__(self, codec, smap, *, no_e2e: bool = False, timeout_factor: float = 3.0):
+        """`smap`: a `signal_map.SignalMap` whose messages exist in `codec`'s DBC (check_signal_map)."""
+        if timeout_factor <= 0:
+            raise ValueError(f"timeout_factor must be > 0, got {timeout_factor}")
+        max_delta = max(2, math.ceil(timeout_factor))
+        if not 1 <= max_delta <= 15:
+            raise ValueError(f"max_delta must be in 1..15, got {max_delta}")
+        self.smap = smap
+        self.no_e2e = no_e2e
+        msgs = smap.messages
+        extra = sorted(set(smap.counters) - set(msgs))
+        if extra:
+            raise ValueError(f"counters given for unchecked message(s): {', '.join(extra)}")
+        free = iter(b for b in range(8) if b not in MASK_BITS.values())
+        self.messages = []
+        self.by_id = {}
+        self.required_mask = 0
+        for name in msgs:
+            spec = codec.message(name)
+            lay = MessageLayout(spec)
+            to = smap.cycle_times.get(name)
+            to = timeout_factor * to if to is not None else (timeout_factor * spec.cycle_time if spec.cycle_time
+                                                             else -1.0)
+            check = MessageCheck(lay, to, not no_e2e, smap.counters.get(name), max_delta)
+            by_sig = {s.name: s for s in lay.signals}
+            entries = []
+            for mp in smap.mappings.values():
+                if mp.message == name:
+                    entries.append(MapEntry(by_sig[mp.signal], MEASUREMENT_INDEX[mp.measurement], mp.factor,
+                                            mp.offset, mp.measurement in INTEGER_MEASUREMENTS, mp.invalid,
+                                            mp.values))
+            bit = MASK_BITS[name] if name in MASK_BITS else next(free, 7)
+            m = InputMessage(check, entries, bit)
+            for mp in smap.mappings.values():
+                if mp.message == name and (mp.required or mp.measurement in REQUIRED):
+                    self.required_mask |= 1 << bit
+            self.messages.append(m)
+            self.by_id[spec.frame_id] = m
+        self.input_ids = frozenset(self.by_id)
+        self.extended = {i: m.extended for i, m in self.by_id.items()}
+        self.bits = {m.name: m.bit for m in self.messages}
+        self.timeout_order = sorted(self.messages, key=lambda m: m.name)
+        self.frames = 0
+        self.last_error = ""
+        self.n_samples = 0
+        self.n_invalid = 0
+        if not cython.compiled:
+            self.sample_meas = [0] * MAX_SAMPLES
+            self.sample_val = [0.0] * MAX_SAMPLES
+            self.sample_ok = [False] * MAX_SAMPLES
+            self.invalid_meas = [0] * MAX_SAMPLES
+
+    @classmethod
+    def from_config(cls, config, codec, smap=None) -> "InputStage":
+        if smap is None:
+            from estimator.service.signal_map import load_signal_map
+
+            smap = load_signal_map(config.files.signal_map or None)
+        return cls(codec, smap, no_e2e=not config.estimator.e2e, timeout_factor=config.timeouts.factor)
+
+    # ------------------------------------------------------------------------------------ frames
+    def is_input(self, arbitration_id: int) -> bool:
+        return arbitration_id in self.by_id
+
+    def take(self, m: InputMessage, data, n: int, t: float) -> int:
+        """Check and map one frame of input message `m`: -1 if rejected, else the number of samples
+        written to sample_meas / sample_val / sample_ok."""
+        self.frames += 1
+        chk = m.check
+        kind = chk.check(t, data, n)
+        if kind != K_OK and kind != K_COUNTER_SKIPPED:
+            self.last_error = f"{m.name}: {KIND_NAMES[kind]}"
+            return -1
+        bad = chk.range_check()
+        k = 0
+        for e in m.entries:
+            s = e.signal
+            if not s.present:
+                continue
+            v = s.value
+            if e.invalid and round(v, 6) in e.invalid:
+                continue
+            if e.is_int:
+                iv = round_half_even(e.factor * v + e.offset)
+                if e.remap is not None:
+                    iv = e.remap.get(iv, iv)
+                self.sample_val[k] = iv
+            else:
+                self.sample_val[k] = e.factor * v + e.offset
+            self.sample_meas[k] = e.meas
+            self.sample_ok[k] = True
+            k += 1
+        if bad:
+            self.last_error = (f"{m.name}: {KIND_NAMES[kind] if kind != K_OK else 'range'} "
+                               f"({', '.join(sorted(s.name for s in chk.bad))})")
+            for e in m.entries:
+                if e.signal in chk.bad:
+                    self.sample_meas[k] = e.meas
+                    self.sample_val[k] = 0.0
+                    self.sample_ok[k] = False
+                    k += 1
+        m.was_timed_out = False
+        return k
+
+    def on_frame(self, arbitration_id: int, data, t: float):
+        """[(measurement, SI value or None = invalid)] of an accepted frame, None if rejected (Python)."""
+        m = self.by_id.get(arbitration_id)
+        if m is None:
+            return None
+        data = bytes(data)
+        n = self.take(m, data, len(data), t)
+        if n < 0:
+            return None
+        return [(MEASUREMENT_NAMES[self.sample_meas[j]], self.sample_val[j] if self.sample_ok[j] else None)
+                for j in range(n)]
+
+    # ---------------------------------------------------------------------------------- timeouts
+    def poll_timeouts(self, now: float) -> int:
+        """InputTimeoutMask at `now`; the measurements of the messages that timed out since the last
+        call go to invalid_meas[0:n_invalid] (messages by name, measurements in map order)."""
+        mask = 0
+        k = 0
+        for m in self.timeout_order:
+            timed = m.check.poll_timeout(now)
+            if timed:
+                mask |= 1 << m.bit
+                if not m.was_timed_out:
+                    for e in m.entries:
+                        self.invalid_meas[k] = e.meas
+                        k += 1
+            m.was_timed_out = timed
+        self.n_invalid = k
+        return mask
+
+    def timeouts(self, now: float) -> tuple[int, list[str]]:
+        """(InputTimeoutMask, measurements of the messages that timed out since the last call)."""
+        mask = self.poll_timeouts(now)
+        return mask, [MEASUREMENT_NAMES[self.invalid_meas[j]] for j in range(self.n_invalid)]
+
+    def restart_time(self) -> None:
+        """A new time base: every message timed out as at start (checks.MessageCheck.restart_time)."""
+        for m in self.messages:
+            m.check.restart_time()
+            m.was_timed_out = True
+
+    # ------------------------------------------------------------------------------------ counts
+    @property
+    def e2e_errors(self) -> int:
+        n = 0
+        for m in self.messages:
+            for k in _E2E:
+                n += m.check.count(k)
+        return n
+
+    def counts(self) -> dict[str, int]:
+        """Counts of every kind over all input messages (+ frames: every input-ID frame checked)."""
+        out = {"frames": self.frames}
+        for k, name in enumerate(KIND_NAMES):
+            out[name] = sum(m.check.count(k) for m in self.messages)
+        return out
+
+    def counts_by_message(self) -> dict[str, dict[str, int]]:
+        return {m.name: {name: m.check.count(k) for k, name in enumerate(KIND_NAMES) if m.check.count(k)}
+                for m in self.messages}
+
+    def range_by_signal(self) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for m in self.messages:
+            for name, n in m.check.range_by_signal.items():
+                out[name] = out.get(name, 0) + n
+        return out
+
+    def error_counts(self) -> dict[str, int]:
+        skip = {"frames", "ok", "ignored"}
+        return {k: v for k, v in self.counts().items() if k not in skip and v}
+
+    def timeout_of(self, message: str) -> float | None:
+        for m in self.messages:
+            if m.name == message:
+                return None if m.check.timeout < 0 else m.check.timeout
+        raise KeyError(message)

@@ -1,0 +1,1 @@
+"""The observer variants of the kernel (paper, improved, kalman) and their building blocks."""

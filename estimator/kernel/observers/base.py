@@ -1,0 +1,147 @@
+"""The observer step interface shared by every variant (``paper``, ``improved``, ``kalman``).
+
+Pure: no I/O, no wall clock. Time only enters through ``Measurements.t`` (the step time, a multiple of
+``dt`` anchored on the first sample) and the per-signal sample timestamps ``Measurements.stamp``.
+
+The core (``estimator.kernel.core.EstimatorCore``) owns one :class:`Measurements` object, keeps it up to
+date with the latest sample of each canonical measurement (indices of estimator/kernel/contract.py), and
+calls, once per fixed step,
+
+    observer.step(meas, dt)          # outputs in observer.T_c, .T_c1, .T_c2, .T_o, .T_L, .omega_*_hat, .ok
+
+``meas.new[0:meas.n_new]`` lists the measurements whose sample arrived since the previous step (stamp
+``t - dt < stamp[i] <= t``), in arrival order (``meas.is_new[i]`` flags them): correct on those, with each
+sample's own timestamp; between samples the observer only predicts. For speed an observer may override
+
+    observer.coast(meas, dt, n)      # n steps without any new sample, outputs of the last one
+
+which must leave exactly what ``n`` calls of ``step`` with no new sample would leave (the default is that
+loop). On entry ``meas.t`` / ``meas.k`` are the step *before* the first coasted one, on return the last.
+
+``ok`` is the observer's own opinion (e.g. gear state usable); the core combines it with input freshness
+and settling time into ``Estimate.valid``.
+
+Registry: ``VARIANTS`` maps a variant name to ``"module:Class"``; :func:`observer_class` imports lazily.
+"""
+from __future__ import annotations
+
+import importlib
+import math
+
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
+    from estimator.kernel.contract import N_MEAS
+from estimator.kernel.contract import MEASUREMENT_NAMES
+
+__all__ = ["MEASUREMENT_NAMES", "Measurements", "Observer", "VARIANTS", "UnknownVariant", "observer_class"]
+
+
+class Measurements:
+    """Latest value, timestamp, validity and "arrived this step" flag of every canonical measurement.
+
+    ``t`` is the time of the current observer step (s), always ``t0 + k*dt``; observers that compute times
+    use ``t0 + k*dt`` so that results do not depend on how the core splits its work. ``value[i]`` is nan
+    and ``stamp[i]`` -inf before the first sample; ``valid[i]`` is False before it and after a
+    ``mark_invalid`` until the next sample.
+    """
+
+    def __init__(self):
+        self.t = 0.0
+        self.k = 0          # index of the current step: t == t0 + k*dt exactly
+        self.t0 = 0.0       # grid anchor and step (set by the core)
+        self.dt = 1e-3
+        self.n_new = 0
+        if not cython.compiled:
+            self.value = [0.0] * N_MEAS
+            self.stamp = [0.0] * N_MEAS
+            self.valid = [False] * N_MEAS
+            self.is_new = [False] * N_MEAS
+            self.new = [0] * (4 * N_MEAS)
+        for i in range(N_MEAS):
+            self.value[i] = math.nan
+            self.stamp[i] = -math.inf
+            self.valid[i] = False
+            self.is_new[i] = False
+
+    def add_new(self, i: int) -> None:
+        """Measurement i arrived during this step (a name may come twice: two frames in one step)."""
+        if self.n_new < 4 * N_MEAS:
+            self.new[self.n_new] = i
+            self.n_new += 1
+        self.is_new[i] = True
+
+    def clear_new(self) -> None:
+        for j in range(self.n_new):
+            self.is_new[self.new[j]] = False
+        self.n_new = 0
+
+    # ---- Python-side views (tests, diagnostics)
+    def get(self, name: str) -> float:
+        return self.value[MEASUREMENT_NAMES.index(name)]
+
+    def new_names(self) -> list[str]:
+        return [MEASUREMENT_NAMES[self.new[j]] for j in range(self.n_new)]
+
+    def fresh(self, i: int, timeout: float) -> bool:
+        return self.valid[i] and (self.t - self.stamp[i]) <= timeout
+
+
+class Observer:
+    """Base of the variants: the output fields, `required`/`settle_time`, and the default `coast`."""
+
+    variant = "base"
+
+    def __init__(self):
+        self.required = ()          # measurement indices that must be fresh for an estimate to be valid
+        self.settle_time = 0.0      # designed settling time (s) after start / reset / an invalid period
+        self.clear_output()
+
+    def clear_output(self) -> None:
+        self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
+        self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
+        self.ok = False
+
+    def reset(self) -> None:
+        """Forget all state; the next ``step`` re-initialises from the measurements."""
+
+    def step(self, meas: Measurements, dt: float) -> None:
+        raise NotImplementedError
+
+    def coast(self, meas: Measurements, dt: float, n: int) -> None:
+        k0 = meas.k
+        for j in range(1, n + 1):
+            meas.k = k0 + j
+            meas.t = meas.t0 + (k0 + j) * meas.dt
+            self.step(meas, dt)
+
+    def output(self) -> tuple:
+        """(T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat, ok) of the last step."""
+        return (self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L, self.omega_t_hat, self.omega_o_hat,
+                self.omega_w_hat, self.ok)
+
+
+#: variant name -> "module:Class" (imported lazily)
+VARIANTS: dict[str, str] = {
+    "paper": "estimator.kernel.observers.paper:PaperObserver",
+    "improved": "estimator.kernel.observers.improved:ImprovedObserver",
+    "kalman": "estimator.kernel.observers.kalman:KalmanObserver",
+}
+
+
+class UnknownVariant(ValueError):
+    pass
+
+
+def observer_class(variant: str):
+    """Import and return the observer class registered for ``variant``."""
+    try:
+        spec = VARIANTS[variant]
+    except KeyError:
+        raise UnknownVariant(
+            f"unknown estimator variant {variant!r} (known: {', '.join(sorted(VARIANTS))})") from None
+    mod_name, cls_name = spec.split(":")
+    return getattr(importlib.import_module(mod_name), cls_name)

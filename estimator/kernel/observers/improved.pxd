@@ -1,0 +1,61 @@
+cimport cython
+from libc.math cimport exp
+from estimator.kernel._contract cimport *
+from .base cimport Measurements, Observer
+from .split cimport split_pair
+from .turbine cimport ConverterMap
+from .uio cimport LumpedClutchUIO
+
+cdef class Track:
+    cdef public double alpha, delay, ts, y, slope
+    cdef public long long n
+    @cython.locals(s=double)
+    cpdef void add(self, double ts, double y)
+    cpdef double at(self, double t)
+
+cdef class ImprovedObserver(Observer):
+    cdef public list ratios, J_o, tr, sr_c, kappa_ecu_cn
+    cdef public int n_gears, wheel_a, wheel_b, mode_kind
+    cdef public double i_f, r_w, k_o, b_o, J_e, J_t, J_v
+    cdef int touch[N_MEAS]
+    cdef public ConverterMap tc
+    cdef public LumpedClutchUIO uio
+    cdef public double w_c, z_c, w_L, e_clip, w_beta, w_low, w_low_loop, slip_lock, beta_max, ecu_rate
+    cdef public double kappa_lim, sr_max_ecu, w_ecu, w_ecu_c, ecu_rate_coast, kappa_lim_c, coast_iw2
+    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w
+    cdef public bint freeze_in_shift, use_ecu, init, low, shifting, mode_ok
+    cdef public Track tr_e, tr_t, tr_s1, tr_s2, tr_o, tr_w
+    cdef public double t_uio, T_t, t_a, dth, a_o, b_oo, a_w, b_ww, beta, drift, tw_rate, tw_slope
+    cdef public double _t_beta_last, kappa, kappa_ecu, kappa_c, kappa_ecu_c, mode_ia, mode_ib, _J_o_now
+    cdef public double _t_ref_last, _t_L_last
+
+    @cython.locals(ga=double, gt=double, n=int, g_a=int, g_t=int, w_t=double, slip1=double, slip2=double,
+                   c_off=int, c_on=int, i=list, lock=double, sgn_c=double, s_off=double, s_on=double,
+                   off_can=bint, on_can=bint, g1=int, g2=int)
+    cdef void _set_mode(self, double* v)
+    @cython.locals(g=double, gi=int)
+    cdef double _J_o_of(self, double* v)
+    cdef void _set_twist_rate(self)
+    @cython.locals(tau=double)
+    cdef double _twist_angle(self, double t)
+    @cython.locals(v=cython.p_double, st=cython.p_double, t=double, mask=int, j=int, i=int, c=int,
+                   w_new=int, o_new=int, t_new=int, a=int, b=int, to=Track, tw=Track, tt=Track,
+                   inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
+                   T_in=double, T_ref=double, T_o=double, e=double, lim=double, target=double)
+    cdef void _events(self, Measurements meas)
+    @cython.locals(tk=Track)
+    cdef bint _all_tracked(self)
+    @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
+                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list,
+                   g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
+    cdef double _turbine_torque(self, double t, double* v, double h)
+    @cython.locals(n=list, m=int, i=int)
+    cdef tuple _coast_node(self, double sr)
+    @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, bm=double, kind=int,
+                   T_in=double)
+    cdef void _initialise(self, Measurements meas)
+    @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, dw0=double, db=double,
+                   dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
+    cdef void _output(self, double t)
+    cpdef void step(self, Measurements meas, double dt)
+    cpdef void coast(self, Measurements meas, double dt, long long n)

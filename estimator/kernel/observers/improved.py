@@ -1,0 +1,464 @@
+"""The ``improved`` variant (default): the paper's model, used the way production buses allow.
+
+What it changes against ``paper`` (docs/observers.md has the equations and the measured effect):
+
+1. **Own timestamps, event-driven corrections.** Every speed channel keeps its last sample and slope;
+   values at the step time are predicted from them (plus the configured sensor delay). The UIO (eq. 14)
+   corrects only when a turbine-speed sample arrives, with gains placed for the actual interval h since
+   its previous correction (uio.discrete_gains(h)); between samples it predicts in closed form. No
+   zero-order-hold corrections against stale samples.
+2. **T_o from the shaft twist, eq. (23) integrated on measured speeds.** With omega_o = omega_out/i_f
+   and the driven wheels' omega_w both measured, eq. (23) gives T_o = k_o (theta_o - theta_w) + b_o
+   (omega_o - omega_w) directly, without lag; the twist is the integral of the time-aligned speed
+   difference (closed form between samples). Its integration constant and a residual twist-rate drift
+   are learnt by a second-order PI loop on T_ref - T_o_hat, where T_ref is eq. (21)'s steady form
+   T_in - J_o(n) domega_o, T_in = i_f i_n T_c_hat, available whenever one clutch carries all the torque
+   (Huber-clipped: T_c_hat lags in fast transients). In the torque phase (T_in unknown) the twist is
+   integrated open loop (0.2-0.5 s). Near standstill (ABS speeds unreliable) the twist is held and
+   follows T_ref only.
+3. **Wheel-speed scale bias** (ABS tyre radius vs r_w: 1 % is ~0.3 rad/s of twist rate, thousands of
+   N m/s of drift) from the low-passed, time-aligned ratio omega_w,meas / omega_o - 1 outside shifts.
+4. **J_o d(omega_o)/dt in the split** (eq. 5/15), J_o gear dependent (input shaft through its gear).
+5. **Structural knowledge.** Input-shaft speeds give each clutch's slip. A clutch can carry T_c if it is
+   locked (|slip| < slip_lock) or slips in the direction of T_c (a slipping clutch's torque has the sign
+   of its slip); a released one carries nothing. Outside a shift the current gear's clutch carries all
+   of T_c; in a shift, if only one of the pair can carry it carries all (inertia phase), if both can
+   (torque phase of an up- or downshift) eqs. (16)-(17) with J_o, both constrained to [0, T_c].
+6. **ECU engine torque** (eq. 1): T_p,ECU = T_e_ecu - J_e domega_e gives a capacity ratio for the
+   converter map (eq. 8), fused with the map by inverse-variance weighting (slow, rate-limited), so a
+   converter-map error does not pass 1:1 into T_c. The coast branch (SR > 1) has its own scale, learnt
+   per speed-ratio node: its map error is one of shape, so a scale learnt at idle must not be applied
+   to a rev-matching blip at another SR.
+7. **T_L** = T_o_hat - J_v domega_w (eq. 22), low-passed.
+"""
+from __future__ import annotations
+
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, improved.pxd)
+    from math import exp
+
+    from estimator.kernel.contract import (GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
+                                           OMEGA_S2, OMEGA_T, T_E_ECU)
+from .base import Measurements, Observer
+from .common import wheel_indices
+if not cython.compiled:                # compiled: cimported C functions (improved.pxd)
+    from .split import split_pair
+from .turbine import ConverterMap
+from .uio import LumpedClutchUIO
+
+# what a new sample of a measurement touches (bit mask)
+TOUCH_TRACK, TOUCH_WHEEL, TOUCH_OUT, TOUCH_TURB, TOUCH_MODE = 1, 2, 4, 8, 16
+RELEVANT = TOUCH_WHEEL | TOUCH_OUT | TOUCH_TURB | TOUCH_MODE
+# width (1 sigma, in speed ratio) of the Gaussian kernel with which one ECU drag sample updates the coast
+# scale's SR nodes: learnt values carry over to nearby SRs, not across the whole coast branch
+COAST_SR_WIDTH = 0.1
+#: speed channels with a tracker: the powertrain speeds (their measurement indices 0..4) and the wheels
+TR_WHEEL = 5
+N_TRACKS = 6
+#: which clutch carries T_c (ImprovedObserver.mode_kind)
+MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT = 0, 1, 2, 3
+
+
+class Track:
+    """Last sample and slope of one speed channel; value(t) = y + slope (t - ts + delay)."""
+
+    def __init__(self, alpha: float, delay: float):
+        self.alpha, self.delay = alpha, delay
+        self.ts = self.y = self.slope = 0.0
+        self.n = 0
+
+    def add(self, ts: float, y: float) -> None:
+        if self.n and ts > self.ts:
+            s = (y - self.y) / (ts - self.ts)
+            self.slope += self.alpha * (s - self.slope) if self.n > 1 else s
+        self.ts, self.y = ts, y
+        self.n += 1
+
+    def at(self, t: float) -> float:
+        return self.y + self.slope * (t - self.ts + self.delay)
+
+
+class ImprovedObserver(Observer):
+    variant = "improved"
+
+    def __init__(self, cal, dt: float):
+        Observer.__init__(self)
+        d, im = cal.driveline, cal.improved
+        self.ratios = [float(r) for r in d.gear_ratios]
+        self.n_gears = len(self.ratios)
+        self.i_f, self.r_w, self.k_o, self.b_o = d.i_f, d.r_w, d.k_o, d.b_o
+        self.J_e, self.J_t, self.J_v = d.J_e, d.J_t, cal.J_v
+        self.J_o = [cal.J_o_gear(g) for g in range(1, self.n_gears + 1)]
+        self.wheel_a, self.wheel_b = wheel_indices(cal)
+        if not cython.compiled:
+            self.touch = [0] * N_MEAS
+        for i in range(N_MEAS):
+            self.touch[i] = 0
+        self.touch[OMEGA_E] = TOUCH_TRACK
+        self.touch[OMEGA_T] = TOUCH_TRACK | TOUCH_TURB | TOUCH_MODE
+        self.touch[OMEGA_S1] = TOUCH_TRACK | TOUCH_MODE
+        self.touch[OMEGA_S2] = TOUCH_TRACK | TOUCH_MODE
+        self.touch[OMEGA_OUT] = TOUCH_TRACK | TOUCH_OUT
+        self.touch[GEAR_ACTUAL] = TOUCH_MODE
+        self.touch[GEAR_TARGET] = TOUCH_MODE
+        self.touch[self.wheel_a] = TOUCH_WHEEL
+        self.touch[self.wheel_b] = TOUCH_WHEEL
+        self.required = (OMEGA_E, OMEGA_T, OMEGA_S1, OMEGA_S2, OMEGA_OUT, self.wheel_a, self.wheel_b,
+                         GEAR_ACTUAL, GEAR_TARGET)
+        # designed settling: the UIO pair and the twist PI loop (2 % settling 4/(zeta w))
+        self.settle_time = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c),
+                               4.0 / (im.zeta_o * im.omega_n_o))
+        self.tc = ConverterMap(cal)
+        self.uio = LumpedClutchUIO(d.J_t, im.omega_n_c, im.zeta_c)
+        self.w_c, self.z_c = im.omega_n_o, im.zeta_o     # twist PI loop
+        self.w_L = im.omega_n_L
+        self.e_clip = im.twist_error_clip
+        self.w_beta = im.omega_n_beta
+        self.w_low = im.omega_low
+        self.w_low_loop = im.omega_low_loop
+        self.freeze_in_shift = im.freeze_twist_loop_in_shift
+        self.slip_lock = im.slip_lock
+        self.beta_max = im.scale_bias_limit
+        self.use_ecu = im.use_engine_torque
+        self.ecu_rate = im.ecu_rate
+        self.kappa_lim = im.kappa_limit
+        self.sr_max_ecu = im.ecu_max_speed_ratio
+        s_m, s_e = im.map_uncertainty, im.ecu_uncertainty
+        self.w_ecu = s_m * s_m / (s_m * s_m + s_e * s_e) if s_m + s_e > 0 else 0.0
+        s_c = im.map_uncertainty_coast
+        self.w_ecu_c = s_c * s_c / (s_c * s_c + s_e * s_e) if s_c + s_e > 0 else 0.0
+        self.ecu_rate_coast = im.ecu_rate_coast
+        self.kappa_lim_c = im.kappa_limit_coast
+        # coast-branch scale learnt per speed-ratio node (the map's error there is one of shape, not a
+        # single scale): the calibration's SR nodes >= 1, continued at its last spacing up to SR 2
+        sr_c = [s for s in self.tc.sr if s >= 1.0] or [1.0]
+        step = (sr_c[-1] - sr_c[-2]) if len(sr_c) > 1 else 0.1
+        while sr_c[-1] < 2.0:
+            sr_c.append(sr_c[-1] + step)
+        self.sr_c = sr_c
+        self.coast_iw2 = 0.5 / COAST_SR_WIDTH ** 2
+        self.d_pt, self.d_w = im.delay_powertrain, im.delay_wheels
+        self.slope_alpha_pt, self.slope_alpha_w = im.slope_filter_powertrain, im.slope_filter_wheels
+        self.reset()
+
+    @classmethod
+    def from_calibration(cls, cal, dt: float) -> "ImprovedObserver":
+        return cls(cal, dt)
+
+    def reset(self) -> None:
+        self.uio.reset()
+        self.tr = [Track(self.slope_alpha_pt, self.d_pt) for _ in range(N_TRACKS - 1)]
+        self.tr.append(Track(self.slope_alpha_w, self.d_w))
+        self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
+            self.tr[OMEGA_S2]
+        self.tr_o, self.tr_w = self.tr[OMEGA_OUT], self.tr[TR_WHEEL]
+        self.init = False
+        self.t_uio = 0.0          # time of the UIO's last correction (its state refers to it)
+        self.T_t = 0.0            # turbine torque held since then
+        # twist state at anchor time t_a: dtheta (rad), speeds a_* and slopes b_* (time-aligned)
+        self.t_a = 0.0
+        self.dth = 0.0
+        self.a_o = self.b_oo = self.a_w = self.b_ww = 0.0
+        self.beta = 0.0           # wheel-speed scale bias: omega_w,meas = (1 + beta) omega_w
+        self.drift = 0.0          # residual twist-rate drift (rad/s) learnt by the PI loop
+        self.tw_rate = self.tw_slope = 0.0
+        self.low = False
+        self._t_beta_last = 0.0
+        self.kappa = 1.0          # converter capacity correction used (fused)
+        self.kappa_ecu = 1.0      # what the ECU torque alone says
+        self.kappa_c = self.kappa_ecu_c = 1.0   # the same for the coast branch (SR > 1), at the last point
+        self.kappa_ecu_cn = [1.0] * len(self.sr_c)   # ... per coast SR node (what the ECU says there)
+        self.T_L = 0.0
+        self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
+        self._J_o_now = self.J_o[0]
+        self.shifting = False
+        self._t_ref_last = self._t_L_last = 0.0
+        self.clear_output()
+
+    # ------------------------------------------------------------------ events
+    def _set_mode(self, v) -> None:
+        """Which clutch carries T_c: mode_kind MODE_CLUTCH1 / MODE_CLUTCH2 (all of it), MODE_SPLIT (torque
+        phase), MODE_UNKNOWN (no gear known); mode_ia the carrier's (or clutch 1's) ratio, mode_ib clutch 2's
+        in a split."""
+        ga, gt = v[GEAR_ACTUAL], v[GEAR_TARGET]
+        n = self.n_gears
+        g_a = int(ga) if ga == ga else 0
+        g_t = int(gt) if gt == gt else 0
+        if not 1 <= g_a <= n:
+            if 1 <= g_t <= n:
+                g_a = g_t
+            else:
+                self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
+                return
+        if not 1 <= g_t <= n:
+            g_t = g_a
+        w_t = self.tr_t.y
+        slip1, slip2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
+        c_off = 1 if g_a % 2 else 2
+        i = self.ratios
+        if g_t == g_a or g_t % 2 == g_a % 2:
+            self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
+            return
+        c_on = 3 - c_off
+        lock = self.slip_lock
+        sgn_c = 1.0 if self.uio.T_c_hat >= 0.0 else -1.0
+        # a clutch can carry T_c if it is locked or slips in the direction of T_c (a slipping clutch's
+        # torque has the sign of its slip); a released one carries nothing
+        s_off = slip1 if c_off == 1 else slip2
+        s_on = slip1 if c_on == 1 else slip2
+        off_can = abs(s_off) < lock or s_off * sgn_c > 0.0
+        on_can = abs(s_on) < lock or s_on * sgn_c > 0.0
+        if on_can and not off_can:
+            self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_on, i[g_t - 1], 0.0, True
+            return
+        if off_can and not on_can:
+            self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
+            return
+        # both can (torque phase of an up- or downshift) or neither (transient): eqs. (16)-(17)
+        g1, g2 = (g_a, g_t) if c_off == 1 else (g_t, g_a)
+        self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_SPLIT, i[g1 - 1], i[g2 - 1], True
+
+    def _J_o_of(self, v) -> float:
+        g = v[GEAR_ACTUAL]
+        gi = int(g) if g == g else 0
+        return self.J_o[gi - 1] if 1 <= gi <= self.n_gears else self.J_o[0]
+
+    def _set_twist_rate(self) -> None:
+        """Twist rate of eq. (23) from the aligned speeds; below w_low (ABS speeds unreliable near
+        standstill) the twist is held and only the PI loop moves it."""
+        self.low = abs(self.a_o) < self.w_low or abs(self.a_w) < self.w_low
+        if self.low:
+            self.tw_rate = self.tw_slope = 0.0
+        else:
+            self.tw_rate, self.tw_slope = self.a_o - self.a_w, self.b_oo - self.b_ww
+
+    def _twist_angle(self, t: float) -> float:
+        """dtheta at time t from the anchor (closed form, constant slopes)."""
+        tau = t - self.t_a
+        return self.dth + tau * (self.tw_rate + self.drift + 0.5 * self.tw_slope * tau)
+
+    def _events(self, meas: Measurements) -> None:
+        v, st = meas.value, meas.stamp
+        t = meas.t
+        tr = self.tr
+        mask = 0
+        for j in range(meas.n_new):
+            i = meas.new[j]
+            c = self.touch[i]
+            if c & TOUCH_TRACK:
+                tr[i].add(st[i], v[i])
+            mask |= c
+        w_new = mask & TOUCH_WHEEL
+        o_new = mask & TOUCH_OUT
+        t_new = mask & TOUCH_TURB
+        if self.init and not mask & RELEVANT:
+            return                  # engine/chassis frame only: the trackers are all that changes
+        a, b = self.wheel_a, self.wheel_b
+        if w_new:
+            self.tr_w.add(max(st[a], st[b]), 0.5 * (v[a] + v[b]) / self.r_w)
+        if not self.init:
+            if self._all_tracked() and v[GEAR_ACTUAL] == v[GEAR_ACTUAL]:
+                self._initialise(meas)
+            return
+        to, tw = self.tr_o, self.tr_w
+        inv_fd = 1.0 / self.i_f
+        if o_new or w_new:
+            # ---- move the twist anchor to t, then take the new speeds
+            self.dth = self._twist_angle(t)
+            self.t_a = t
+            self.a_o, self.b_oo = to.at(t) * inv_fd, to.slope * inv_fd
+            scale = 1.0 / (1.0 + self.beta)
+            self.a_w, self.b_ww = tw.at(t) * scale, tw.slope * scale
+            self._set_twist_rate()
+        # ---- UIO on a turbine-speed sample (eq. 14), at the sample's own (delay-compensated) time
+        if t_new:
+            tt = self.tr_t
+            ts = tt.ts - tt.delay
+            h = ts - self.t_uio
+            if h > 0.0:
+                self.uio.predict(h, self.T_t)
+                self.uio.correct(tt.y, h)
+                self.t_uio = ts
+                self.T_t = self._turbine_torque(ts, v, h)
+        if mask & TOUCH_MODE:       # gears, slips or the sign of T_c may have changed
+            self._set_mode(v)
+            self._J_o_now = self._J_o_of(v)
+            self.shifting = v[GEAR_ACTUAL] != v[GEAR_TARGET]
+        carrier = self.mode_kind == MODE_CLUTCH1 or self.mode_kind == MODE_CLUTCH2
+        # ---- wheel-speed scale bias straight from the time-aligned speed ratio, outside shifts (the
+        #      twist rate then averages to zero; in a shift it is dT_o/dt / k_o, not a bias)
+        if w_new and self.a_o > 5.0 and carrier and not self.shifting:
+            h = tw.ts - self._t_beta_last
+            self._t_beta_last = tw.ts
+            if 0.0 < h < 0.2:
+                r = tw.at(t) / (to.at(t) * inv_fd) - 1.0
+                bm = self.beta_max
+                r = -bm if r < -bm else (bm if r > bm else r)
+                self.beta += min(1.0, h * self.w_beta) * (r - self.beta)
+        else:
+            self._t_beta_last = tw.ts
+        # ---- PI loop on the twist offset and a residual twist-rate drift, when T_in is known (eq. 21)
+        if o_new and carrier and not (self.shifting and self.freeze_in_shift):
+            T_in = self.i_f * self.mode_ia * self.uio.T_c_hat
+            T_ref = T_in - self._J_o_now * self.b_oo
+            T_o = self.k_o * self.dth + self.b_o * self.tw_rate
+            e = T_ref - T_o
+            lim = self.e_clip + 0.2 * abs(T_ref)        # Huber clip: T_c_hat lags in transients
+            e = -lim if e < -lim else (lim if e > lim else e)
+            h = max(1e-4, min(0.05, to.ts - self._t_ref_last))
+            self._t_ref_last = to.ts
+            if self.low:       # near standstill: the reference alone, faster
+                self.dth += min(1.0, h * self.w_low_loop) * e / self.k_o
+                self.drift = 0.0
+            else:
+                self.dth += h * 2.0 * self.z_c * self.w_c * e / self.k_o
+                self.drift += h * self.w_c ** 2 * e / self.k_o
+        # ---- load torque, eq. (22)
+        if w_new:
+            T_o = self.k_o * self.dth + self.b_o * self.tw_rate
+            h = tw.ts - self._t_L_last
+            self._t_L_last = tw.ts
+            if 0.0 < h < 0.2:
+                target = T_o - self.J_v * self.b_ww
+                self.T_L += min(1.0, h * self.w_L) * (target - self.T_L)
+
+    def _all_tracked(self) -> bool:
+        for tk in self.tr:
+            if not tk.n:
+                return False
+        return True
+
+    def _turbine_torque(self, t: float, v, h: float) -> float:
+        """T_t of eq. (8) at time t; adapts the capacity scale kappa from the ECU torque (eq. 1)."""
+        te, tt = self.tr_e, self.tr_t
+        w_e, w_t = te.at(t), tt.at(t)       # t is a physical (delay-compensated) time
+        self.tc.point(w_e, w_t)
+        T_p_map, TR, sr = self.tc.T_p, self.tc.TR, self.tc.SR
+        coast = sr > 1.0
+        if self.use_ecu and abs(te.slope) < 400.0 and (self.mode_kind == MODE_CLUTCH1
+                                                       or self.mode_kind == MODE_CLUTCH2):
+            T_ecu = v[T_E_ECU]
+            T_p_ecu = T_ecu - self.J_e * te.slope          # eq. (1)
+            lim = self.kappa_lim
+            if coast:
+                # coast branch (turbine drives the pump): its map is a guess, the ECU's drag estimate
+                # is the better source -> separate scale, its own weight, learnt per SR node: the map's
+                # error there is one of shape (a scale learnt at idle, SR 1.4, is not the one of a
+                # rev-matching blip at SR 1.1-1.3); each node moves towards the ECU's ratio with a
+                # Gaussian weight of its SR distance, the scale used is interpolated between the nodes
+                if T_ecu == T_ecu and T_p_map < -10.0 and T_p_ecu < -5.0 and sr > 1.02:
+                    lc = self.kappa_lim_c
+                    r = max(1.0 - lc, min(1.0 + lc, T_p_ecu / T_p_map))
+                    kn = self.kappa_ecu_cn
+                    g = min(1.0, h * self.ecu_rate_coast)
+                    iw2 = self.coast_iw2
+                    for j in range(len(self.sr_c)):
+                        d = sr - self.sr_c[j]
+                        phi = exp(-d * d * iw2)
+                        if phi > 1e-3:
+                            kn[j] += g * phi * (r - kn[j])
+            elif T_ecu == T_ecu and T_ecu > 30.0 and T_p_map > 30.0 and sr < self.sr_max_ecu:
+                r = max(1.0 - lim, min(1.0 + lim, T_p_ecu / T_p_map))
+                self.kappa_ecu += min(1.0, h * self.ecu_rate) * (r - self.kappa_ecu)
+                # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
+                self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
+        if coast:                   # the coast scale at this operating point
+            i, w = self._coast_node(sr)
+            kn = self.kappa_ecu_cn
+            self.kappa_ecu_c = kn[i] + w * (kn[i + 1] - kn[i])
+            self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
+            return self.kappa_c * T_p_map * TR
+        return self.kappa * T_p_map * TR
+
+    def _coast_node(self, sr: float) -> tuple:
+        """Segment i and weight w of sr between the coast SR nodes (clamped at the ends)."""
+        n = self.sr_c
+        m = len(n)
+        if sr <= n[0]:
+            return 0, 0.0
+        if sr >= n[m - 1]:
+            return m - 2, 1.0
+        i = 0                                   # bisect_right(n, sr) - 1
+        while i + 1 < m and n[i + 1] <= sr:
+            i += 1
+        return i, (sr - n[i]) / (n[i + 1] - n[i])
+
+    def _initialise(self, meas: Measurements) -> None:
+        v = meas.value
+        t = meas.t
+        tt = self.tr_t
+        self.t_uio = tt.ts - tt.delay
+        self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_CLUTCH1, self.ratios[0], 0.0, True
+        self.T_t = self._turbine_torque(self.t_uio, v, 0.0)
+        self.uio.init(tt.y, self.T_t)
+        self._set_mode(v)
+        self.t_a = t
+        to, tw = self.tr_o, self.tr_w
+        self.a_o, self.b_oo = to.at(t) / self.i_f, to.slope / self.i_f
+        bm = self.beta_max
+        # the ratio needs the last output-shaft sample itself above 5 rad/s, not only its extrapolation
+        # (a sample of 0 after one of -2000 rpm extrapolates far above: issue 12.1, ZeroDivisionError)
+        if self.a_o > 5.0 and to.y / self.i_f > 5.0:
+            self.beta = max(-bm, min(bm, tw.y / (to.y / self.i_f) - 1.0))
+        self.a_w, self.b_ww = tw.at(t) / (1.0 + self.beta), tw.slope / (1.0 + self.beta)
+        self._set_twist_rate()
+        # initial twist from the engine side, steady assumption
+        kind = self.mode_kind
+        T_in = self.i_f * self.mode_ia * self.uio.T_c_hat if kind == MODE_CLUTCH1 or kind == MODE_CLUTCH2 \
+            else 0.0
+        self.dth = (T_in - self.b_o * self.tw_rate) / self.k_o
+        self.T_L = T_in
+        self._t_ref_last = to.ts
+        self._t_L_last = self._t_beta_last = tw.ts
+        self.init = True
+
+    # ------------------------------------------------------------------ outputs
+    def _output(self, t: float) -> None:
+        """Estimates at step time t, from the state at the last event (closed form in t)."""
+        uio = self.uio
+        T_c = uio.T_c_hat
+        g_t = (self.T_t - T_c) / self.J_t
+        tau = t - self.t_a
+        dw0, db = self.tw_rate, self.tw_slope
+        dth = self.dth + tau * (dw0 + self.drift + 0.5 * db * tau)
+        T_o = self.k_o * dth + self.b_o * (dw0 + db * tau)
+        kind = self.mode_kind
+        if kind == MODE_CLUTCH1:
+            T_c1, T_c2 = T_c, 0.0
+        elif kind == MODE_CLUTCH2:
+            T_c1, T_c2 = 0.0, T_c
+        elif kind == MODE_SPLIT:
+            T_c1, T_c2 = split_pair(T_c, T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
+                                    self.b_oo)   # eqs. (16)-(17) + J_o
+            lo, hi = (0.0, T_c) if T_c >= 0.0 else (T_c, 0.0)
+            T_c1 = lo if T_c1 < lo else (hi if T_c1 > hi else T_c1)
+            T_c2 = T_c - T_c1
+        else:
+            T_c1 = T_c2 = 0.0
+        self.T_c, self.T_c1, self.T_c2, self.T_o = T_c, T_c1, T_c2, T_o
+        self.omega_t_hat = uio.omega_t_hat + (t - self.t_uio) * g_t
+        self.omega_o_hat = self.a_o + self.b_oo * tau
+        self.omega_w_hat = self.a_w + self.b_ww * tau
+        self.ok = self.mode_ok
+
+    def step(self, meas: Measurements, dt: float) -> None:
+        if meas.n_new:
+            self._events(meas)
+        if not self.init:
+            self.clear_output()
+            return
+        self._output(meas.t)
+
+    def coast(self, meas: Measurements, dt: float, n: int) -> None:
+        """n steps without samples: the state does not change between events, only the closed-form
+        outputs of the last step are computed."""
+        meas.k = meas.k + n
+        meas.t = meas.t0 + meas.k * meas.dt
+        if not self.init:
+            self.clear_output()
+            return
+        self._output(meas.t)

@@ -1,0 +1,20 @@
+cimport cython
+from estimator.kernel._contract cimport *
+from .base cimport Measurements, Observer
+from .turbine cimport ConverterMap
+
+cdef class KalmanObserver(Observer):
+    cdef public object cal, tuning, x, P, _cache
+    cdef public double dt, i_f, J_e, J_t, J_v, k_o, b_o, r_w, m_v, c_roll, c_aero
+    cdef public dict _nz, innovations
+    cdef public list ratios
+    cdef public tuple wheels
+    cdef public ConverterMap conv
+    cdef public bint initialised, record_innovations
+    cpdef void reset(self)
+    @cython.locals(v=cython.p_double)
+    cdef bint _init(self, Measurements meas)
+    cpdef object _wheel_speed(self, Measurements meas)
+    cpdef tuple gear_state(self, Measurements meas)
+    @cython.locals(v=cython.p_double)
+    cpdef void step(self, Measurements meas, double dt)
