@@ -42,7 +42,7 @@ def _extensions():
     from setuptools import Extension
 
     exts = [Extension(mod, [str(Path(*mod.split(".")).with_suffix(".py"))],
-                      extra_compile_args=["-O2", "-ffp-contract=off"])   # no FMA: bit for bit the .py
+                      extra_compile_args=["-O2", "-g0", "-ffp-contract=off"])   # no FMA: bit for bit the .py
             for mod in _kernel_list.KERNEL_MODULES]
     try:
         return cythonize(exts, language_level=3, quiet=True, nthreads=0,

@@ -55,7 +55,7 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     import harness
     from estimator.calibration import load_calibration
-    from estimator.core import EstimatorCore
+    from estimator.kernel.core import EstimatorCore
 
     _, meas = harness.simulate_case(harness.Case(a.scenario, "production", 0))
     cal = load_calibration()

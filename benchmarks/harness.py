@@ -1,7 +1,7 @@
 """The one "run a scenario through a variant" path shared by benchmarks/accuracy.py, tools/tune_kalman.py
 and the tests: plant (vehicle_sim.simulate) -> sensors (vehicle_sim.sensors.bus_samples, DBC physical
 units) -> canonical measurements (the service's signal map when present, else the DBC's own units
-converted here) -> estimator.core.EstimatorCore -> estimator.evaluate.evaluate.
+converted here) -> estimator.kernel.core.EstimatorCore -> estimator.evaluate.evaluate.
 
 This module imports both sides (plant and estimator) and so lives outside both packages.
 """
@@ -46,7 +46,7 @@ def _service_converter():
     """``apply(message, signals) -> [(name, SI)]`` of the service's packaged signal map, or None."""
     try:
         from estimator.service.signal_map import load_signal_map
-        return load_signal_map().compile().apply
+        return load_signal_map().apply
     except Exception:  # the service map not there (yet): the local table below
         return None
 
@@ -97,7 +97,7 @@ def run_estimator(meas: Sequence[tuple[float, str, float]], cal, variant: str, d
                   t_end: float | None = None) -> dict[str, np.ndarray]:
     """Feed canonical measurements to a fresh EstimatorCore in time order; advance after each
     timestamp's samples (as the service does after each frame). Returns the est dict."""
-    from estimator.core import EstimatorCore
+    from estimator.kernel.core import EstimatorCore
 
     core = EstimatorCore(cal, variant=variant, dt=dt)
     ests: list = []

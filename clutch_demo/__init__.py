@@ -107,7 +107,7 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     n_inputs = sum(m.arbitration_id in input_ids for m in frames)
     t0 = time.perf_counter()
     sent_inputs = 0
-    stats = daemon.pipeline.stats
+    pipe = daemon.pipeline
     try:
         for m in frames:
             if speed > 0:
@@ -115,14 +115,14 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
                 if delay > 0:
                     time.sleep(delay)
             else:   # as fast as the daemon keeps up: at most MAX_AHEAD input frames in flight
-                while sent_inputs - stats["frames_rx"] > MAX_AHEAD and th.is_alive():
+                while sent_inputs - pipe.n_frames_rx > MAX_AHEAD and th.is_alive():
                     time.sleep(0.001)
             sim_bus.send(m)
             sent_inputs += m.arbitration_id in input_ids
         last, t_last = -1, time.monotonic()
-        while stats["frames_rx"] < n_inputs and th.is_alive() and time.monotonic() - t_last < 2.0:
-            if stats["frames_rx"] != last:
-                last, t_last = stats["frames_rx"], time.monotonic()
+        while pipe.n_frames_rx < n_inputs and th.is_alive() and time.monotonic() - t_last < 2.0:
+            if pipe.n_frames_rx != last:
+                last, t_last = pipe.n_frames_rx, time.monotonic()
             time.sleep(0.01)
         time.sleep(0.1)        # the last estimate frames reach the listener
     finally:

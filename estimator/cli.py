@@ -76,10 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", metavar="OUT.csv", help="CSV of the decoded estimates")
     p.add_argument("--channel", help="only frames of this channel (multi-channel logs)")
     p.add_argument("--report", metavar="DIR", help="accuracy report (needs SimTruth frames in the log)")
-    p.add_argument("--engine", choices=("auto", "python", "compiled"), default="auto",
-                   help="auto (default): the compiled engine where it applies (numba installed, variant "
-                        "improved, candump logs; already compiled or logs >= 32 MB), else python; both give "
-                        "the same frames bit for bit")
+    p.add_argument("--engine", choices=("auto", "python", "compiled"), default=None,
+                   help=argparse.SUPPRESS)   # accepted for old scripts: there is one engine now
     _common(p)
 
     d = sub.add_parser("demo", help="sim + estimator on an in-process virtual bus; accuracy + plots")
@@ -165,20 +163,19 @@ def cmd_run(a) -> int:
 
 
 def cmd_replay(a) -> int:
-    from estimator.service.pipeline import Pipeline
+    from estimator.kernel.pipeline import Pipeline
     from estimator.service.outputs import OutputError
-    from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay
+    from estimator.service.replay import LogError, report, run_replay, write_csv
 
     s = _load(a)
     _setup_logging(s.config.logging.level if not a.log_level else a.log_level)
     for p in s.problems:
         if p.severity == "warning":
             log.debug("signal map: %s", p)
-    pipe = Pipeline(s.config, s.calibration, s.codec)
-    if a.engine == "compiled":
-        why = compiled_unavailable(pipe, a.logs)
-        if why:
-            raise CliError(f"--engine compiled: {why}", EXIT_CONFIG)
+    pipe = Pipeline.from_setup(s)
+    if a.engine is not None:
+        print("estimator replay: --engine is obsolete (one engine: the compiled kernel where it is built); "
+              "ignored", file=sys.stderr)
     plan = _output_plan(a.logs)
     out = _checked(plan.file, a.out, "--out")
     csv_path = _checked(plan.file, a.csv, "--csv")
@@ -186,11 +183,9 @@ def cmd_replay(a) -> int:
     t0 = time.perf_counter()
     try:
         with _interruptible(plan, "replay"), plan.writing(out) as tmp:
-            res = run_replay(a.logs, pipe, out_path=tmp, channel=a.channel, engine=a.engine)
+            res = run_replay(a.logs, pipe, out_path=tmp, channel=a.channel)
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
-    except EngineError as e:
-        raise CliError(str(e), EXIT_CONFIG) from None
     except OutputError as e:
         raise CliError(str(e), EXIT_LOG) from None
     wall = time.perf_counter() - t0
@@ -204,7 +199,7 @@ def cmd_replay(a) -> int:
               + (f"; {st['frames_rejected']} input-ID frames rejected ({pipe.inputs.error_counts()})"
                  if st["frames_rejected"] else ""), file=sys.stderr)
     else:
-        covered = pipe.covered or res.duration     # (the compiled engine keeps its time base to itself)
+        covered = pipe.covered
         speed = covered / wall if wall > 0 else float("inf")
         jumps = (f", {st['time_outliers']} time outliers dropped" if st["time_outliers"] else "") + \
             (f", {st['time_jumps']} time discontinuities" if st["time_jumps"] else "")
@@ -221,10 +216,8 @@ def cmd_replay(a) -> int:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
     if csv_path:
         try:
-            from estimator.compiled.outputs_batch import write_csv_arrays   # numpy only: write_csv's bytes, faster
-
             with plan.writing(csv_path) as tmp:
-                write_csv_arrays(tmp, res.estimates)
+                write_csv(tmp, res.estimates)
         except OSError as e:
             raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
@@ -289,12 +282,12 @@ def cmd_demo(a) -> int:
 
 
 def cmd_report(a) -> int:
-    from estimator.service.pipeline import Pipeline
+    from estimator.kernel.pipeline import Pipeline
     from estimator.service.replay import LogError, report, run_replay
 
     s = _load(a)
     _setup_logging(s.config.logging.level)
-    pipe = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec)
+    pipe = Pipeline.from_setup(s)
     plan = _output_plan(a.logs)
     _checked(plan.directory, a.out, "--out")
     try:

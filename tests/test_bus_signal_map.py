@@ -6,7 +6,7 @@ import pytest
 from test_bus_shared import shared_codec, shared_file
 
 from dbc.codec import Codec
-from estimator.service.rxcheck import RxChecker
+from estimator.kernel.inputs import InputStage
 from estimator.service.signal_map import (
     MEASUREMENTS, SignalMapError, check_signal_map, format_problems, load_signal_map, packaged_maps,
     parse_signal_map,
@@ -32,8 +32,8 @@ def test_ours_maps_everything_and_checks_clean():
 
 def test_ours_conversion_to_si():
     codec = Codec()
-    smap = load_signal_map().compile(codec)
-    rx = RxChecker(codec, smap.messages)
+    smap = load_signal_map()
+    stage = InputStage(codec, smap)
     cases = {
         "EngineData": ({"EngineSpeed": 3000.0, "EngineTorqueActual": -50.0, "AcceleratorPedal": 40.0},
                        {"omega_e": 3000 * math.pi / 30, "T_e_ecu": -50.0, "pedal": 0.40}),
@@ -44,17 +44,17 @@ def test_ours_conversion_to_si():
         "ChassisData": ({"BrakePressure": 12.5, "LongitudinalAccel": -3.2}, {"p_brake": 12.5e5, "a_x": -3.2}),
     }
     for msg, (sig, want) in cases.items():
-        r = rx.check_raw(0.0, codec.message(msg).frame_id, codec.encode(msg, sig, 0))
-        got = dict(smap.apply(r.message, r.signals))
+        got = dict(stage.on_frame(codec.message(msg).frame_id, codec.encode(msg, sig, 0), 0.0))
         assert got.keys() == want.keys()
         for k, v in want.items():
             assert got[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
-        assert all(type(got[k]) is int for k in got if k.startswith("gear"))
+        assert all(got[k] == int(got[k]) for k in got if k.startswith("gear"))
+        assert dict(smap.apply(msg, codec.decode(codec.message(msg).frame_id, codec.encode(msg, sig, 0)))) == got
 
 
 def test_invalid_gear_dropped_others_kept():
     codec = Codec()
-    smap = load_signal_map().compile()
+    smap = load_signal_map()
     sig = codec.decode(0x111, codec.encode("TransmissionOutput", {"GearActual": 14, "OutputShaftSpeed": 60.0,
                                                                    "GearTarget": 2}, 0))
     got = dict(smap.apply("TransmissionOutput", sig))
@@ -68,8 +68,8 @@ def test_hyundai_frames_through_map():
     path = prod_dbc("hyundai_2015_ccan.dbc")
     db = cantools.database.load_file(str(path))
     codec = shared_codec("hyundai_2015_ccan.dbc")
-    smap = load_signal_map("hyundai_2015_ccan").compile(codec)
-    rx = RxChecker(codec, smap.messages, no_e2e=True, timeouts={m: 3 * t for m, t in smap.cycle_times.items()})
+    smap = load_signal_map("hyundai_2015_ccan")
+    stage = InputStage(codec, smap, no_e2e=True)
 
     def full(msg, **sig):
         m = db.get_message_by_name(msg)
@@ -87,9 +87,9 @@ def test_hyundai_frames_through_map():
     ]
     got = {}
     for i, (fid, data) in enumerate(frames):
-        r = rx.check_raw(0.001 * i, fid, data)
-        assert r.ok, r
-        got.update(smap.apply(r.message, r.signals))
+        out = stage.on_frame(fid, data, 0.001 * i)
+        assert out is not None, stage.last_error
+        got.update(out)
     assert got["omega_e"] == pytest.approx(2400 * math.pi / 30)
     assert got["omega_t"] == pytest.approx(2200 * math.pi / 30)
     assert got["pedal"] == pytest.approx(0.50, abs=0.004)        # 0.3906 %/bit
@@ -97,8 +97,8 @@ def test_hyundai_frames_through_map():
     assert got["v_w_fl"] == pytest.approx(15.0) and got["v_w_rr"] == pytest.approx(53.5 / 3.6)
     assert got["p_brake"] == pytest.approx(20e5) and got["a_x"] == pytest.approx(1.5)
     # the DBC has no cycle times; the map's give the timeouts
-    assert rx.timeout_of("WHL_SPD11") == pytest.approx(0.060)
-    assert rx.timed_out(0.2) == set(smap.messages)
+    assert stage.timeout_of("WHL_SPD11") == pytest.approx(0.060)
+    assert stage.timeouts(0.2)[0] == sum(1 << b for b in set(stage.bits.values()))   # (messages beyond 8 share bit 7)
     probs = check_signal_map(smap, codec)
     assert [p for p in probs if p.severity == "error"] == []
     assert any(p.measurement == "omega_out" and "SMO" in p.message for p in probs)
@@ -123,7 +123,6 @@ def test_ford_check_lists_what_is_missing():
     # gear remap: Ford reverse 14 -> our 15; 15 (unknown) dropped; big-endian rad/s passthrough
     m = codec.db.get_message_by_name("PowertrainData_10")
     vals = {s.name: 0 for s in m.signals}
-    smap.compile()
     for raw, want in ((3, 3), (14, 15), (15, None)):
         vals["GearPos_D_Actl"] = raw
         got = dict(smap.apply(m.name, codec.decode(m.frame_id, m.encode(vals, strict=False))))
@@ -188,23 +187,34 @@ def test_unreadable_map(tmp_path):
     assert "\n" not in str(e.value)
 
 
-def test_generated_apply_equals_reference():
-    """The generated per-message functions give exactly what the plain loop gives, on random values."""
+def test_kernel_input_stage_equals_the_map_on_decoded_signals():
+    """The pipeline kernel's input stage (bits -> SI) gives what SignalMap.apply gives on cantools-decoded
+    signals (the evaluation tools' path), on random frames of every mapped message of three DBCs."""
     import random
     rng = random.Random(3)
     for name, dbc in (("ours", None), ("hyundai_2015_ccan", "hyundai_2015_ccan.dbc"),
                       ("ford_lincoln_base_pt", "ford_lincoln_base_pt.dbc")):
         codec = Codec() if dbc is None else shared_codec(dbc)
-        smap = load_signal_map(name).compile(codec)
+        smap = load_signal_map(name)
         for msg in smap.messages:
             cm = codec.db.get_message_by_name(msg)
-            for _ in range(200):
+            stage = InputStage(codec, smap, no_e2e=True)
+            n = 0
+            for k in range(200):
                 data = bytes(rng.getrandbits(8) for _ in range(cm.length))
-                sig = codec.decode(cm.frame_id, data)
-                if rng.random() < 0.2 and sig:
-                    sig.pop(rng.choice(sorted(sig)))
-                got, want = smap.apply(msg, sig), smap.apply_reference(msg, sig)
-                assert got == want and [type(v) for _, v in got] == [type(v) for _, v in want]
+                try:
+                    sig = codec.decode(cm.frame_id, data)
+                except ValueError:
+                    continue
+                out = stage.on_frame(cm.frame_id, data, 10.0 * k)
+                assert out is not None, stage.last_error
+                spec = codec.message(msg)
+                valid = {s.name: v for s, v in ((spec.by_name[k2], v) for k2, v in sig.items())
+                         if s.in_range(v)}
+                want = smap.apply(msg, valid)
+                assert [(m, v) for m, v in out if v is not None] == [(m, float(v)) for m, v in want], msg
+                n += 1
+            assert n > 100, msg
 
 
 def test_production_alive_counters():
@@ -212,26 +222,27 @@ def test_production_alive_counters():
     codec = shared_codec("hyundai_2015_ccan.dbc")
     smap = load_signal_map("hyundai_2015_ccan")
     assert smap.counters["TCU11"] == "CF_Tcu_Alive1"
-    rx = RxChecker(codec, smap.messages, counters=smap.counters,
-                   timeouts={m: 3 * t for m, t in smap.cycle_times.items()})
+    stage = InputStage(codec, smap)
     m = codec.db.get_message_by_name("TCU11")
     base = {s.name: 0 for s in m.signals}
 
     def tcu(k, alive):
-        return rx.check_raw(0.01 * k, m.frame_id, m.encode(dict(base, CF_Tcu_Alive1=alive, N_TC=1000.0),
-                                                           strict=False))
-    kinds = [tcu(k, a).error_kind for k, a in enumerate([0, 1, 2, 3, 0, 0, 2, 3])]
-    assert kinds == [None, None, None, None, None, "counter_repeated", "counter_skipped", None]
-    assert rx.counts["frames_lost"] == 1
+        stage.on_frame(m.frame_id, m.encode(dict(base, CF_Tcu_Alive1=alive, N_TC=1000.0), strict=False), 0.01 * k)
+        return stage.last_verdict
+    kinds = [tcu(k, a) for k, a in enumerate([0, 1, 2, 3, 0, 0, 2, 3])]
+    assert kinds == ["ok", "ok", "ok", "ok", "ok", "counter_repeated", "counter_skipped", "ok"]
+    assert stage.counts()["frames_lost"] == 1
     # messages without a counter (EMS11) are only DLC/range/timeout checked
     ems = codec.db.get_message_by_name("EMS11")
     data = ems.encode({s.name: 0 for s in ems.signals}, strict=False)
-    assert rx.check_raw(0.0, ems.frame_id, data).ok and rx.check_raw(0.001, ems.frame_id, data).ok
+    assert stage.on_frame(ems.frame_id, data, 0.0) is not None and stage.on_frame(ems.frame_id, data, 0.001)
     # no_e2e turns the production counters off as well
-    rx2 = RxChecker(codec, smap.messages, counters=smap.counters, no_e2e=True)
-    assert all(rx2.check_raw(0.01 * k, m.frame_id, m.encode(base, strict=False)).ok for k in range(3))
+    st2 = InputStage(codec, smap, no_e2e=True)
+    assert all(st2.on_frame(m.frame_id, m.encode(base, strict=False), 0.01 * k) is not None for k in range(3))
+    bad = parse_signal_map({"measurements": {"omega_t": {"signal": "TCU11.N_TC", "unit": "rpm"}},
+                            "messages": {"TCU11": {"counter": "NoSuch"}}})
     with pytest.raises(ValueError, match="alive counter"):
-        RxChecker(codec, ["TCU11"], counters={"TCU11": "NoSuch"})
+        InputStage(codec, bad)
     probs = check_signal_map(parse_signal_map({"measurements": {"omega_t": {"signal": "TCU11.N_TC", "unit": "rpm"}},
                                                "messages": {"TCU11": {"counter": "NoSuch"}}}), codec)
     assert any(p.severity == "error" and "counter NoSuch: not an unsigned" in p.message for p in probs)
@@ -243,17 +254,17 @@ def test_split_production_counter():
     smap = load_signal_map("hyundai_2015_ccan")
     assert smap.counters["WHL_SPD11"] == ("WHL_SPD_AliveCounter_LSB", "WHL_SPD_AliveCounter_MSB")
     assert not [p for p in check_signal_map(smap, codec) if p.severity == "error"]
-    rx = RxChecker(codec, ["WHL_SPD11"], counters={"WHL_SPD11": smap.counters["WHL_SPD11"]},
-                   timeouts={"WHL_SPD11": 0.06})
+    stage = InputStage(codec, smap)
     m = codec.db.get_message_by_name("WHL_SPD11")
 
     def whl(k, c):
         vals = {s.name: 0 for s in m.signals}
         vals.update(WHL_SPD_AliveCounter_LSB=c & 3, WHL_SPD_AliveCounter_MSB=c >> 2, WHL_SPD_FL=30.0)
-        return rx.check_raw(0.02 * k, m.frame_id, m.encode(vals, strict=False)).error_kind
+        stage.on_frame(m.frame_id, m.encode(vals, strict=False), 0.02 * k)
+        return stage.last_verdict
 
     kinds = [whl(k, c) for k, c in enumerate([14, 15, 0, 1, 1, 3, 4])]   # wraps at 16, not at 4
-    assert kinds == [None, None, None, None, "counter_repeated", "counter_skipped", None]
+    assert kinds == ["ok", "ok", "ok", "ok", "counter_repeated", "counter_skipped", "ok"]
 
 
 def test_fuzzed_map_documents_give_one_line_errors():

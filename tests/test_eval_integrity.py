@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import harness  # noqa: E402
 from estimator.calibration import load_calibration  # noqa: E402
-from estimator.observers.base import VARIANTS, UnknownVariant, observer_class  # noqa: E402
+from estimator.kernel.observers.base import VARIANTS, UnknownVariant, observer_class  # noqa: E402
 
 vehicle_sim = pytest.importorskip("vehicle_sim.sensors")
 

@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from estimator.calibration import CalibrationError, load_calibration
-from estimator.observers.base import Measurements, observer_class
-from estimator.observers.kalman import (IC1, IC2, IE, IL, IO, IP, IT, ITH, IW, NX, KalmanObserver,
+from estimator.kernel.observers.base import Measurements, observer_class
+from estimator.kernel.observers.kalman import (IC1, IC2, IE, IL, IO, IP, IT, ITH, IW, NX, KalmanObserver,
                                         KalmanTuning, discretize, expm, kf_update, load_tuning,
                                         tuning_from_dict)
 
@@ -125,8 +125,7 @@ def _own_model_run(T_c1=None, seconds=3.0, seed=3, gear=1):
     x[IL] = T_o - plant.c_roll - plant.c_aero * x[IW] ** 2 + 40.0      # a small unmodelled grade
     m = Measurements()
     for n, val in (("gear_actual", gear), ("gear_target", gear), ("p_brake", 0.0)):
-        m.value[n] = float(val)
-        m.valid[n] = True
+        m.set(n, float(val), 0.0)
     out = []
     truth = []
     sig = {"omega_e": 0.05, "omega_t": 0.02, "omega_out": 0.02, "v_w_fl": 0.005, "v_w_fr": 0.005}
@@ -139,18 +138,15 @@ def _own_model_run(T_c1=None, seconds=3.0, seed=3, gear=1):
         u = np.array([T_p - T_p, tr * T_p, plant.c_roll - plant.c_aero * x[IW] ** 2])
         x = Phi @ x + Gam @ u
         m.t = t
-        m.new = []
+        m.clear_new()
         if k % 10 == 0:
             vals = {"omega_e": x[IE], "omega_t": x[IT], "omega_out": x[IO] * i_f,
                     "v_w_fl": x[IW] * cal.driveline.r_w, "v_w_fr": x[IW] * cal.driveline.r_w}
             for n, val in vals.items():
-                m.value[n] = val + sig[n] * rng.standard_normal()
-                m.valid[n] = True
-                m.stamp[n] = t
-                m.new.append(n)
-            m.value["T_e_ecu"] = T_p
-            m.valid["T_e_ecu"] = True
-        out.append(kf.step(m, DT))
+                m.set(n, float(val + sig[n] * rng.standard_normal()), t, new=True)
+            m.set("T_e_ecu", float(T_p), t)
+        kf.step(m, DT)
+        out.append(kf.output())
         truth.append((x[IC1], x[IC2], cal.driveline.k_o * x[ITH] + cal.driveline.b_o * (x[IO] - x[IW])))
     return out, np.array(truth), kf
 
@@ -176,5 +172,6 @@ def test_observer_deterministic_and_reset():
 def test_observer_waits_for_measurements():
     cal = load_calibration()
     kf = KalmanObserver.from_calibration(cal, DT)
-    out = kf.step(Measurements(), DT)
+    kf.step(Measurements(), DT)
+    out = kf.output()
     assert not out.ok and math.isnan(out.T_c)

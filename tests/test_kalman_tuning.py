@@ -10,7 +10,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import harness  # noqa: E402
 from estimator.calibration import load_calibration  # noqa: E402
-from estimator.observers.kalman import TUNING_PATH, KalmanTuning, load_tuning  # noqa: E402
+from estimator.kernel.observers.kalman import TUNING_PATH, KalmanTuning, load_tuning  # noqa: E402
 
 pytest.importorskip("vehicle_sim.scenarios")
 

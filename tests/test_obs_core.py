@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from estimator.calibration import load_calibration
-from estimator.core import EstimatorCore
+from estimator.kernel.contract import MEASUREMENT_NAMES
+from estimator.kernel.core import EstimatorCore
 from test_obs_model import bus, run_core
 
 VARIANTS = ("paper", "improved")
@@ -59,7 +60,7 @@ def test_grid_anchored_on_first_sample_and_uses_only_past_samples(cal):
     assert core.advance(10.0053) == []           # nothing twice
     # a sample stamped after step 5 is not seen by step 5, and a late one is counted
     core.update("omega_t", 10.00531, 90.0)
-    assert core.meas.value["omega_t"] != 90.0
+    assert core.meas.get("omega_t") != 90.0
     core.update("omega_t", 10.001, 91.0)
     assert core.counters["late"] == 1
 
@@ -134,22 +135,21 @@ def test_no_truth_leak_extra_samples_do_not_change_estimates(cal, prod_samples):
 
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_coast_equals_repeated_steps(cal, prod_samples, variant):
-    """The closed-form ``coast`` of n steps gives exactly what n plain steps give."""
-    import copy
-
-    core = EstimatorCore(cal, variant)
-    run_core(core, [s for s in prod_samples if s[0] < 1.25])      # into the shift
-    obs_a, obs_b = core.observer, copy.deepcopy(core.observer)
-    meas_a, meas_b = core.meas, copy.deepcopy(core.meas)
-    meas_a.new = meas_b.new = []
-    outs = obs_a.coast(meas_a, core.dt, 9)
-    steps = []
+    """The closed-form ``coast`` of n steps leaves exactly what n plain steps leave (two cores fed the
+    same samples into the shift, one coasted, one stepped)."""
+    cores = [EstimatorCore(cal, variant) for _ in range(2)]
+    for core in cores:
+        run_core(core, [s for s in prod_samples if s[0] < 1.25])
+    (a, b) = cores
+    a.meas.clear_new()
+    b.meas.clear_new()
+    a.observer.coast(a.meas, a.dt, 9)
     for _ in range(9):
-        meas_b.k += 1
-        meas_b.t = meas_b.t0 + meas_b.k * meas_b.dt
-        steps.append(obs_b.step(meas_b, core.dt))
-    assert [tuple(o) for o in outs] == [tuple(o) for o in steps]
-    assert meas_a.k == meas_b.k and meas_a.t == meas_b.t
+        b.meas.k += 1
+        b.meas.t = b.meas.t0 + b.meas.k * b.meas.dt
+        b.observer.step(b.meas, b.dt)
+    assert tuple(a.observer.output()) == tuple(b.observer.output())
+    assert a.meas.k == b.meas.k and a.meas.t == b.meas.t
 
 
 @pytest.mark.parametrize("variant", VARIANTS)
@@ -159,7 +159,7 @@ def test_garbage_inputs_never_raise_and_estimates_stay_finite(cal, variant):
 
     rng = random.Random(7)
     core = EstimatorCore(cal, variant)
-    names = [n for n in core.required] + ["T_e_ecu", "a_x", "p_brake", "pedal"]
+    names = [MEASUREMENT_NAMES[i] for i in core.required] + ["T_e_ecu", "a_x", "p_brake", "pedal"]
     t = 0.0
     ests = []
     for _ in range(6000):

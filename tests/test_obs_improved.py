@@ -2,8 +2,8 @@
 import pytest
 
 from estimator.calibration import load_calibration
-from estimator.core import EstimatorCore
-from estimator.observers.improved import ImprovedObserver
+from estimator.kernel.core import EstimatorCore
+from estimator.kernel.observers.improved import ImprovedObserver
 from test_obs_model import bus, nrmse, run_core, simulate
 
 

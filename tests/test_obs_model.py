@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from estimator.calibration import G, load_calibration
-from estimator.observers.turbine import ConverterMap
+from estimator.kernel.observers.turbine import ConverterMap
 
 
 def simulate(cal=None, T_end=4.0, dt=1e-4, t_shift=1.5, pedal=0.5, grade=0.0, v0=8.0, mass_scale=1.0,

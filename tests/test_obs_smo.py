@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from estimator.calibration import load_calibration
-from estimator.observers.smo import OutputShaftSMO, design, sto_condition, sto_lambda_min
+from estimator.kernel.observers.smo import OutputShaftSMO, design, sto_condition, sto_lambda_min
 
 
 def _gains(delta_T=1000.0, omega_n=20.0, zeta=0.9):

@@ -4,7 +4,7 @@ import random
 import pytest
 
 from estimator.calibration import load_calibration
-from estimator.observers.split import active_pair, condition, output_torque, split_pair
+from estimator.kernel.observers.split import active_pair, condition, output_torque, split_pair
 
 
 def test_split_inverts_the_forward_map_exactly():

@@ -4,7 +4,7 @@ import cmath
 import numpy as np
 import pytest
 
-from estimator.observers.uio import (LumpedClutchUIO, continuous_gains, continuous_poles, discrete_gains,
+from estimator.kernel.observers.uio import (LumpedClutchUIO, continuous_gains, continuous_poles, discrete_gains,
                                      error_matrix)
 
 J_T = 0.05

@@ -52,14 +52,12 @@ def test_list_scenarios(capsys):
 def test_sim_log_is_candump_from_zero_with_right_crcs_and_truth(sim_log, tmp_path):
     from dbc.codec import Codec
     from estimator.service.io import open_log
-    from estimator.service.rxcheck import RxChecker
-
     frames = list(open_log(sim_log))
     assert 0 <= frames[0].timestamp < 0.02 and frames[-1].timestamp > 2.5
-    rx = RxChecker(Codec())
-    res = [rx.check(m) for m in frames]
-    assert all(r.ok for r in res) and rx.e2e_errors == 0
-    names = {r.message for r in res}
+    codec = Codec()
+    specs = [codec.message(m.arbitration_id) for m in frames]
+    assert all(len(m.data) == s.length and s.e2e.check(m.data) for m, s in zip(frames, specs))
+    names = {s.name for s in specs}
     assert {"SimTruthClutch", "SimTruthDriveline", "EngineData", "WheelSpeeds"} <= names
     no_truth = tmp_path / "nt.log"
     assert sim_main(["--scenario", "upshift-1-2", "--log", str(no_truth), "--no-truth"]) == 0

@@ -150,7 +150,7 @@ def test_enobufs_on_send_is_counted_not_fatal(clock):
 
 
 def test_rotating_recording_replays_across_files_bit_identical(tmp_path, clock):
-    from estimator.service.pipeline import Pipeline
+    from estimator.kernel.pipeline import Pipeline
     from estimator.service.replay import run_replay
 
     frames = input_frames(1.0)

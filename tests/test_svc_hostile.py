@@ -17,7 +17,7 @@ from dbc.codec import Codec
 from estimator.calibration import load_calibration
 from estimator.cli import main as estimator_main
 from estimator.config import load_config
-from estimator.service.pipeline import Pipeline
+from estimator.kernel.pipeline import Pipeline
 from estimator.service.replay import run_replay
 
 CODEC = Codec()
@@ -93,11 +93,11 @@ def test_output_speed_minus_2000_then_0_while_initialising_does_not_crash(varian
 
 
 # ------------------------------------------------------------------ issue 12.2: one bad timestamp
-def _replay(path: Path, tmp: Path, name: str, engine: str = "python"):
+def _replay(path: Path, tmp: Path, name: str):
     p = _pipe()
     out = tmp / f"{name}.out.log"
     t0 = time.monotonic()
-    res = run_replay([path], p, out_path=out, engine=engine)
+    res = run_replay([path], p, out_path=out)
     return res, p, out.read_bytes(), time.monotonic() - t0
 
 
@@ -105,13 +105,12 @@ def _stamp(m: can.Message, t: float) -> can.Message:
     return can.Message(timestamp=t, arbitration_id=m.arbitration_id, data=m.data, is_extended_id=False)
 
 
-@pytest.mark.parametrize("engine", ["python", "auto"])
-def test_one_epoch_stamp_in_a_sim_log_is_an_outlier(tmp_path, engine):
+def test_one_epoch_stamp_in_a_sim_log_is_an_outlier(tmp_path):
     """A single line stamped at a Unix epoch time made the grid run for ever (both engines)."""
     clean = _replay(_write(tmp_path / "clean.log", FRAMES), tmp_path, "clean")
     bad = list(FRAMES)
     bad.insert(len(bad) // 2, _stamp(FRAMES[len(bad) // 2], 1797140510.945989))
-    res, p, data, wall = _replay(_write(tmp_path / "epoch.log", bad), tmp_path, "epoch", engine)
+    res, p, data, wall = _replay(_write(tmp_path / "epoch.log", bad), tmp_path, "epoch")
     assert wall < 30
     assert data == clean[2]                     # the outlier changed nothing else
     assert p.stats["time_outliers"] == 1 and p.stats["time_jumps"] == 0
@@ -194,7 +193,7 @@ def test_outputs_are_checked_before_the_work(tmp_path, capsys):
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full")
 def test_a_full_disk_is_exit_3_not_an_internal_error(tmp_path, capsys):
     log = _write(tmp_path / "in.log", FRAMES[:2000])
-    code, err = _cli(capsys, "replay", log, "--out", "/dev/full", "--engine", "python")
+    code, err = _cli(capsys, "replay", log, "--out", "/dev/full")
     assert code == 3 and "No space left" in err
 
 
@@ -209,9 +208,8 @@ def test_a_broken_gz_log_is_exit_3(tmp_path, capsys, damage):
         z[len(z) // 2: len(z) // 2 + 16] = bytes(16)
     log = tmp_path / "in.log.gz"
     log.write_bytes(bytes(z))
-    for engine in ("python", "auto"):
-        code, err = _cli(capsys, "replay", log, "--out", tmp_path / "o.log", "--engine", engine)
-        assert code == 3 and "compressed" in err, err
+    code, err = _cli(capsys, "replay", log, "--out", tmp_path / "o.log")
+    assert code == 3 and "compressed" in err, err
 
 
 def test_sigterm_keeps_a_partial_output_and_the_old_file(tmp_path):
@@ -222,9 +220,12 @@ def test_sigterm_keeps_a_partial_output_and_the_old_file(tmp_path):
     log = _write(tmp_path / "long.log", frames)
     out = tmp_path / "est.log"
     out.write_text("precious\n")
-    proc = subprocess.Popen([sys.executable, "-m", "estimator", "replay", str(log), "--out", str(out),
-                             "--engine", "python"], cwd=ROOT, stderr=subprocess.PIPE, text=True)
-    time.sleep(3.0)
+    proc = subprocess.Popen([sys.executable, "-m", "estimator", "replay", str(log), "--out", str(out)],
+                            cwd=ROOT, stderr=subprocess.PIPE, text=True, env=dict(os.environ, CTE_PURE_PYTHON="1"))
+    deadline = time.monotonic() + 60          # (plain Python: slow enough to be stopped mid-way)
+    while not any(p.stat().st_size > 0 for p in tmp_path.glob(".tmp-*")) and time.monotonic() < deadline:
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.05)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=30)
     assert proc.returncode == 143, err

@@ -3,7 +3,7 @@ import cantools
 import pytest
 
 from dbc.codec import Codec
-from estimator.service.inputs import InputStage
+from estimator.kernel.inputs import InputStage
 from estimator.service.signal_map import load_signal_map
 from test_bus_shared import SHARED
 

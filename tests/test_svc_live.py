@@ -13,7 +13,7 @@ import pytest
 
 from dbc.codec import Codec
 from estimator.service.daemon import Daemon
-from estimator.service.pipeline import Pipeline
+from estimator.kernel.pipeline import Pipeline
 from estimator.service.replay import EstimateCollector, TruthCollector, run_replay
 from estimator.service.setup import load_setup
 
@@ -102,22 +102,19 @@ def test_live_estimates_match_truth_and_replay_of_recording_is_bit_identical(tmp
     # check (sim-time stamps) is test_svc_demo.py; this one only proves the live chain estimates.
     assert nrmse["T_c"] < 0.15, nrmse
     # (b) identity: replay of the recording == what went out on the bus, bit for bit, in order
-    #     with both replay engines (the compiled one where numba is installed)
-    from estimator.compiled._jit import HAVE_NUMBA
-
-    for engine in ("python", "compiled") if HAVE_NUMBA else ("python",):
-        p = Pipeline(s.config, s.calibration, s.codec)
-        out = tmp_path / f"replayed-{engine}.log"
-        res = run_replay([tmp_path / "rec.log"], p, out_path=out, engine=engine)
-        replayed = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(out))]
-        sent = [(m.arbitration_id, bytes(m.data)) for m in ours]
-        assert res.frames_out == len(replayed) == len(sent), engine
-        assert replayed == sent, engine
-        # and the recording's own ` T` lines carry the same frames with the same stamps
-        rec_tx = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data))
-                  for m in can.LogReader(str(tmp_path / "rec.log")) if m.arbitration_id in OURS]
-        rep = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(out))]
-        assert rec_tx == rep, engine
+    #     (the live daemon ran the scalar front end, the replay runs the batch one over the recording)
+    p = Pipeline(s.config, s.calibration, s.codec)
+    out = tmp_path / "replayed.log"
+    res = run_replay([tmp_path / "rec.log"], p, out_path=out)
+    replayed = [(m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(out))]
+    sent = [(m.arbitration_id, bytes(m.data)) for m in ours]
+    assert res.frames_out == len(replayed) == len(sent)
+    assert replayed == sent
+    # and the recording's own ` T` lines carry the same frames with the same stamps
+    rec_tx = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data))
+              for m in can.LogReader(str(tmp_path / "rec.log")) if m.arbitration_id in OURS]
+    rep = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(out))]
+    assert rec_tx == rep
 
 
 def test_listen_only_sends_nothing_but_still_estimates(tmp_path):

@@ -10,7 +10,8 @@ from dbc import DBC_PATH
 from dbc.codec import Codec
 from estimator.calibration import default_calibration_path, load_calibration
 from estimator.config import load_config
-from estimator.service.pipeline import STATE_SILENT, Pipeline
+from estimator.kernel.contract import STATE_SILENT
+from estimator.kernel.pipeline import Pipeline
 
 VARIANT = "paper"
 CODEC = Codec()

@@ -143,10 +143,10 @@ def test_reload_in_process_resets_observers_and_keeps_alive_counters(tmp_path):
         return n.config, n.calibration, n.codec
 
     d = Daemon(s.config, s.calibration, s.codec, install_signals=False, loader=loader)
-    d.pipeline._counters["ClutchTorqueEst"] = 7
+    d.pipeline.alive_counters = dict(d.pipeline.alive_counters, ClutchTorqueEst=7)
     old = d.pipeline
     d._do_reload()
-    assert calls and d.pipeline is not old and d.pipeline._counters["ClutchTorqueEst"] == 7
+    assert calls and d.pipeline is not old and d.pipeline.alive_counters["ClutchTorqueEst"] == 7
     assert d.pipeline.last_estimate is None and d.reloads == 1
 
     def bad(cp, calp):

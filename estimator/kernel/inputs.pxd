@@ -26,7 +26,7 @@ cdef class InputStage:
     cdef public list messages, timeout_order
     cdef public dict by_id, extended, bits
     cdef public object input_ids
-    cdef public int required_mask, n_samples, n_invalid
+    cdef public int required_mask, n_samples, n_invalid, last_kind
     cdef public long long frames
     cdef public str last_error
     cdef int sample_meas[MAX_SAMPLES]

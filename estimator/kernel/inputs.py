@@ -20,7 +20,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
     from dbc import _cython_shim as cython
 
 if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
-    from estimator.kernel.contract import K_COUNTER_SKIPPED, K_OK, MAX_SAMPLES, N_KINDS
+    from estimator.kernel.contract import K_COUNTER_SKIPPED, K_OK, K_RANGE, MAX_SAMPLES, N_KINDS
 from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (inputs.pxd)
@@ -109,6 +109,7 @@ class InputStage:
         self.timeout_order = sorted(self.messages, key=lambda m: m.name)
         self.frames = 0
         self.last_error = ""
+        self.last_kind = K_OK       # the verdict on the last frame taken (K_OK, K_RANGE, ... a reject kind)
         self.n_samples = 0
         self.n_invalid = 0
         if not cython.compiled:
@@ -135,6 +136,7 @@ class InputStage:
         self.frames += 1
         chk = m.check
         kind = chk.check(t, data, n)
+        self.last_kind = kind
         if kind != K_OK and kind != K_COUNTER_SKIPPED:
             self.last_error = f"{m.name}: {KIND_NAMES[kind]}"
             return -1
@@ -158,6 +160,8 @@ class InputStage:
             self.sample_ok[k] = True
             k += 1
         if bad:
+            if kind == K_OK:
+                self.last_kind = K_RANGE
             self.last_error = (f"{m.name}: {KIND_NAMES[kind] if kind != K_OK else 'range'} "
                                f"({', '.join(sorted(s.name for s in chk.bad))})")
             for e in m.entries:
@@ -168,6 +172,11 @@ class InputStage:
                     k += 1
         m.was_timed_out = False
         return k
+
+    @property
+    def last_verdict(self) -> str:
+        """The kind of the last frame taken: "ok", "counter_skipped", "range" (accepted) or a reject kind."""
+        return KIND_NAMES[self.last_kind]
 
     def on_frame(self, arbitration_id: int, data, t: float):
         """[(measurement, SI value or None = invalid)] of an accepted frame, None if rejected (Python)."""

@@ -26,8 +26,9 @@ cdef class Pipeline:
     cdef public EstimatorCore core
 
     cpdef void reset_observers(self)
-    @cython.locals(flags=int, data=bytes)
     cpdef list on_frame(self, object msg)
+    @cython.locals(flags=int, data=bytes)
+    cpdef void take_message(self, object msg)
     cdef void take_raw(self, long long t_us, long aid, int flags, const unsigned char* data, int n)
     cpdef void tick_us(self, long long now_us)
     cpdef void finish_raw(self)

@@ -178,6 +178,11 @@ class Pipeline:
     def on_frame(self, msg) -> list:
         """One received frame (a can.Message: its timestamp = input time). Returns the frames to send
         (grid instants up to it, then its own) as can.Message."""
+        self.take_message(msg)
+        return self._messages()
+
+    def take_message(self, msg) -> None:
+        """on_frame() without the output conversion: the frames stay for take_frames()."""
         flags = 0
         if msg.is_extended_id:
             flags |= F_EXTENDED
@@ -189,7 +194,6 @@ class Pipeline:
             flags |= F_FD
         data = bytes(msg.data)
         self.take_raw(round_half_even(msg.timestamp * 1e6), msg.arbitration_id, flags, data, len(data))
-        return self._messages()
 
     def on_tick(self, now: float) -> list:
         """Process the grid instants <= now (input time base). Nothing before the first input frame.

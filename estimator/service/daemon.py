@@ -29,7 +29,8 @@ from typing import Callable
 import can
 
 from estimator.service.notify import Notifier, watchdog_interval
-from estimator.service.pipeline import STATE_NAMES, Pipeline
+from estimator.kernel.contract import STATE_NAMES
+from estimator.kernel.pipeline import Pipeline
 from estimator.service.ratelog import RateLimitedLog
 
 log = logging.getLogger("estimator.daemon")
@@ -278,7 +279,7 @@ class Daemon:
             log.error("reload failed, keeping the running configuration: %s", e)
             self.notifier.ready(self.pipeline.status_text())
             return
-        new._counters = dict(self.pipeline._counters)   # receivers see a continuous alive counter
+        new.alive_counters = self.pipeline.alive_counters   # receivers see a continuous alive counter
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new
@@ -370,7 +371,7 @@ class Daemon:
                 t = self._frame_time(msg, mono)
                 if t != msg.timestamp:
                     msg.timestamp = t
-                rejected = self.pipeline.stats["frames_rejected"]
+                rejected = self.pipeline.n_frames_rejected
                 out = self.pipeline.on_frame(msg)
                 if self.recorder is not None:
                     ft = self.pipeline.frame_time
@@ -380,7 +381,7 @@ class Daemon:
                     self.recorder.rx(msg, ft)
                     self._send(earlier, record=False)
                     out = out[len(earlier):]
-                if self.pipeline.stats["frames_rejected"] != rejected:
+                if self.pipeline.n_frames_rejected != rejected:
                     self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
                                       f"{self.pipeline.inputs.last_error}")
                 self._send(out)

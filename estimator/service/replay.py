@@ -1,35 +1,42 @@
-"""`estimator replay LOG...`: run the Pipeline over recorded frames with now = log time.
+"""`estimator replay LOG...`: run the pipeline kernel over recorded frames with now = log time.
 
 Input: any log `estimator.service.io.open_log` reads (candump in all its variants, asc, blf, trc, csv,
 mf4). Several logs are replayed back to back through one pipeline (a rotated recording).
 Output: the estimate + status frames as a candump `-L` log in the input log's time base (canplayer can
-play it), optionally a CSV of the decoded estimates and, with SimTruth* frames in the log, the
-accuracy report (`--report DIR`: table on stdout, metrics.json, figures).
+play it), optionally a CSV of the decoded estimates and, with SimTruth* frames in the log, the accuracy
+report (`--report DIR`: table on stdout, metrics.json, figures).
+
+One path for every format: candump logs are scanned from their bytes straight into the kernel
+(io/candump_scan.py, compiled with the kernel; plain Python reads them with the candump reader, same
+frames); python-can formats go through python-can's readers, message by message. Output frames leave the
+kernel in blocks and are written and decoded as they come (bounded memory: nothing is kept unless the
+caller collects estimates).
 
 Ticks: the pipeline runs its periodic grid (timeouts, status, period-mode estimates) on log time, once
-up to every frame and finally up to the last timestamp of the log (our own recorded frames included),
+up to every frame and finally up to the end of the log's time base (our own recorded frames included),
 which is exactly what the live daemon did -> a recording of `estimator run` replays bit for bit.
 """
 from __future__ import annotations
 
-import csv
 import gzip
+import io
 import logging
-import sys
 import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import can
 import numpy as np
 
-from estimator.service.pipeline import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG, Pipeline
+from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.pipeline import Pipeline
 
 log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
+#: bytes of a candump log read per block (the kernel's output is written after each)
+BLOCK = 1 << 22
 
 
 class LogError(RuntimeError):
@@ -46,20 +53,6 @@ def open_log(path, channel=None):
         raise LogError(str(e)) from None
 
 
-def _frames(path, channel, stats=None):
-    from estimator.service.io import LogError as IoLogError
-
-    try:
-        src = open_log(path, channel)
-        yield from src
-        if stats is not None:
-            stats.update(getattr(src, "stats", {}))
-    except IoLogError as e:
-        raise LogError(str(e)) from None
-    except (OSError, ValueError, EOFError, zlib.error) as e:  # UnicodeDecodeError is a ValueError;
-        raise LogError(_read_error(path, e)) from None            # EOFError/zlib.error: a broken .gz
-
-
 def _read_error(path, e: BaseException) -> str:
     why = str(e).splitlines()[0] if str(e) else type(e).__name__
     if isinstance(e, EOFError):
@@ -69,6 +62,7 @@ def _read_error(path, e: BaseException) -> str:
     return f"cannot read log {path}: {why}"
 
 
+# ------------------------------------------------------------------------------------ collectors
 class EstimateCollector:
     """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows."""
 
@@ -83,23 +77,24 @@ class EstimateCollector:
         self.states: list[tuple[float, int]] = []
         self._pending = None
 
-    def feed(self, msg: can.Message) -> None:
-        aid = msg.arbitration_id
+    def feed_frame(self, t: float, aid: int, data: bytes) -> None:
         if aid == self.clutch_id:
-            d = self.codec.decode_spec(self._c, msg.data)
-            self._pending = (msg.timestamp, d)
+            self._pending = (t, self.codec.decode_spec(self._c, data))
         elif aid == self.output_id and self._pending is not None:
-            t, c = self._pending
-            o = self.codec.decode_spec(self._o, msg.data)
+            tc, c = self._pending
+            o = self.codec.decode_spec(self._o, data)
             self._pending = None
             if c["ClutchEstStep"] != o["OutputEstStep"]:
                 return
-            self.rows.append((t, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
+            self.rows.append((tc, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
                               c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
                               o["OutputShaftTorqueEst"], o["LoadTorqueEst"]))
         elif aid == self.status_id:
-            d = self.codec.decode_spec(self._s, msg.data)
-            self.states.append((msg.timestamp, d["EstimatorState"]))
+            self.states.append((t, self.codec.decode_spec(self._s, data)["EstimatorState"]))
+
+    def feed(self, msg) -> None:
+        """A can.Message of our output (the live tests' listeners)."""
+        self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
         a = np.array(self.rows, dtype=float).reshape(-1, len(EST_FIELDS))
@@ -119,16 +114,19 @@ class TruthCollector:
                 self.ids[codec.message(name).frame_id] = name
         self.data: dict[str, list] = {TRUTH_CLUTCH: [], TRUTH_DRIVELINE: []}
 
-    def feed(self, msg: can.Message) -> bool:
-        name = self.ids.get(msg.arbitration_id)
+    def feed_frame(self, t: float, aid: int, data: bytes) -> bool:
+        name = self.ids.get(aid)
         if name is None:
             return False
         try:
-            d = self.codec.decode(msg.arbitration_id, msg.data)
+            d = self.codec.decode(aid, data)
         except ValueError:
             return True
-        self.data[name].append((msg.timestamp, d))
+        self.data[name].append((t, d))
         return True
+
+    def feed(self, msg) -> bool:
+        return self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def __bool__(self) -> bool:
         return len(self.data[TRUTH_CLUTCH]) > 1 and len(self.data[TRUTH_DRIVELINE]) > 1
@@ -150,11 +148,79 @@ class TruthCollector:
 
 
 def write_csv(path, est: dict[str, np.ndarray]) -> None:
+    """The estimates as CSV (t with µs, step, valid, torques with %g)."""
+    rows = zip(*(est[k].tolist() for k in EST_FIELDS))
     with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(EST_FIELDS)
-        for row in zip(*(est[k] for k in EST_FIELDS)):
-            w.writerow([f"{row[0]:.6f}", int(row[1]), int(row[2])] + [f"{v:g}" for v in row[3:]])
+        f.write(",".join(EST_FIELDS) + "\r\n")
+        f.writelines(f"{r[0]:.6f},{int(r[1])},{int(r[2])},{r[3]:g},{r[4]:g},{r[5]:g},{r[6]:g},{r[7]:g}\r\n"
+                     for r in rows)
+
+
+# ------------------------------------------------------------------------------------- outputs
+class _WriteError(Exception):
+    """The output could not be written (ENOSPC, EIO): the OSError inside."""
+
+
+class _Output:
+    """Where the kernel's output frames go: the log (candump text or a python-can writer) and the
+    collectors, block by block."""
+
+    def __init__(self, out_path, est, res):
+        self.est, self.res = est, res
+        self.channel = None
+        self.f = self.writer = None
+        if out_path:
+            from estimator.service.io import LogError as IoLogError, open_writer
+            from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
+
+            try:
+                if _suffix(str(out_path)) in WRITE_SUFFIXES:
+                    self.writer = open_writer(str(out_path))
+                else:
+                    self.f = open(out_path, "w", encoding="ascii", newline="\n", buffering=1 << 20)
+            except IoLogError as e:
+                raise LogError(str(e)) from None
+            except OSError as e:
+                raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
+
+    def frames(self, frames: list) -> None:
+        if not frames:
+            return
+        try:
+            self._write(frames)
+        except OSError as e:
+            raise _WriteError(e) from None
+
+    def _write(self, frames: list) -> None:
+        self.res.frames_out += len(frames)
+        ch = self.channel or "can0"
+        if self.f is not None:
+            from estimator.service.io.candump_scan import format_frames
+
+            self.f.write(format_frames(frames, ch))
+        elif self.writer is not None:
+            import can
+
+            for t_us, aid, ext, data in frames:
+                self.writer.write(can.Message(timestamp=t_us / 1e6, arbitration_id=aid, is_extended_id=ext,
+                                              is_rx=False, data=data, channel=ch))
+        if self.est is not None:
+            feed = self.est.feed_frame
+            for t_us, aid, _ext, data in frames:
+                feed(t_us / 1e6, aid, data)
+
+    def close(self) -> None:
+        """Close the output (its last buffered writes: a full disk shows here); raises _WriteError."""
+        err = None
+        for f in (self.f, self.writer):
+            if f is not None:
+                try:
+                    f.close()
+                except OSError as e:
+                    err = err or e
+        self.f = self.writer = None
+        if err is not None:
+            raise _WriteError(err)
 
 
 @dataclass
@@ -163,8 +229,6 @@ class ReplayResult:
     frames_out: int = 0
     inputs: int = 0
     logs: list = field(default_factory=list)
-    t_first: float | None = None
-    t_last: float | None = None
     estimates: dict | None = None
     truth: dict | None = None
     metrics: dict | None = None
@@ -173,271 +237,176 @@ class ReplayResult:
 
     @property
     def duration(self) -> float:
-        return 0.0 if self.t_first is None else self.t_last - self.t_first
-
-
-ENGINES = ("auto", "python", "compiled")
-
-
-class EngineError(ValueError):
-    """`--engine compiled` asked for where the compiled engine cannot run (one line: why)."""
-
-
-def compiled_unavailable(pipeline: Pipeline, logs=()) -> str | None:
-    """None when the compiled engine (estimator/compiled) reproduces this replay exactly, else why not."""
-    try:
-        from estimator.compiled._jit import HAVE_NUMBA
-        from estimator.compiled.engine import supported
-    except ImportError as e:        # pragma: no cover - a broken install
-        return f"compiled engine not importable ({e})"
-    if not HAVE_NUMBA:
-        return "numba is not installed (extra `accel`)"
-    why = supported(pipeline)
-    if why:
-        return why
-    from estimator.service.io.pycan import READ_SUFFIXES, _suffix
-
-    for path in logs:
-        if _suffix(str(path)) in READ_SUFFIXES:
-            return f"{path}: not a candump log (the compiled engine reads candump)"
-    return None
-
-
-#: frames per call of the compiled engine (its per-frame arrays are ~200 bytes a frame)
-FEED_CHUNK = 1 << 18
-#: logs at least this large (bytes) take the compiled engine under "auto" even when numba still has to
-#: compile it (~50 s once; the reference replays ~1 MB of candump per second)
-AUTO_COMPILE_BYTES = 32 << 20
-
-
-def _compiled_pays_off(logs) -> bool:
-    from estimator.compiled._jit import cache_warm
-
-    if cache_warm():
-        return True
-    total = 0
-    for path in logs:
-        try:
-            total += Path(path).stat().st_size
-        except OSError:
-            pass
-    return total >= AUTO_COMPILE_BYTES
+        """Seconds of log covered by the pipeline's time base(s)."""
+        return self.pipeline.covered if self.pipeline is not None else 0.0
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, engine: str = "auto") -> ReplayResult:
-    """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump).
-
-    `engine`: "python" = the reference per-frame Pipeline; "compiled" = the compiled batch engine
-    (estimator/compiled, bit for bit the same frames; EngineError where it cannot run); "auto" = compiled
-    where it can run and numba's cache is warm (or the logs are large enough to pay for compiling it),
-    else python."""
-    if engine not in ENGINES:
-        raise EngineError(f"unknown replay engine {engine!r} (auto, python, compiled)")
-    if engine != "python":
-        why = compiled_unavailable(pipeline, logs)
-        if why is None and engine == "auto" and not _compiled_pays_off(logs):
-            why = "numba has not compiled the kernels yet and the logs are small (use --engine compiled)"
-        if why is None:
-            try:
-                return _run_replay_compiled(logs, pipeline, out_path=out_path, channel=channel,
-                                            out_channel=out_channel, collect=collect)
-            except _Discontinuous as e:
-                why = str(e)
-                pipeline.__init__(pipeline.config, pipeline.calibration, pipeline.codec, pipeline.variant,
-                                  out_codec=pipeline.out_codec)      # fresh state for the reference
-        if engine == "compiled":
-            raise EngineError(f"compiled replay engine unavailable: {why}")
-        log.debug("replay: reference engine (%s)", why)
+               collect: bool = True, progress=None) -> ReplayResult:
+    """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
+    format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
+    `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
-    if out_path:
-        from estimator.service.io import LogError as IoLogError, open_writer
-
-        try:
-            writer = open_writer(str(out_path))
-        except IoLogError as e:
-            raise LogError(str(e)) from None
-    else:
-        writer = None
     codec = pipeline.out_codec
     est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
     truth = TruthCollector(codec) if collect else None
-    on_frame = pipeline.on_frame
-    out_ch = out_channel
-    t_last = None
+    if truth is not None and truth.ids:
+        pipeline.tap(truth.ids)
+    out = _Output(out_path, est, res)
+    out.channel = out_channel
+    rx0 = pipeline.n_frames_rx
+    sizes = [_size(p) for p in logs]
+    done = 0
     try:
-        for path in logs:
-            for msg in _frames(path, channel, res.log_stats):
-                res.frames_in += 1
-                if out_ch is None:
-                    out_ch = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
-                if t_last is None:
-                    res.t_first = msg.timestamp
-                t_last = msg.timestamp if t_last is None or msg.timestamp > t_last else t_last
-                if truth is not None:
-                    truth.feed(msg)             # and on through the pipeline, as live (ignored there)
-                out = on_frame(msg)
-                if out:
-                    _emit(out, writer, est, out_ch, res)
-        _emit(pipeline.finish(), writer, est, out_ch or "can0", res)
-    except OSError as e:        # reading errors are LogErrors by now: this is the output (ENOSPC, EIO)
+        for path, size in zip(logs, sizes):
+            src = open_log(path, channel)
+            if src.format == "candump" and _fast_scan():
+                src.close()
+                _replay_candump(str(path), pipeline, channel, out, res, progress, done, sum(sizes))
+            else:
+                _replay_messages(src, path, pipeline, out, res)
+            done += size
+            if progress is not None:
+                progress(done, sum(sizes))
+        pipeline.finish_raw()
+        out.frames(pipeline.take_frames())
+        out.close()
+    except _WriteError as w:
+        e = w.args[0]
         raise LogError(f"cannot write {out_path}: {e.strerror or e}") from None
     finally:
-        if writer is not None:
-            try:
-                writer.close()
-            except OSError:
-                pass
-    res.t_last = t_last
-    res.inputs = pipeline.stats["frames_input"]
+        try:
+            out.close()             # (after an error: whatever it was, it is the one reported)
+        except _WriteError:
+            pass
+    res.frames_in = pipeline.n_frames_rx - rx0
+    res.inputs = pipeline.n_frames_input
     if est is not None:
         res.estimates = est.arrays()
-    if truth:
-        res.truth = truth.arrays()
+    if truth is not None:
+        for t, aid, data in pipeline.tapped:
+            truth.feed_frame(t, aid, data)
+        pipeline.tapped.clear()
+        if truth:
+            res.truth = truth.arrays()
     return res
 
 
-class _Discontinuous(Exception):
-    """The log's stamps jump beyond the horizon: the compiled engine leaves it to the reference."""
+def _size(path) -> int:
+    try:
+        return Path(path).stat().st_size
+    except OSError:
+        return 0
 
 
-def _check_continuous(stamps, pipeline: Pipeline, carry: list) -> None:
-    """Raise _Discontinuous if any stamp lies beyond the pipeline's horizon from the running maximum before
-    it (a superset of what Pipeline treats as a discontinuity; the compiled kernel has no such rule)."""
-    if not len(stamps):
-        return
-    t = np.round(np.asarray(stamps, dtype=float) * 1e6).astype(np.int64)
-    prev = np.maximum.accumulate(t)
-    before = np.empty_like(prev)
-    before[0] = t[0] if carry[0] is None else carry[0]
-    before[1:] = prev[:-1]
-    if carry[0] is not None:
-        before = np.maximum(before, carry[0])
-    h = pipeline.horizon_us
-    if np.any(t > before + h) or np.any(t < before - h):
-        raise _Discontinuous("time stamps jump beyond timeouts.horizon (the reference engine handles that)")
-    carry[0] = int(before[-1] if before[-1] > t[-1] else t[-1])
+def _fast_scan() -> bool:
+    """The byte scanner only where it is compiled (plain Python reads faster with the reader's regex)."""
+    from dbc import _compiled
+
+    return _compiled.compiled()
 
 
-def _run_replay_compiled(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-                         collect: bool = True) -> ReplayResult:
-    """run_replay through the compiled engine: whole logs as arrays, frames out as arrays."""
-    from estimator.compiled.engine import CompiledPipeline
-    from estimator.compiled.outputs_batch import estimates_from_events, truth_from_frames
+def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayResult) -> None:
+    """A log through python-can messages (python-can formats; candump under plain Python)."""
     from estimator.service.io import LogError as IoLogError
-    from estimator.service.io import open_log_arrays
-    from estimator.service.io.candump_batch import format_candump_arrays
-    from estimator.service.io.frames import FrameArrays
-    from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
 
-    res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
-    cp = CompiledPipeline(pipeline)
-    fout = writer = None
-    if out_path:
+    take = pipeline.take_message
+    n = 0
+    it = iter(src)
+    while True:
         try:
-            if _suffix(str(out_path)) in WRITE_SUFFIXES:
-                from estimator.service.io import open_writer
-
-                writer = open_writer(str(out_path))
-            else:
-                fout = open(out_path, "wb")
+            msg = next(it)
+        except StopIteration:
+            break
         except IoLogError as e:
             raise LogError(str(e)) from None
-        except OSError as e:
-            raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
-    out_ch = out_channel
-    t_last = None
-    carry = [None]              # running max stamp (us) over the logs, for _check_continuous
-    outs, truth_parts = [], []
-    codec = pipeline.out_codec
-    truth_ids = [codec.message(n).frame_id for n in (TRUTH_CLUTCH, TRUTH_DRIVELINE) if n in codec]
+        except (OSError, ValueError, EOFError, zlib.error) as e:     # UnicodeDecodeError is a ValueError
+            raise LogError(_read_error(path, e)) from None
+        if out.channel is None:
+            out.channel = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
+        take(msg)
+        n += 1
+        if n & 0x3FFF == 0:
+            out.frames(pipeline.take_frames())
+    res.log_stats.update(getattr(src, "stats", {}))
+    out.frames(pipeline.take_frames())
 
-    def emit(fb):
-        if not len(fb):
-            return
-        res.frames_out += len(fb)
-        if fout is not None:
-            fout.write(format_candump_arrays(fb.timestamp, fb.arbitration_id, fb.is_extended, fb.data,
-                                             fb.length, out_ch or "can0"))
-        elif writer is not None:
-            for j in range(len(fb)):
-                writer.write(can.Message(timestamp=float(fb.timestamp[j]), arbitration_id=int(fb.arbitration_id[j]),
-                                         is_extended_id=bool(fb.is_extended[j]), is_rx=False,
-                                         data=fb.data[j, :fb.length[j]].tobytes(), channel=out_ch or "can0"))
-        if collect:
-            outs.append(fb)
 
+def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult, progress,
+                    done: int, total: int) -> None:
+    """A candump log scanned from its bytes into the kernel (io/candump_scan.py); other lines through
+    the reader's own code, in order."""
+    from estimator.service.io.candump import CandumpReader, _lines_of
+    from estimator.service.io.candump_scan import CandumpScan
+
+    reader = CandumpReader(io.StringIO(""), channel=channel, name=path)
+    state = {"slow": 0}
+    take = pipeline.take_message
+
+    def slow(pipe, line: bytes) -> None:
+        text = line.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
+        reader._lineno = scan.lines + state["slow"]
+        for msg in reader._slow(text):
+            if out.channel is None and scan.first_channel is None:      # the first frame of the replay
+                out.channel = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
+            take(msg)
+        state["slow"] = reader._lineno - scan.lines
+
+    scan = CandumpScan(slow, channel.encode() if channel else None)
     try:
-        for path in logs:
-            try:
-                fa, stats, _channels = open_log_arrays(str(path), channel)
-            except IoLogError as e:
-                raise LogError(str(e)) from None
-            except (OSError, ValueError, EOFError, zlib.error) as e:
-                raise LogError(_read_error(path, e)) from None
-            _check_continuous(fa.timestamp, pipeline, carry)
-            res.log_stats.update(stats)
-            n = len(fa)
-            if n == 0:
-                continue
-            if res.frames_in == 0:
-                res.t_first = float(fa.timestamp[0])
-                if out_ch is None:
-                    ch = fa.channels[int(fa.channel[0])] if fa.channels else ""
-                    out_ch = ch if ch else "can0"
-            res.frames_in += n
-            tmax = float(fa.timestamp.max())
-            t_last = tmax if t_last is None or tmax > t_last else t_last
-            if collect and truth_ids:
-                sel = np.isin(fa.arbitration_id, truth_ids)
-                if sel.any():
-                    truth_parts.append(fa.take(np.flatnonzero(sel)))
-            for a in range(0, n, FEED_CHUNK):      # bounded memory: the input stage's arrays per chunk
-                emit(cp.feed(fa.take(slice(a, a + FEED_CHUNK)) if n > FEED_CHUNK else fa))
-        if t_last is not None:
-            emit(cp.finish(t_last))
-    except OSError as e:        # reading errors are LogErrors by now: this is the output (ENOSPC, EIO)
-        raise LogError(f"cannot write {out_path}: {e.strerror or e}") from None
-    finally:
-        for f in (fout, writer):
-            if f is not None:
-                try:
-                    f.close()
-                except OSError:
-                    pass
-        cp.write_back()
-    from estimator.compiled._jit import mark_warm
-
-    mark_warm()
-    res.t_last = t_last
-    res.inputs = pipeline.stats["frames_input"]
-    if collect:
-        if outs:
-            t_out = np.concatenate([fb.timestamp for fb in outs])
-            aid = np.concatenate([fb.arbitration_id for fb in outs])
-            data = np.concatenate([fb.data for fb in outs])
-        else:
-            t_out, aid, data = np.zeros(0), np.zeros(0, np.int64), np.zeros((0, 8), np.uint8)
-        res.estimates = estimates_from_events(codec, pipeline.tx_ids, t_out, aid, data)
-        if truth_parts:
-            res.truth = truth_from_frames(codec, FrameArrays.concat(truth_parts))
-    return res
-
-
-def _emit(frames, writer, est, channel, res) -> None:
-    res.frames_out += len(frames)
-    for m in frames:
-        m.channel = channel
-        if writer is not None:
-            writer.write(m)
-        if est is not None:
-            est.feed(m)
+        f = gzip.open(path, "rb") if path.lower().endswith(".gz") else open(path, "rb")
+    except OSError as e:
+        raise LogError(f"cannot open log {path}: {e.strerror or e}") from None
+    try:
+        with f:
+            head = f.read(BLOCK)
+            first = head.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
+            lines = list(_lines_of(first))[:200]
+            mode = reader.time_mode if reader.time_mode != "auto" else reader._relative_mode(lines)
+            reader._delta = mode == "delta"
+            reader._acc = 0
+            reader._lineno = 0
+            reader._nframes = 0
+            rest = b""
+            block = head
+            n_read = len(head)
+            while True:
+                data = rest + block
+                if block:
+                    cut = data.rfind(b"\n") + 1
+                else:
+                    cut = len(data)
+                scan.scan(pipeline, data, 0, cut)
+                if out.channel is None and scan.first_channel is not None:
+                    out.channel = scan.first_channel.decode("ascii") or "can0"
+                rest = data[cut:]
+                out.frames(pipeline.take_frames())
+                if progress is not None and block:
+                    progress(done + n_read, total)
+                if not block:
+                    break
+                block = f.read(BLOCK)
+                n_read += len(block)
+    except (OSError, EOFError, zlib.error, ValueError) as e:      # (a write error is a _WriteError)
+        raise LogError(_read_error(path, e)) from None
+    scan.flush_channels()
+    st = reader.stats
+    st["lines"] = scan.lines + state["slow"]
+    st["frames"] = scan.frames + reader._nframes
+    if scan.other_channel:
+        st["other_channel"] += scan.other_channel
+    for ch, k in scan.channels.items():
+        reader.channels[ch.decode("ascii")] += k
+    reader._summary()
+    res.log_stats.update(st)
 
 
 def report(res: ReplayResult, out_dir, title: str = "", plots: bool = True) -> str:
     """Accuracy table (returned), metrics.json and figures in out_dir (truth needed)."""
-    from estimator.evaluate import evaluate
+    import sys
+
     from estimator import report as rep
+    from estimator.evaluate import evaluate
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

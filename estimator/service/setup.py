@@ -55,7 +55,7 @@ def load_setup(config_path=None, overrides: dict | None = None, calibration_path
     for name in ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus"):
         if name not in out_codec:
             raise SetupError(f"output DBC {config.files.output_dbc or 'packaged'} lacks our message {name}")
-    from estimator.observers.base import UnknownVariant, observer_class
+    from estimator.kernel.observers.base import UnknownVariant, observer_class
 
     try:
         observer_class(config.estimator.variant)

@@ -20,7 +20,7 @@ A map is a TOML file (format in docs/dbc.md, "Signal maps"; packaged maps in est
     invalid = [14]                          # DBC values meaning "no valid value" (dropped)
 
 Pure: `load_signal_map(path_or_name)` reads TOML (the only I/O), `check_signal_map(map, db)` returns the
-problems, `SignalMap.compile(codec)` precompiles `apply(message_name, signals) -> [(measurement, SI)]`.
+problems, `SignalMap.apply(message_name, signals) -> [(measurement, SI)]` converts decoded signals.
 """
 from __future__ import annotations
 
@@ -128,8 +128,6 @@ class SignalMap:
     counters: dict = field(default_factory=dict)     # message -> its alive-counter signal (or parts, LSB first)
     dbc: str = ""
     path: str = ""
-    _compiled: dict | None = None
-    _entries: dict | None = None
 
     @property
     def messages(self) -> list[str]:
@@ -147,66 +145,23 @@ class SignalMap:
         to = "omega_out" in has and wheels >= 2
         return {"T_c": tc, "T_c1/T_c2": tc and to and "gear_actual" in has, "T_o": to, "T_L": wheels >= 2}
 
-    def compile(self, codec=None) -> "SignalMap":
-        """Precompile per message one function signals -> [(measurement, SI value)] (generated code, the
-        same arithmetic as `apply_reference`)."""
-        comp: dict[str, list] = {}
-        for m in self.mappings.values():
-            comp.setdefault(m.message, []).append(
-                (m.signal, m.measurement, m.factor, m.offset, m.measurement in INTEGER_MEASUREMENTS, m.invalid,
-                 dict(m.values) or None))
-        self._entries = {k: tuple(v) for k, v in comp.items()}
-        self._compiled = {k: _gen_apply(v) for k, v in self._entries.items()}
-        return self
-
     def apply(self, message_name: str, signals: dict) -> list[tuple[str, float]]:
-        """Canonical SI values of one decoded frame's (valid) signals; absent/invalid signals are skipped."""
-        comp = self._compiled
-        if comp is None:
-            comp = self.compile()._compiled
-        fn = comp.get(message_name)
-        return fn(signals) if fn is not None else []
-
-    def apply_reference(self, message_name: str, signals: dict) -> list[tuple[str, float]]:
-        """`apply` written as a plain loop (the definition the generated code is tested against)."""
-        if self._compiled is None:
-            self.compile()
+        """Canonical SI values of one decoded message's signals (a dict of DBC values; absent or
+        map-invalid signals skipped). For evaluation tools that hold decoded signals; the service's
+        frames go through the pipeline kernel's input stage (estimator/kernel/inputs.py), same arithmetic."""
         out = []
-        for sig, meas, k, off, is_int, invalid, values in self._entries.get(message_name, ()):
-            v = signals.get(sig)
-            if v is None or (invalid and round(v, 6) in invalid):
+        for m in self.mappings.values():
+            if m.message != message_name:
                 continue
-            if is_int:
-                v = int(round(k * v + off))
-                out.append((meas, values.get(v, v) if values else v))
+            v = signals.get(m.signal)
+            if v is None or (m.invalid and round(v, 6) in m.invalid):
+                continue
+            if m.measurement in INTEGER_MEASUREMENTS:
+                v = int(round(m.factor * v + m.offset))
+                out.append((m.measurement, dict(m.values).get(v, v) if m.values else v))
             else:
-                out.append((meas, k * v + off))
+                out.append((m.measurement, m.factor * v + m.offset))
         return out
-
-
-def _gen_apply(entries):
-    """Source of one message's apply function, from its (signal, measurement, factor, offset, ...) entries."""
-    ns: dict = {}
-    lines = ["def _apply(s):", "    out = []", "    add = out.append"]
-    for i, (sig, meas, k, off, is_int, invalid, values) in enumerate(entries):
-        lines.append(f"    v = s.get({sig!r})")
-        cond = "v is not None"
-        if invalid:
-            ns[f"_inv{i}"] = invalid
-            cond += f" and round(v, 6) not in _inv{i}"
-        lines.append(f"    if {cond}:")
-        expr = f"{k!r} * v + {off!r}"          # exactly the reference arithmetic (types and -0.0 included)
-        if is_int:
-            lines.append(f"        v = int(round({expr}))")
-            if values:
-                ns[f"_val{i}"] = values
-                lines.append(f"        v = _val{i}.get(v, v)")
-            lines.append(f"        add(({meas!r}, v))")
-        else:
-            lines.append(f"        add(({meas!r}, {expr}))")
-    lines.append("    return out")
-    exec("\n".join(lines), ns)  # noqa: S102 - source built from the map's names and numbers (repr-quoted)
-    return ns["_apply"]
 
 
 def _resolve(path_or_name: str | Path | None) -> Path:

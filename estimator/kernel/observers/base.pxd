@@ -14,6 +14,8 @@ cdef class Measurements:
     @cython.locals(j=int)
     cpdef void clear_new(self)
     cpdef bint fresh(self, int i, double timeout)
+    cpdef double get(self, str name)
+    cpdef bint is_valid(self, str name)
 
 cdef class Observer:
     cdef public tuple required

@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import importlib
 import math
+from typing import NamedTuple
 
 try:
     import cython
@@ -37,7 +38,8 @@ if not cython.compiled:                # compiled: C enum members of the same va
     from estimator.kernel.contract import N_MEAS
 from estimator.kernel.contract import MEASUREMENT_NAMES
 
-__all__ = ["MEASUREMENT_NAMES", "Measurements", "Observer", "VARIANTS", "UnknownVariant", "observer_class"]
+__all__ = ["MEASUREMENT_NAMES", "Measurements", "Observer", "ObserverOutput", "VARIANTS", "UnknownVariant",
+           "observer_class"]
 
 
 class Measurements:
@@ -79,9 +81,21 @@ class Measurements:
             self.is_new[self.new[j]] = False
         self.n_new = 0
 
-    # ---- Python-side views (tests, diagnostics)
+    # ---- Python-side access by name (tests, tools; the kernel indexes the arrays)
     def get(self, name: str) -> float:
         return self.value[MEASUREMENT_NAMES.index(name)]
+
+    def is_valid(self, name: str) -> bool:
+        return self.valid[MEASUREMENT_NAMES.index(name)]
+
+    def set(self, name: str, value: float, stamp: float | None = None, new: bool = False) -> None:
+        """A sample of `name` (valid; stamped `stamp`, default the step time; `new`: arrived this step)."""
+        i = MEASUREMENT_NAMES.index(name)
+        self.value[i] = value
+        self.stamp[i] = self.t if stamp is None else stamp
+        self.valid[i] = True
+        if new:
+            self.add_new(i)
 
     def new_names(self) -> list[str]:
         return [MEASUREMENT_NAMES[self.new[j]] for j in range(self.n_new)]
@@ -118,10 +132,24 @@ class Observer:
             meas.t = meas.t0 + (k0 + j) * meas.dt
             self.step(meas, dt)
 
-    def output(self) -> tuple:
-        """(T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat, ok) of the last step."""
-        return (self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L, self.omega_t_hat, self.omega_o_hat,
-                self.omega_w_hat, self.ok)
+    def output(self) -> "ObserverOutput":
+        """The outputs of the last step."""
+        return ObserverOutput(self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L, self.omega_t_hat,
+                              self.omega_o_hat, self.omega_w_hat, self.ok)
+
+
+class ObserverOutput(NamedTuple):
+    """One observer step's estimates (SI, signs of docs/conventions.md); `ok`: the observer's own opinion."""
+
+    T_c: float
+    T_c1: float
+    T_c2: float
+    T_o: float
+    T_L: float
+    omega_t_hat: float
+    omega_o_hat: float
+    omega_w_hat: float
+    ok: bool = True
 
 
 #: variant name -> "module:Class" (imported lazily)

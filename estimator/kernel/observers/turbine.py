@@ -90,3 +90,8 @@ class ConverterMap:
         n_e = omega_e * RPM_PER_RAD_S
         self.T_p = self.scale * self.interp(self.cap, s) * n_e * n_e
         self.T_t = self.interp(self.tr, s) * self.T_p
+
+    def __call__(self, omega_e: float, omega_t: float) -> tuple[float, float]:
+        """(T_p, T_t) of eq. (8) (Python callers: tests, tools)."""
+        self.turbine(omega_e, omega_t)
+        return self.T_p, self.T_t

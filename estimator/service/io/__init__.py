@@ -22,7 +22,7 @@ from .base import Closeable, LogError, LogMessage
 from .candump import CandumpReader, CandumpWriter
 from .pycan import READ_SUFFIXES, WRITE_SUFFIXES, PyCanReader, PyCanWriter, _suffix
 
-__all__ = ["open_log", "open_log_arrays", "open_writer", "LogSource", "LogError", "LogMessage", "CandumpReader",
+__all__ = ["open_log", "open_writer", "LogSource", "LogError", "LogMessage", "CandumpReader",
            "CandumpWriter"]
 
 _SNIFF_BYTES = 65536
@@ -97,26 +97,6 @@ def open_log(path: str | Path, channel: str | None = None, *, time_mode: str = "
                        f"{', '.join(READ_SUFFIXES)})")
     return LogSource(lambda: CandumpReader(text(), channel=channel, time_mode=time_mode, name=path,
                                            close_file=True), "candump", path)
-
-
-def open_log_arrays(path: str | Path, channel: str | None = None, *, time_mode: str = "auto"):
-    """A whole log as (`FrameArrays`, stats, channels): what iterating ``open_log(path, channel)`` yields and
-    its ``stats`` / ``channels`` afterwards. candump (also .gz) goes through the batch reader
-    (`candump_batch.read_candump_arrays`), the python-can formats through `FrameArrays.from_messages`."""
-    from .frames import FrameArrays
-
-    src = open_log(path, channel, time_mode=time_mode)
-    if src.format != "candump":
-        frames = FrameArrays.from_messages(src)
-        return frames, src.stats, src.channels
-    from .candump_batch import read_candump_arrays
-
-    src.close()
-    path = str(path)
-    if path.lower().endswith(".gz"):
-        with gzip.open(path, "rb") as f:
-            return read_candump_arrays(f, channel=channel, time_mode=time_mode)
-    return read_candump_arrays(path, channel=channel, time_mode=time_mode)
 
 
 def open_writer(path: str | Path, channel: str = "vcan0"):

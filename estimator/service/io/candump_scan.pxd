@@ -1,0 +1,32 @@
+cimport cython
+from dbc.layout cimport round_half_even
+from estimator.kernel._contract cimport *
+from estimator.kernel.pipeline cimport Pipeline
+
+cdef long CAN_ERR_FLAG, CAN_ERR_MASK
+
+cpdef int _hex(int c)
+@cython.locals(n=cython.longlong, s=int, num=cython.longlong, q=cython.longlong, r=cython.longlong,
+               k=cython.longlong, e=int, x=cython.longlong)
+cpdef double ns_to_seconds(long long sec, long long fns)
+
+cdef class CandumpScan:
+    cdef public object slow, want, first_channel
+    cdef public long long lines, frames, other_channel, run_count
+    cdef public dict channels
+    cdef public bytes run_channel
+    cdef unsigned char data[8]
+    cpdef void flush_channels(self)
+    @cython.locals(i=cython.Py_ssize_t, j=cython.Py_ssize_t, nxt=cython.Py_ssize_t)
+    cpdef void scan(self, Pipeline pipe, bytes buf, Py_ssize_t start, Py_ssize_t end)
+    @cython.locals(k=cython.Py_ssize_t)
+    cdef Py_ssize_t _next_newline(self, bytes buf, Py_ssize_t j, Py_ssize_t end)
+    @cython.locals(p=cython.Py_ssize_t, sec=cython.longlong, nd=int, fns=cython.longlong, nf=int,
+                   c0=cython.Py_ssize_t, c1=cython.Py_ssize_t, h0=cython.Py_ssize_t, arb=cython.longlong,
+                   d=int, nh=int, ext=bint, n=int, hi=int, lo=int, ts=double)
+    cdef bint _fast(self, Pipeline pipe, bytes buf, Py_ssize_t i, Py_ssize_t j)
+
+@cython.locals(k=cython.Py_ssize_t)
+cdef bint _same(bytes buf, Py_ssize_t a, Py_ssize_t b, bytes name)
+
+cpdef str format_frames(list frames, str channel)

@@ -1,0 +1,210 @@
+"""The batch front end of replay for candump logs: lines of the log format are scanned straight from
+the file's bytes into the pipeline kernel (`Pipeline.take_raw`), every other line goes, in order and with
+its line number, through `CandumpReader`'s own code (`_line`) — so frames, counts and warnings are the
+reader's exactly (tests/test_replay_batch.py). Compiled with the kernel (dbc/_compiled.py).
+
+A fast line: ``(SECONDS.FRACTION) CHANNEL ID#DATA`` + optional `` R``/`` T``, ``\\n`` or ``\\r\\n``: ASCII,
+ID of 3 or 8 hex digits (no error flag), 0..8 data bytes. Its stamp is taken as the reader takes it
+(``ns / 1e9`` rounded like Python's int / int, then to whole µs as the pipeline does).
+"""
+from __future__ import annotations
+
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: C enum members / cimported functions (candump_scan.pxd)
+    from dbc.layout import round_half_even
+    from estimator.kernel.contract import F_EXTENDED
+
+CAN_ERR_FLAG = 0x20000000
+CAN_ERR_MASK = 0x1FFFFFFF
+_POW10 = (1, 10, 100, 1000, 10000, 100000, 1000000, 10000000, 100000000, 1000000000)
+
+
+def _hex(c: int) -> int:
+    """Value of an ASCII hex digit, -1 if it is none."""
+    if 48 <= c <= 57:
+        return c - 48
+    if 65 <= c <= 70:
+        return c - 55
+    if 97 <= c <= 102:
+        return c - 87
+    return -1
+
+
+def ns_to_seconds(sec: int, fns: int) -> float:
+    """(sec * 10**9 + fns) / 10**9 rounded like Python's int / int (correctly, half to even)."""
+    n = sec * 1000000000 + fns
+    if n < 9007199254740992:           # 2**53: both operands exact doubles, IEEE division is exact-rounded
+        return n / 1e9
+    # the quotient lies in sec's binade [2**e, 2**(e+1)): k = round(n / 1e9 * 2**s), s = 53 - e
+    e = 0                              # the bit length of sec (math.frexp(float(sec))[1], exactly)
+    x = sec
+    while x:
+        e += 1
+        x >>= 1
+    s = 53 - e
+    num = fns << s
+    q = num // 1000000000
+    r = num - q * 1000000000
+    k = (sec << s) + q
+    if 2 * r > 1000000000 or (2 * r == 1000000000 and (k & 1) == 1):
+        k += 1
+    return k * (2.0 ** -s)
+
+
+class CandumpScan:
+    """Counts of one log's fast lines, and the slow-line hook (a Python callable taking the line bytes)."""
+
+    def __init__(self, slow, want: bytes | None):
+        self.slow = slow
+        self.want = want            # only frames of this channel (None: all)
+        self.lines = 0
+        self.frames = 0
+        self.other_channel = 0
+        self.channels = {}          # channel bytes -> frames seen on it (fast lines)
+        self.first_channel = None
+        self.run_channel = b""      # the channel of the current run of lines and its count
+        self.run_count = 0
+        if not cython.compiled:
+            self.data = bytearray(8)
+
+    def flush_channels(self) -> None:
+        if self.run_count:
+            self.channels[self.run_channel] = self.channels.get(self.run_channel, 0) + self.run_count
+            self.run_count = 0
+
+    def scan(self, pipe, buf: bytes, start: int, end: int) -> None:
+        """Every line of buf[start:end] (whole lines; the last may lack its newline at the end of a file)."""
+        i = start
+        while i < end:
+            j = i
+            while j < end and buf[j] != 10 and buf[j] != 13:
+                j += 1
+            nxt = j + 1
+            if j < end and buf[j] == 13:
+                if j + 1 < end and buf[j + 1] == 10:
+                    nxt = j + 2
+                else:                       # a lone \r: the reader's universal newlines split there
+                    nxt = self._next_newline(buf, j, end)
+            if nxt > end:
+                nxt = end
+            if not self._fast(pipe, buf, i, j):
+                self.slow(pipe, buf[i:nxt])
+            i = nxt
+
+    def _next_newline(self, buf: bytes, j: int, end: int) -> int:
+        """A lone \\r at j: the slow path gets everything up to the next \\n (it splits like the reader)."""
+        k = j + 1
+        while k < end and buf[k] != 10:
+            k += 1
+        return k + 1
+
+    def _fast(self, pipe, buf: bytes, i: int, j: int) -> bool:
+        """Take buf[i:j] if it is a fast line (see module docstring), else False (nothing taken)."""
+        if j - i < 10 or buf[i] != 40:                     # "("
+            return False
+        p = i + 1
+        sec = 0
+        nd = 0
+        while p < j and 48 <= buf[p] <= 57:
+            if nd >= 18:
+                return False
+            sec = sec * 10 + (buf[p] - 48)
+            nd += 1
+            p += 1
+        if nd == 0 or p >= j or buf[p] != 46:              # "."
+            return False
+        p += 1
+        fns = 0
+        nf = 0
+        while p < j and 48 <= buf[p] <= 57:
+            if nf < 9:
+                fns = fns * 10 + (buf[p] - 48)
+            nf += 1
+            p += 1
+        if nf == 0 or p + 1 >= j or buf[p] != 41 or buf[p + 1] != 32:     # ") "
+            return False
+        if nf < 9:
+            fns *= _POW10[9 - nf]
+        p += 2
+        c0 = p
+        while p < j and buf[p] != 32:
+            if buf[p] < 33 or buf[p] > 126:
+                return False
+            p += 1
+        c1 = p
+        if c1 == c0 or p >= j:
+            return False
+        p += 1
+        h0 = p
+        arb = 0
+        while p < j and buf[p] != 35:                      # "#"
+            d = _hex(buf[p])
+            if d < 0:
+                return False
+            arb = (arb << 4) | d
+            p += 1
+        nh = p - h0
+        if (nh != 3 and nh != 8) or p >= j:
+            return False
+        ext = nh == 8
+        if ext:
+            if arb & CAN_ERR_FLAG:                         # an error frame: the careful path
+                return False
+            arb &= CAN_ERR_MASK
+        p += 1
+        n = 0
+        while p + 1 < j and buf[p] != 32 and buf[p] != 13:
+            hi = _hex(buf[p])
+            lo = _hex(buf[p + 1])
+            if hi < 0 or lo < 0 or n >= 8:
+                return False
+            self.data[n] = (hi << 4) | lo
+            n += 1
+            p += 2
+        if p < j and buf[p] != 32:
+            return False
+        if p < j:                                          # " R" / " T" and nothing after
+            if p + 2 != j or (buf[p + 1] != 82 and buf[p + 1] != 84):
+                return False
+        # ---- a frame: count it as the reader does, then into the pipeline
+        self.lines += 1
+        if self.run_count == 0 or not _same(buf, c0, c1, self.run_channel):
+            self.flush_channels()
+            self.run_channel = buf[c0:c1]
+        self.run_count += 1
+        if self.want is not None and self.run_channel != self.want:
+            self.other_channel += 1
+            return True
+        if self.first_channel is None:
+            self.first_channel = self.run_channel
+        self.frames += 1
+        ts = ns_to_seconds(sec, fns)
+        if cython.compiled:
+            pipe.take_raw(round_half_even(ts * 1e6), arb, F_EXTENDED if ext else 0, self.data, n)
+        else:
+            pipe.take_raw(round_half_even(ts * 1e6), arb, F_EXTENDED if ext else 0, bytes(self.data[:n]), n)
+        return True
+
+
+def _same(buf: bytes, a: int, b: int, name: bytes) -> bool:
+    """buf[a:b] == name."""
+    if b - a != len(name):
+        return False
+    for k in range(b - a):
+        if buf[a + k] != name[k]:
+            return False
+    return True
+
+
+def format_frames(frames: list, channel: str) -> str:
+    """candump -L lines of output frames (t_us, arbitration_id, is_extended, data), as CandumpWriter writes
+    them for the same can.Message (stamps whole µs)."""
+    parts = []
+    for t_us, aid, ext, data in frames:
+        ident = f"{aid:08X}" if ext else f"{aid & 0x7FF:03X}"
+        parts.append(f"({t_us // 1000000}.{t_us % 1000000:06d}) {channel} {ident}#{data.hex().upper()}\n")
+    return "".join(parts)
