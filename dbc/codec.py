@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from . import DBC_PATH
+from . import DBC_PATH, missing_hint, resolve_dbc
 from .e2e import Profile2, TABLE, INIT, XOR_OUT
 
 __all__ = [
@@ -233,13 +233,13 @@ def _load(db):
     if db is None:
         path = DBC_PATH
     elif isinstance(db, (str, Path)):
-        path = Path(db)
+        path = resolve_dbc(db)      # a path, or a packaged DBC's name ("opendbc/hyundai_2015_ccan.dbc")
     else:
         return db, None, []
     try:
         data = path.read_bytes()
     except OSError as e:
-        raise CodecError(f"cannot read DBC {path}: {e.strerror or e}") from None
+        raise CodecError(f"cannot read DBC {path}: {e.strerror or e}{missing_hint(path)}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError:

@@ -17,11 +17,9 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from estimator.errors import CalibrationError, located
+
 G = 9.81  # m/s^2
-
-
-class CalibrationError(ValueError):
-    """A calibration file is unreadable or a key is missing / mistyped / out of range."""
 
 
 # (key, kind, default) ; kind: "pos" > 0, "nonneg" >= 0, "float", "bool", "str:a|b", "posvec", "vec"
@@ -241,7 +239,11 @@ def calibration_from_dict(data: dict[str, Any], *, raw: bytes = b"", source: str
                 if default is not None:
                     out[key] = default
                 continue
-            out[key] = _check(sec, key, kind, table[key])
+            try:
+                out[key] = _check(sec, key, kind, table[key])
+            except CalibrationError as e:
+                e.field = (sec, key)
+                raise
         sections[sec] = out
     _converter(sections["torque_converter"])
     gears = sections["driveline"]["gear_ratios"]
@@ -272,4 +274,7 @@ def load_calibration(path: str | Path | None = None) -> Calibration:
         raise CalibrationError(f"calibration {p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"calibration {p}: TOML syntax error: {exc}") from None
-    return calibration_from_dict(data, raw=raw, source="<default>" if path is None else str(p))
+    try:
+        return calibration_from_dict(data, raw=raw, source="<default>" if path is None else str(p))
+    except CalibrationError as e:     # "FILE, line N: calibration [section] key: ..."
+        raise located(e, p, raw.decode("utf-8")) from None

@@ -1,8 +1,13 @@
-"""`estimator` command: run | replay | report | demo | check-config.
+"""`estimator` command: run | monitor | replay | plot | report | demo | check-config.
 
 Exit codes: 0 ok; 1 unexpected internal error (one line, `--debug` for the traceback); 2 bad usage,
-config, DBC, signal map or calibration; 3 unreadable input log; 4 CAN bus cannot be opened.
-Every error is one line on stderr: `estimator: error: ...`.
+config, DBC, signal map or calibration; 3 unreadable input log (or unwritable output); 4 CAN bus cannot
+be opened; 130 interrupted (Ctrl-C). Every error is one line on stderr: `estimator: error: ...`.
+
+Bus flags are python-can's own (`-i/--interface -c/--channel -b/--bitrate --fd --data-bitrate --timing
+--bus-kwargs`, `can.cli.add_bus_arguments`); without them the config's [bus], then python-can's
+configuration (estimator/canconfig.py). `--log-level` / `--debug` are accepted before or after the
+subcommand. `-` is stdin for `replay`'s LOG and stdout for `--out`.
 """
 from __future__ import annotations
 
@@ -15,15 +20,30 @@ from pathlib import Path
 
 import numpy as np
 
-EXIT_OK, EXIT_INTERNAL, EXIT_CONFIG, EXIT_LOG, EXIT_BUS = 0, 1, 2, 3, 4
+from estimator.errors import (EXIT_BUS, EXIT_CONFIG, EXIT_INTERNAL, EXIT_LOG, EXIT_OK,  # noqa: F401
+                              EstimatorError)
 
 log = logging.getLogger("estimator")
 
 
-class CliError(Exception):
+class CliError(EstimatorError):
+    """A one-line error of a command, with its exit code."""
+
     def __init__(self, message: str, code: int = EXIT_CONFIG):
-        super().__init__(message)
-        self.code = code
+        super().__init__(message, code=code)
+
+    @property
+    def code(self) -> int:
+        return self.exit_code
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("clutch-torque-estimator")
+    except PackageNotFoundError:   # pragma: no cover - a source tree without an install
+        return "unknown"
 
 
 def _setup_logging(level: str) -> None:
@@ -34,47 +54,91 @@ def _setup_logging(level: str) -> None:
     logging.getLogger("can").setLevel(logging.WARNING)
 
 
+def _global(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """--log-level / --debug on the main parser and (SUPPRESS: a value given before is kept) after
+    every subcommand."""
+    d = None if top else argparse.SUPPRESS
+    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default=d,
+                   help="stderr log level")
+    p.add_argument("--debug", action="store_true", default=False if top else argparse.SUPPRESS,
+                   help="tracebacks on internal errors")
+
+
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", metavar="FILE", help="service config TOML (merged over the default)")
     p.add_argument("--calibration", metavar="FILE", help="calibration TOML (default: packaged)")
     p.add_argument("--variant", choices=("paper", "improved", "kalman"), help="observer variant")
     p.add_argument("--no-e2e", action="store_true", help="skip CRC/alive-counter checks")
-    p.add_argument("--dbc", metavar="FILE", help="DBC (default: packaged clutch_torque.dbc)")
-    p.add_argument("--signal-map", metavar="FILE|NAME", help="signal map TOML or packaged map name")
+    _dbc_map(p)
     p.add_argument("--mode", choices=("period", "every_input"), help="estimate send mode")
     p.add_argument("--period", type=float, metavar="S", help="estimate period in s (0.001 .. 1)")
-    _log_level(p)
+    _global(p)
 
 
-def _log_level(p: argparse.ArgumentParser) -> None:
-    # also accepted after the subcommand; SUPPRESS keeps a value given before it
-    p.add_argument("--log-level", choices=("debug", "info", "warning", "error"), default=argparse.SUPPRESS,
-                   help="stderr log level")
+def _dbc_map(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--dbc", metavar="FILE|NAME",
+                   help="input DBC: a file or a packaged name (opendbc/hyundai_2015_ccan.dbc); default: the "
+                        "signal map's")
+    p.add_argument("--signal-map", metavar="FILE|NAME", help="signal map TOML or packaged map name")
+
+
+def _bus(p: argparse.ArgumentParser) -> None:
+    import can.cli
+
+    can.cli.add_bus_arguments(p, group_title="bus arguments (python-can's; default: --config [bus], "
+                                             "then python-can's configuration)")
+    for act in p._actions:      # an unknown interface: our one-line error (exit 4), not argparse's list
+        if act.dest == "interface":
+            act.choices, act.metavar = None, "INTERFACE"
+            act.help = "python-can interface (socketcan, virtual, pcan, kvaser, vector, ...)"
+
+
+def _out_dir(p: argparse.ArgumentParser, default: str, what: str) -> None:
+    p.add_argument("--out-dir", default=None, metavar="DIR", help=f"{what} (default {default})")
+    p.add_argument("--out", dest="out_dir_old", default=None, metavar="DIR", help=argparse.SUPPRESS)
+    p.set_defaults(out_dir_default=default)
+
+
+def _resolve_out_dir(a, cmd: str) -> str:
+    if a.out_dir_old is not None:
+        print(f"estimator {cmd}: note: --out DIR is deprecated here, use --out-dir DIR (--out is a file "
+              "everywhere else)", file=sys.stderr)
+        if a.out_dir is None:
+            return a.out_dir_old
+    return a.out_dir or a.out_dir_default
 
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="estimator", description="Clutch/output-shaft torque estimator "
                                  "for CAN buses (UIO + SMO after Han, Choi & Oh).")
-    ap.add_argument("--log-level", choices=("debug", "info", "warning", "error"), help="stderr log level")
-    ap.add_argument("--debug", action="store_true", help="tracebacks on internal errors")
+    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    _global(ap, top=True)
     sub = ap.add_subparsers(dest="cmd", metavar="COMMAND")
     sub.required = True
 
     r = sub.add_parser("run", help="the daemon: estimate live on a CAN bus")
-    r.add_argument("--interface", help="python-can interface (socketcan, virtual, ...)")
-    r.add_argument("--channel", help="CAN channel (e.g. can0, vcan0)")
+    _bus(r)
     r.add_argument("--tx-channel", help="separate channel to transmit on")
-    r.add_argument("--bitrate", type=int, help="expected bitrate (checked, never set)")
     r.add_argument("--listen-only", action="store_true", help="never transmit")
     r.add_argument("--record", metavar="FILE", help="record inputs + estimates to this candump log")
     r.add_argument("--metrics-port", type=int, help="enable the Prometheus endpoint on this port")
     _common(r)
 
+    m = sub.add_parser("monitor", help="live terminal view of the estimates on a bus (or a log played back)")
+    _bus(m)
+    m.add_argument("--log", nargs="+", metavar="LOG", help="play these logs instead of listening to a bus")
+    m.add_argument("--speed", type=float, default=1.0, metavar="X",
+                   help="--log: X times real time (default 1; 0 = as fast as possible)")
+    m.add_argument("--history", type=float, default=10.0, metavar="S", help="seconds of history per signal")
+    m.add_argument("--config", metavar="FILE", help="config TOML: our IDs, DBCs and signal map (as for run)")
+    _dbc_map(m)
+    _global(m)
+
     p = sub.add_parser("replay", help="estimate from log files (candump, asc, blf, trc, csv, mf4)")
-    p.add_argument("logs", nargs="+", metavar="LOG")
-    p.add_argument("--out", metavar="OUT.log", help="candump log of the estimate + status frames")
+    p.add_argument("logs", nargs="+", metavar="LOG", help="log files; - = candump lines on stdin")
+    p.add_argument("--out", metavar="OUT.log", help="candump log of the estimate + status frames (- = stdout)")
     p.add_argument("--csv", metavar="OUT.csv", help="CSV of the decoded estimates")
-    p.add_argument("--channel", help="only frames of this channel (multi-channel logs)")
+    p.add_argument("-c", "--channel", help="only frames of this channel (multi-channel logs)")
     p.add_argument("--report", metavar="DIR", help="accuracy report (needs SimTruth frames in the log)")
     p.add_argument("--engine", choices=("auto", "python", "compiled"), default="auto",
                    help="auto (default): the compiled engine where it applies (numba installed, variant "
@@ -82,28 +146,44 @@ def build_parser() -> argparse.ArgumentParser:
                         "the same frames bit for bit")
     _common(p)
 
+    pl = sub.add_parser("plot", help="figures of an estimate log (Figs. 2-8 of the paper; truth optional)")
+    pl.add_argument("logs", nargs="+", metavar="LOG",
+                    help="logs with our estimate frames (replay --out, run --record); a log with only inputs "
+                         "is replayed first")
+    pl.add_argument("--truth", nargs="+", metavar="LOG", help="logs with SimTruth frames (vehicle-sim --log)")
+    pl.add_argument("--out", metavar="FILE", help="one page of every figure: .png, .svg or .pdf")
+    pl.add_argument("--out-dir", metavar="DIR", help="one file per figure (fig2_T_c.png ...)")
+    pl.add_argument("--format", choices=("png", "svg", "pdf"), default="png", help="--out-dir file format")
+    pl.add_argument("--show", action="store_true", help="open an interactive window")
+    pl.add_argument("--from", dest="t_from", type=float, metavar="S", help="start time (s of log)")
+    pl.add_argument("--to", dest="t_to", type=float, metavar="S", help="end time (s of log)")
+    pl.add_argument("-c", "--channel", help="only frames of this channel")
+    _common(pl)
+
     d = sub.add_parser("demo", help="sim + estimator on an in-process virtual bus; accuracy + plots")
     d.add_argument("--scenario", default=None, help="vehicle_sim scenario (default: the demo's)")
     d.add_argument("--duration", type=float, default=None, metavar="S")
     d.add_argument("--profile", choices=("production", "paper"), default="production")
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--variant", choices=("paper", "improved", "kalman"), default="improved")
-    d.add_argument("--out", default="out/demo", metavar="DIR", help="plots + metrics (default out/demo)")
+    _out_dir(d, "out/demo", "plots + metrics")
     d.add_argument("--no-plots", action="store_true")
     d.add_argument("--speed", type=float, default=0.0, metavar="X",
                    help="pace the sim at X times real time (0 = as fast as the estimator keeps up)")
-    _log_level(d)
+    _global(d)
 
     rp = sub.add_parser("report", help="accuracy report of a log with SimTruth frames (vehicle-sim --log)")
     rp.add_argument("logs", nargs="+", metavar="LOG")
-    rp.add_argument("--out", default="out/report", metavar="DIR", help="metrics.json + figures (out/report)")
-    rp.add_argument("--channel", help="only frames of this channel")
+    _out_dir(rp, "out/report", "metrics.json + figures")
+    rp.add_argument("-c", "--channel", help="only frames of this channel")
     rp.add_argument("--no-plots", action="store_true")
     _common(rp)
 
     c = sub.add_parser("check-config", help="validate config, DBC, signal map and calibration")
     c.add_argument("file", nargs="?", metavar="FILE", help="config TOML (default: the packaged one)")
     c.add_argument("--calibration", metavar="FILE")
+    _dbc_map(c)
+    _global(c)
     return ap
 
 
@@ -113,9 +193,12 @@ def _overrides(a) -> dict:
                "tx": {"mode": getattr(a, "mode", None), "period": getattr(a, "period", None)}}
     if getattr(a, "no_e2e", False):
         o["estimator"]["e2e"] = False
+    if a.cmd in ("run", "monitor"):
+        from estimator.canconfig import bus_overrides
+
+        o["bus"] = bus_overrides(a)
     if a.cmd == "run":
-        o["bus"] = {"interface": a.interface, "channel": a.channel, "tx_channel": a.tx_channel,
-                    "bitrate": a.bitrate, "listen_only": True if a.listen_only else None}
+        o["bus"].update({"tx_channel": a.tx_channel, "listen_only": True if a.listen_only else None})
         if a.record:
             o["recording"] = {"enabled": True, "path": str(Path(a.record).resolve()), "max_bytes": 0}
         if a.metrics_port is not None:
@@ -134,13 +217,22 @@ def _load(a):
         raise CliError(str(e), EXIT_CONFIG) from None
 
 
+def _bus_config(config, command: str):
+    from estimator.canconfig import require_bus, with_python_can_fallback
+
+    config = with_python_can_fallback(config)
+    require_bus(config, command)
+    return config
+
+
 # ----------------------------------------------------------------------------------------- commands
 def cmd_run(a) -> int:
     from estimator.service.daemon import BusSetupError, Daemon
     from estimator.service.setup import load_setup
 
     s = _load(a)
-    _setup_logging(s.config.logging.level)
+    config = _bus_config(s.config, "estimator run")
+    _setup_logging(config.logging.level)
     for p in s.problems:
         if p.severity == "warning":
             log.warning("signal map: %s", p)
@@ -148,10 +240,12 @@ def cmd_run(a) -> int:
 
     def loader(config_path, calibration_path):
         n = load_setup(config_path, overrides, calibration_path)
-        return n.config, n.calibration, n.codec
+        from estimator.canconfig import with_python_can_fallback
+
+        return with_python_can_fallback(n.config), n.calibration, n.codec
 
     try:
-        d = Daemon(s.config, s.calibration, s.codec, config_path=a.config,
+        d = Daemon(config, s.calibration, s.codec, config_path=a.config,
                    calibration_path=a.calibration, loader=loader)
         return d.run()
     except BusSetupError as e:
@@ -164,6 +258,30 @@ def cmd_run(a) -> int:
         raise
 
 
+def cmd_monitor(a) -> int:
+    from estimator.monitor import run_monitor
+
+    s = _load(a)
+    config = s.config if a.log else _bus_config(s.config, "estimator monitor")
+    _setup_logging(a.log_level or "warning")
+    if a.speed < 0:
+        raise CliError("--speed must be >= 0")
+    return run_monitor(config, s, logs=a.log, speed=a.speed, history=a.history)
+
+
+def _replay_progress(logs, pipe):
+    """Progress of a replay: the pipeline's frame time (public, set per frame) over the logs' span."""
+    from estimator.progress import polled
+    from estimator.service.io.span import log_span
+
+    span = log_span(logs)
+    if span is None:
+        return polled("replay", None, lambda: pipe.stats["frames_rx"], unit="frames")
+    t0, t1 = span
+    return polled("replay", max(t1 - t0, 1e-9), lambda: None if pipe.frame_time is None else pipe.frame_time - t0,
+                  unit="s of log")
+
+
 def cmd_replay(a) -> int:
     from estimator.service.pipeline import Pipeline
     from estimator.service.replay import EngineError, LogError, compiled_unavailable, report, run_replay
@@ -174,13 +292,21 @@ def cmd_replay(a) -> int:
         if p.severity == "warning":
             log.debug("signal map: %s", p)
     pipe = Pipeline(s.config, s.calibration, s.codec)
+    streaming = "-" in a.logs or a.out == "-"
+    if streaming:   # frames out as they are computed: the reference engine, line-buffered stdout
+        if a.engine == "compiled":
+            raise CliError("--engine compiled: reads whole logs, not a stream (- as LOG or --out)", EXIT_CONFIG)
+        a.engine = "python"
+        if a.out == "-":
+            sys.stdout.reconfigure(line_buffering=True)
     if a.engine == "compiled":
         why = compiled_unavailable(pipe, a.logs)
         if why:
             raise CliError(f"--engine compiled: {why}", EXIT_CONFIG)
     t0 = time.perf_counter()
     try:
-        res = run_replay(a.logs, pipe, out_path=a.out, channel=a.channel, engine=a.engine)
+        with _replay_progress(a.logs, pipe):
+            res = run_replay(a.logs, pipe, out_path=a.out, channel=a.channel, engine=a.engine)
     except LogError as e:
         raise CliError(str(e), EXIT_LOG) from None
     except EngineError as e:
@@ -217,15 +343,28 @@ def cmd_replay(a) -> int:
             raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
         if res.truth is None:
-            print("estimator replay: no SimTruth frames in the log: no accuracy report", file=sys.stderr)
+            print("estimator replay: no SimTruth frames in the log: no accuracy report (`estimator plot` "
+                  "still draws the estimates)", file=sys.stderr)
         elif len(res.estimates["t"]) == 0:
             print("estimator replay: no estimates: no accuracy report", file=sys.stderr)
         else:
             try:
-                print(report(res, a.report, title=f"replay {', '.join(a.logs)} ({pipe.variant})"))
+                print(report(res, a.report, title=f"replay {', '.join(a.logs)} ({pipe.variant})"),
+                      file=sys.stderr if a.out == "-" else sys.stdout)
             except OSError as e:
                 raise CliError(f"cannot write the report to {a.report}: {e.strerror or e}", EXIT_LOG) from None
     return EXIT_OK
+
+
+def cmd_plot(a) -> int:
+    from estimator.plot import plot_command
+
+    s = _load(a)
+    _setup_logging(a.log_level or "warning")
+    if not (a.out or a.out_dir or a.show):
+        raise CliError("say where the figures go: --out FILE.png|.svg|.pdf, --out-dir DIR or --show")
+    return plot_command(s, a.logs, truth_logs=a.truth, out=a.out, out_dir=a.out_dir, fmt=a.format,
+                        show=a.show, t_range=(a.t_from, a.t_to), channel=a.channel)
 
 
 def cmd_check_config(a) -> int:
@@ -233,33 +372,34 @@ def cmd_check_config(a) -> int:
     from estimator.service.setup import SetupError, load_setup
 
     a.cmd = "check-config"
+    over = {"files": {"dbc": a.dbc, "signal_map": a.signal_map}}
     try:
-        s = load_setup(a.file, None, a.calibration)
+        s = load_setup(a.file, over, a.calibration)
     except SetupError as e:
         # show the whole signal-map problem list, not just the first error
-        _explain_signal_map(a)
+        _explain_signal_map(a, over)
         raise CliError(str(e), EXIT_CONFIG) from None
     c = s.config
     print(f"config {c.source}: ok")
-    print(f"DBC {c.files.dbc or 'packaged clutch_torque.dbc'}: ok ({len(s.codec.messages)} messages, "
-          f"DbcHash 0x{s.codec.dbc_hash8:02X})")
+    dbc_name = c.files.dbc or s.signal_map.dbc or "packaged clutch_torque.dbc"
+    print(f"DBC {dbc_name}: ok ({len(s.codec.messages)} messages, DbcHash 0x{s.codec.dbc_hash8:02X})")
     print(f"signal map {s.signal_map.path}: ok")
     print(format_problems(s.signal_map, s.problems))
     print(f"calibration {s.calibration.source}: ok (CalibrationHash 0x{s.calibration.hash[:2].upper()})")
     return EXIT_OK
 
 
-def _explain_signal_map(a) -> None:
+def _explain_signal_map(a, over) -> None:
     """On a failing check-config, print the full signal-map report if the map itself can be read."""
     try:
         from dbc.codec import Codec
         from estimator.config import load_config
         from estimator.service.signal_map import check_signal_map, format_problems, load_signal_map
 
-        c = load_config(a.file)
+        c = load_config(a.file, over)
         smap = load_signal_map(c.files.signal_map or None)
-        print(format_problems(smap, check_signal_map(smap, Codec(c.files.dbc or None), e2e=c.estimator.e2e)),
-              file=sys.stderr)
+        codec = Codec(c.files.dbc or smap.dbc or None)
+        print(format_problems(smap, check_signal_map(smap, codec, e2e=c.estimator.e2e)), file=sys.stderr)
     except Exception:  # noqa: BLE001 - the one-line error below says what is wrong
         pass
 
@@ -270,7 +410,7 @@ def cmd_demo(a) -> int:
     _setup_logging(a.log_level or "warning")
     try:
         run_demo(scenario=a.scenario, duration=a.duration, profile=a.profile, seed=a.seed,
-                 variant=a.variant, out_dir=a.out, plots=not a.no_plots, speed=a.speed)
+                 variant=a.variant, out_dir=_resolve_out_dir(a, "demo"), plots=not a.no_plots, speed=a.speed)
     except ValueError as e:
         raise CliError(str(e), EXIT_CONFIG) from None
     return EXIT_OK
@@ -280,28 +420,32 @@ def cmd_report(a) -> int:
     from estimator.service.pipeline import Pipeline
     from estimator.service.replay import LogError, report, run_replay
 
+    out_dir = _resolve_out_dir(a, "report")
     s = _load(a)
     _setup_logging(s.config.logging.level)
     pipe = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec)
     try:
-        res = run_replay(a.logs, pipe, channel=a.channel)
+        with _replay_progress(a.logs, pipe):
+            res = run_replay(a.logs, pipe, channel=a.channel)
     except LogError as e:
         raise CliError(str(e), EXIT_LOG) from None
-    if res.truth is None:
-        raise CliError(f"no SimTruth frames in {' '.join(a.logs)}: nothing to score against "
-                       "(write the log with vehicle-sim --log, without --no-truth)", EXIT_CONFIG)
     if len(res.estimates["t"]) == 0:
         raise CliError("no estimates (no input frames of the signal map?)", EXIT_CONFIG)
+    if res.truth is None:
+        logs = " ".join(a.logs)
+        raise CliError(f"no SimTruth frames in {logs}: no accuracy to score (a vehicle-sim --log without "
+                       f"--no-truth has them); what it can still do: `estimator plot {logs} --out-dir DIR` "
+                       "draws the estimates with their validity and the shifts the bus shows", EXIT_CONFIG)
     try:
-        print(report(res, a.out, title=f"{', '.join(a.logs)} ({pipe.variant})", plots=not a.no_plots))
+        print(report(res, out_dir, title=f"{', '.join(a.logs)} ({pipe.variant})", plots=not a.no_plots))
     except OSError as e:
-        raise CliError(f"cannot write the report to {a.out}: {e.strerror or e}", EXIT_LOG) from None
-    print(f"wrote {Path(a.out) / 'metrics.json'}" + ("" if a.no_plots else f" and figures in {a.out}/"))
+        raise CliError(f"cannot write the report to {out_dir}: {e.strerror or e}", EXIT_LOG) from None
+    print(f"wrote {Path(out_dir) / 'metrics.json'}" + ("" if a.no_plots else f" and figures in {out_dir}/"))
     return EXIT_OK
 
 
-COMMANDS = {"run": cmd_run, "replay": cmd_replay, "demo": cmd_demo, "check-config": cmd_check_config,
-            "report": cmd_report}
+COMMANDS = {"run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "plot": cmd_plot, "demo": cmd_demo,
+            "check-config": cmd_check_config, "report": cmd_report}
 
 
 def main(argv=None) -> int:
@@ -309,18 +453,20 @@ def main(argv=None) -> int:
     a = ap.parse_args(argv)
     try:
         return COMMANDS[a.cmd](a)
-    except CliError as e:
+    except EstimatorError as e:
         print(f"estimator: error: {e}", file=sys.stderr)
-        return e.code
+        return e.exit_code
     except KeyboardInterrupt:
+        print("estimator: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:   # `estimator replay - --out - | head`: the reader left; no error at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_OK
     except Exception as e:  # noqa: BLE001 - never a traceback for the user, unless --debug
         if a.debug:
             raise
         print(f"estimator: internal error: {type(e).__name__}: {e} (rerun with --debug)", file=sys.stderr)
         return EXIT_INTERNAL
-
-
 
 
 if __name__ == "__main__":

@@ -12,16 +12,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from estimator.errors import ConfigError, located
+
 DEFAULT_CONFIG_PATH = Path(__file__).with_name("data") / "default_config.toml"
 
 VARIANTS = ("paper", "improved", "kalman")
 SEND_MODES = ("period", "every_input")
 BITRATE_CHECKS = ("warn", "error", "off")
 LOG_LEVELS = ("debug", "info", "warning", "error")
-
-
-class ConfigError(ValueError):
-    """A configuration problem, with a message fit for one line on stderr."""
 
 
 @dataclass(frozen=True)
@@ -34,6 +32,8 @@ class BusConfig:
     listen_only: bool
     receive_filters: bool
     fd: bool
+    data_bitrate: int = 0
+    kwargs: dict = field(default_factory=dict)   # extra python-can Bus arguments (--bus-kwargs)
 
 
 @dataclass(frozen=True)
@@ -125,54 +125,64 @@ def _read_toml(path: Path) -> dict:
         raise ConfigError(f"{path}: not a UTF-8 text file") from None
 
 
-def _merge(base: dict, over: dict, where: str) -> dict:
+def _merge(base: dict, over: dict, where: str, at: tuple = ()) -> dict:
     out = copy.deepcopy(base)
     for key, value in over.items():
         if key not in base:
-            raise ConfigError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(base))})")
+            raise ConfigError(f"{where}: unknown key '{key}' (known: {', '.join(sorted(base))})",
+                              field=at + (key,))
         if isinstance(base[key], dict):
             if not isinstance(value, dict):
-                raise ConfigError(f"{where}: '{key}' must be a table [{key}]")
-            out[key] = _merge(base[key], value, f"{where} [{key}]")
+                raise ConfigError(f"{where}: '{key}' must be a table [{key}]", field=at + (key,))
+            # an empty default table is free-form (bus.kwargs: extra python-can bus arguments)
+            out[key] = dict(value) if not base[key] else _merge(base[key], value, f"{where} [{key}]", at + (key,))
         else:
             out[key] = value
     return out
 
 
+def _field(name: str) -> tuple[str, ...]:
+    return tuple(name.split("."))
+
+
 def _typed(section: str, key: str, value: Any, default: Any) -> Any:
     name = f"{section}.{key}"
+    f = (section, key)
     if isinstance(default, bool):
         if not isinstance(value, bool):
-            raise ConfigError(f"{name} must be true or false, got {value!r}")
+            raise ConfigError(f"{name} must be true or false, got {value!r}", field=f)
     elif isinstance(default, int):
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(f"{name} must be an integer, got {value!r}")
+            raise ConfigError(f"{name} must be an integer, got {value!r}", field=f)
     elif isinstance(default, float):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{name} must be a number, got {value!r}")
+            raise ConfigError(f"{name} must be a number, got {value!r}", field=f)
         value = float(value)
     elif isinstance(default, str):
         if not isinstance(value, str):
-            raise ConfigError(f"{name} must be a string, got {value!r}")
+            raise ConfigError(f"{name} must be a string, got {value!r}", field=f)
+    elif isinstance(default, dict):   # a free-form table (bus.kwargs: passed to python-can as it is)
+        if not isinstance(value, dict):
+            raise ConfigError(f"{name} must be a table [{name}]", field=f)
     return value
 
 
 def _choice(name: str, value: str, choices: tuple[str, ...]) -> None:
     if value not in choices:
-        raise ConfigError(f"{name} must be one of {', '.join(choices)}; got {value!r}")
+        raise ConfigError(f"{name} must be one of {', '.join(choices)}; got {value!r}", field=_field(name))
 
 
 def _between(name: str, value: float, lo: float, hi: float) -> None:
     if not lo <= value <= hi:
-        raise ConfigError(f"{name} must be in [{lo:g}, {hi:g}], got {value:g}")
+        raise ConfigError(f"{name} must be in [{lo:g}, {hi:g}], got {value:g}", field=_field(name))
 
 
 def _validate(c: Config) -> None:
     _choice("bus.bitrate_check", c.bus.bitrate_check, BITRATE_CHECKS)
     if c.bus.bitrate < 0:
-        raise ConfigError(f"bus.bitrate must be >= 0, got {c.bus.bitrate}")
-    if not c.bus.interface:
-        raise ConfigError("bus.interface must not be empty")
+        raise ConfigError(f"bus.bitrate must be >= 0, got {c.bus.bitrate}", field=("bus", "bitrate"))
+    if c.bus.data_bitrate < 0:
+        raise ConfigError(f"bus.data_bitrate must be >= 0, got {c.bus.data_bitrate}", field=("bus", "data_bitrate"))
     _choice("estimator.variant", c.estimator.variant, VARIANTS)
     _between("estimator.dt", c.estimator.dt, 1e-4, 0.1)
     _choice("tx.mode", c.tx.mode, SEND_MODES)
@@ -181,9 +191,9 @@ def _validate(c: Config) -> None:
     # the tick grid is whole microseconds: periods must be too
     for name, v in (("tx.period", c.tx.period), ("tx.status_period", c.tx.status_period)):
         if abs(v * 1e6 - round(v * 1e6)) > 1e-6:
-            raise ConfigError(f"{name} must be a whole number of microseconds, got {v!r}")
+            raise ConfigError(f"{name} must be a whole number of microseconds, got {v!r}", field=_field(name))
     if round(c.tx.status_period * 1e6) % round(c.tx.period * 1e6):
-        raise ConfigError("tx.status_period must be a multiple of tx.period")
+        raise ConfigError("tx.status_period must be a multiple of tx.period", field=("tx", "status_period"))
     ids = (c.tx.clutch_id, c.tx.output_id, c.tx.status_id)
     for name, v in zip(("tx.clutch_id", "tx.output_id", "tx.status_id"), ids):
         _between(name, v, 0, 0x1FFFFFFF)
@@ -194,9 +204,10 @@ def _validate(c: Config) -> None:
     _between("timeouts.tick_margin", c.timeouts.tick_margin, 0.0, 0.1)
     _between("metrics.port", c.metrics.port, 1, 65535)
     if c.recording.max_bytes < 0:
-        raise ConfigError(f"recording.max_bytes must be >= 0, got {c.recording.max_bytes}")
+        raise ConfigError(f"recording.max_bytes must be >= 0, got {c.recording.max_bytes}",
+                          field=("recording", "max_bytes"))
     if c.recording.enabled and not c.recording.path:
-        raise ConfigError("recording.path must be set when recording.enabled = true")
+        raise ConfigError("recording.path must be set when recording.enabled = true", field=("recording", "path"))
     _choice("logging.level", c.logging.level, LOG_LEVELS)
     _between("logging.warn_interval", c.logging.warn_interval, 0.0, 86400.0)
 
@@ -222,17 +233,30 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
     """
     data: dict = {}
     source = "<default>"
+    text = None
     if path is not None:
         p = Path(path)
         data = _read_toml(p)
         source = str(p)
+        text = p.read_text(encoding="utf-8")
         for sec, keys in (("files", ("dbc", "output_dbc", "signal_map", "calibration")), ("recording", ("path",))):
             for k in keys:
                 v = data.get(sec, {}).get(k) if isinstance(data.get(sec), dict) else None
                 if isinstance(v, str) and v and not Path(v).is_absolute():
-                    data[sec][k] = str((p.parent / v).resolve())
+                    near = (p.parent / v).resolve()
+                    # a DBC name that is not beside the config stays a name: a packaged DBC
+                    # ("opendbc/hyundai_2015_ccan.dbc", dbc.resolve_dbc)
+                    if near.exists() or k not in ("dbc", "output_dbc"):
+                        data[sec][k] = str(near)
+    overridden = set()
     for sec, kv in (overrides or {}).items():
         for k, v in kv.items():
             if v is not None:
                 data.setdefault(sec, {})[k] = v
-    return build_config(data, source)
+                overridden.add((sec, k))
+    try:
+        return build_config(data, source)
+    except ConfigError as e:   # name the file and line of the field (not when a CLI flag set it)
+        if e.field and tuple(e.field[:2]) not in overridden:
+            raise located(e, source, text) from None
+        raise

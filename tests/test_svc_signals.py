@@ -124,7 +124,8 @@ def test_sighup_good_reload_then_bad_file_keeps_running(tmp_path, ns):
     err = p.stderr.read()
     assert rc == 0
     assert "reloaded config" in err
-    assert "reload failed, keeping the running configuration: tx.period must be a number" in err
+    # the file, the line and the field (estimator/errors.py `located`)
+    assert f"reload failed, keeping the running configuration: {cfg}, line 2: tx.period must be a number" in err
     assert "Traceback" not in err
 
 

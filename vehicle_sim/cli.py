@@ -2,13 +2,15 @@
 
     vehicle-sim --list-scenarios
     vehicle-sim --scenario NAME [--profile production|paper] [--seed N] [--duration S] --log FILE [--no-truth]
-    vehicle-sim --scenario NAME --interface IF --channel CH [--bitrate B] [--realtime | --speed X]
+    vehicle-sim --scenario NAME -i IF -c CH [-b B] [--fd] [--bus-kwargs K=V ...] [--realtime | --speed X]
 
 Frames are encoded with the one codec (`dbc.codec.Codec`): alive counters run per message from 0 and
 every CRC is right. Logs: timestamps = simulation time from 0, written as fast as possible; `.log`
 (or no extension) = candump `-L` format, other extensions go to python-can's writer for that format
 (asc, blf, trc, csv, mf4). On a bus the frames are paced in real time (`--speed X`: X times real time,
-0 = as fast as possible). Exit codes: 0 ok, 2 bad arguments / unknown scenario, 3 log not writable,
+0 = as fast as possible). Bus flags are python-can's own (`can.cli.add_bus_arguments`); without -i/-c
+python-can's configuration (CAN_INTERFACE, ~/.canrc, ...) names the bus; `--log` with a bus flag is an
+error (one output per run). Exit codes: 0 ok, 2 bad arguments / unknown scenario, 3 log not writable,
 4 bus cannot be opened.
 """
 from __future__ import annotations
@@ -144,9 +146,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--duration", type=float, metavar="S")
     ap.add_argument("--no-truth", action="store_true", help="leave the SimTruth* frames out")
     ap.add_argument("--log", metavar="FILE", help="write a log (candump .log, or asc/blf/trc/csv/mf4)")
-    ap.add_argument("--interface", help="python-can interface to send on (virtual, socketcan, ...)")
-    ap.add_argument("--channel", default=None, help="CAN channel (default vcan0)")
-    ap.add_argument("--bitrate", type=int, help="bitrate for adapters that take one at open")
+    import can.cli
+
+    can.cli.add_bus_arguments(ap, group_title="bus arguments (python-can's; instead of --log)")
+    for act in ap._actions:     # an unknown interface: our one-line error (exit 4), not argparse's list
+        if act.dest == "interface":
+            act.choices, act.metavar = None, "INTERFACE"
+            act.help = "python-can interface to send on (socketcan, virtual, pcan, ...)"
     ap.add_argument("--realtime", action="store_true", help="pace in real time (the default on a bus)")
     ap.add_argument("--speed", type=float, default=None, metavar="X",
                     help="pace at X times real time on a bus (0 = as fast as possible)")
@@ -173,8 +179,11 @@ def _main(a) -> int:
         return EXIT_OK
     if not a.scenario:
         raise SimCliError("give --list-scenarios or --scenario NAME with --log FILE or --interface IF")
-    if not a.log and not a.interface:
-        raise SimCliError("give --log FILE or --interface IF [--channel CH]")
+    bus_flags = [f for f, d in (("--interface", "interface"), ("--bitrate", "bitrate"), ("--fd", "fd"),
+                                ("--data-bitrate", "data_bitrate"), ("--timing", "timing"),
+                                ("--bus-kwargs", "bus_kwargs")) if getattr(a, d, None) not in (None, False)]
+    if a.log and bus_flags:
+        raise SimCliError(f"--log writes a file, {'/'.join(bus_flags)} is for a bus: give one of them")
     if a.duration is not None and not 0 < a.duration <= 36000:
         raise SimCliError(f"--duration must be in (0, 36000] s, got {a.duration:g}")
     speed = 1.0 if a.speed is None else a.speed
@@ -187,33 +196,61 @@ def _main(a) -> int:
     from dbc.codec import Codec
 
     codec = Codec()
+    bus = None if a.log else open_bus(a)          # before the simulation: a bad bus fails fast
     t0 = time.perf_counter()
-    arrays, result = simulate_arrays(a.scenario, a.profile, a.seed, a.duration, not a.no_truth)
-    channel = a.channel or "vcan0"
-    if a.log:
-        try:
-            n = write_log(arrays, codec, a.log, channel)
-        except (OSError, ValueError) as e:
-            raise SimCliError(f"cannot write log {a.log}: {e}", EXIT_IO) from None
-        dur = float(result.t[-1]) if len(result.t) else 0.0
-        print(f"vehicle-sim: {a.scenario}: {n} frames over {dur:.2f} s -> {a.log} "
-              f"({time.perf_counter() - t0:.2f} s)", file=sys.stderr)
-        return EXIT_OK
-    import can
-
-    kw = {"interface": a.interface, "channel": channel}
-    if a.bitrate and a.interface not in ("socketcan", "virtual"):
-        kw["bitrate"] = a.bitrate
     try:
-        bus = can.Bus(**kw)
-    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError) as e:
-        raise SimCliError(f"cannot open {a.interface} channel {channel!r}: {e}", EXIT_BUS) from None
-    try:
+        with _stage(f"vehicle-sim: simulating {a.scenario}"):
+            arrays, result = simulate_arrays(a.scenario, a.profile, a.seed, a.duration, not a.no_truth)
+        channel = getattr(a, "channel", None) or "vcan0"
+        if a.log:
+            try:
+                with _stage(f"vehicle-sim: writing {a.log}"):
+                    n = write_log(arrays, codec, a.log, channel)
+            except (OSError, ValueError) as e:
+                raise SimCliError(f"cannot write log {a.log}: {e}", EXIT_IO) from None
+            dur = float(result.t[-1]) if len(result.t) else 0.0
+            print(f"vehicle-sim: {a.scenario}: {n} frames over {dur:.2f} s -> {a.log} "
+                  f"({time.perf_counter() - t0:.2f} s)", file=sys.stderr)
+            return EXIT_OK
         n = send_on_bus(arrays, codec, bus, speed)
     finally:
-        bus.shutdown()
-    print(f"vehicle-sim: {a.scenario}: sent {n} frames on {a.interface} {channel}", file=sys.stderr)
+        if bus is not None:
+            bus.shutdown()
+    print(f"vehicle-sim: {a.scenario}: sent {n} frames on {bus.channel_info}", file=sys.stderr)
     return EXIT_OK
+
+
+def _stage(text: str):
+    """A spinner with the elapsed time on a terminal (estimator.progress; nothing without rich/a TTY)."""
+    try:
+        from estimator.progress import bar
+    except ImportError:     # pragma: no cover - the plant installed without the estimator
+        from contextlib import nullcontext
+
+        return nullcontext()
+    return bar(text)
+
+
+def open_bus(a):
+    """The bus of python-can's flags in `a`; what they leave out python-can fills from its configuration
+    (CAN_INTERFACE, ~/.canrc). One-line SimCliError when none is configured or it cannot open."""
+    import can
+
+    kw = {k: getattr(a, k) for k in ("interface", "channel", "fd", "data_bitrate", "timing")
+          if getattr(a, k, None) not in (None, False)}
+    kw.update(getattr(a, "bus_kwargs", None) or {})
+    if getattr(a, "bitrate", None) and getattr(a, "interface", None) not in ("socketcan", "virtual"):
+        kw["bitrate"] = a.bitrate
+    try:
+        return can.Bus(**kw)
+    except can.CanInterfaceNotImplementedError as e:
+        if not kw.get("interface") and "None" in str(e):      # python-can's config names none either
+            raise SimCliError("give --log FILE, or a bus: -i/--interface IF -c/--channel CH (or python-can's "
+                              "CAN_INTERFACE/CAN_CHANNEL or ~/.canrc)") from None
+        raise SimCliError(f"cannot open {kw.get('interface')} channel {kw.get('channel')!r}: {e}", EXIT_BUS) from None
+    except (can.CanError, OSError, ValueError, ImportError, NotImplementedError, TypeError) as e:
+        raise SimCliError(f"cannot open {kw.get('interface') or 'the configured bus'} channel "
+                          f"{kw.get('channel')!r}: {e}", EXIT_BUS) from None
 
 
 if __name__ == "__main__":

@@ -40,7 +40,10 @@ STATUS_EVERY = 1.0      # s, sd_notify STATUS= and metrics snapshot
 BACKOFF = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
 
 
-class BusSetupError(RuntimeError):
+from estimator.errors import BusError  # noqa: E402
+
+
+class BusSetupError(BusError):
     """Cannot open the configured bus at start (unknown interface, bad channel): one line."""
 
 
@@ -50,6 +53,9 @@ def open_bus(bus_cfg, channel: str, can_filters=None, *, virtual_preserve: bool 
         kwargs["can_filters"] = can_filters
     if bus_cfg.fd:
         kwargs["fd"] = True
+    if getattr(bus_cfg, "data_bitrate", 0):
+        kwargs["data_bitrate"] = bus_cfg.data_bitrate
+    kwargs.update(getattr(bus_cfg, "kwargs", None) or {})     # --bus-kwargs / [bus.kwargs] / python-can's config
     if bus_cfg.interface == "virtual" and virtual_preserve:
         kwargs["preserve_timestamps"] = True
     if bus_cfg.bitrate and bus_cfg.interface not in ("socketcan", "virtual"):

@@ -30,8 +30,7 @@ TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
 
 
-class LogError(RuntimeError):
-    """A log that cannot be read at all (missing, unreadable, not a log): one line."""
+from estimator.errors import EngineError, LogError  # noqa: E402,F401 - one tree: estimator/errors.py
 
 
 def open_log(path, channel=None):
@@ -167,10 +166,6 @@ class ReplayResult:
 
 
 ENGINES = ("auto", "python", "compiled")
-
-
-class EngineError(ValueError):
-    """`--engine compiled` asked for where the compiled engine cannot run (one line: why)."""
 
 
 def compiled_unavailable(pipeline: Pipeline, logs=()) -> str | None:

@@ -8,10 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from estimator.config import Config, ConfigError, load_config
-
-
-class SetupError(ValueError):
-    pass
+from estimator.errors import SetupError  # noqa: F401 - raised here, imported from here by callers
 
 
 @dataclass
@@ -34,13 +31,14 @@ def load_setup(config_path=None, overrides: dict | None = None, calibration_path
     except ConfigError as e:
         raise SetupError(str(e)) from None
     try:
-        codec = Codec(config.files.dbc or None)
-    except CodecError as e:
-        raise SetupError(str(e)) from None
-    try:
         smap = load_signal_map(config.files.signal_map or None)
     except SignalMapError as e:
         raise SetupError(str(e)) from None
+    try:   # files.dbc, else the DBC the map names (a packaged name such as "opendbc/hyundai_2015_ccan.dbc")
+        codec = Codec(config.files.dbc or smap.dbc or None)
+    except CodecError as e:
+        via = "" if config.files.dbc or not smap.dbc else f"signal map {smap.path} [map] dbc: "
+        raise SetupError(f"{via}{e}") from None
     problems = check_signal_map(smap, codec, e2e=config.estimator.e2e)
     errors = [p for p in problems if p.severity == "error"]
     if errors:

@@ -4,7 +4,8 @@ A map is a TOML file (format in docs/dbc.md, "Signal maps"; packaged maps in est
 
     [map]
     name = "hyundai_2015_ccan"
-    dbc = "hyundai_2015_ccan.dbc"          # the DBC it was written for (informational)
+    dbc = "opendbc/hyundai_2015_ccan.dbc"  # the DBC it was written for: beside the map, or a packaged
+                                            # DBC's name (dbc.resolve_dbc); the default of files.dbc
 
     [messages.TCU11]                        # optional per-message settings
     cycle_time = 0.010                      # s, when the DBC has no GenMsgCycleTime (timeouts need it)
@@ -28,6 +29,8 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from estimator.errors import SignalMapError, located
 
 MAPS_DIR = Path(__file__).resolve().parent.parent / "data" / "signal_maps"
 DEFAULT_MAP = "ours"
@@ -90,10 +93,6 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
     "p_brake": (False, "no brake pressure: braking is not detected; brake torque ends up in the load estimate T_L"),
     "a_x": (False, "no longitudinal acceleration: the improved variant's grade term (improved.use_a_x) is off"),
 }
-
-
-class SignalMapError(ValueError):
-    """An unreadable or malformed signal map (one-line message)."""
 
 
 @dataclass(frozen=True)
@@ -231,12 +230,18 @@ def load_signal_map(path_or_name: str | Path | None = None) -> SignalMap:
         raise SignalMapError(f"cannot read signal map {p}: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise SignalMapError(f"signal map {p}: invalid TOML: {e}") from None
-    return parse_signal_map(doc, str(p))
+    try:
+        smap = parse_signal_map(doc, str(p))
+    except SignalMapError as e:       # "FILE, line N: ..." where the field is known
+        raise located(e, p, p.read_text(encoding="utf-8")) from None
+    if smap.dbc and not Path(smap.dbc).is_absolute() and (p.parent / smap.dbc).is_file():
+        smap.dbc = str((p.parent / smap.dbc).resolve())    # a DBC beside the map; else a packaged name
+    return smap
 
 
 def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
-    def err(msg):
-        return SignalMapError(f"signal map {path}: {msg}")
+    def err(msg, *field):
+        return SignalMapError(f"signal map {path}: {msg}", field=field or None)
 
     unknown = set(doc) - {"map", "messages", "measurements"}
     if unknown:
@@ -254,33 +259,33 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
             raise err(f"measurements.{name}: unknown key(s) {', '.join(sorted(bad))}")
         sig = entry.get("signal")
         if not isinstance(sig, str) or sig.count(".") != 1 or "" in sig.split("."):
-            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}")
+            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}", "measurements", name, "signal")
         msg, s = sig.split(".")
         unit = entry.get("unit")
         if unit is not None and ("factor" in entry or "offset" in entry):
-            raise err(f"measurements.{name}: give either unit or factor/offset, not both")
+            raise err(f"measurements.{name}: give either unit or factor/offset, not both", "measurements", name, "unit")
         if unit is not None:
             if unit not in UNITS:
-                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})")
+                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})", "measurements", name, "unit")
             _, k, off = UNITS[unit]
         else:
             k, off = entry.get("factor", 1.0), entry.get("offset", 0.0)
             if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                        for x in (k, off)) or k == 0:
-                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0")
+                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0", "measurements", name, "factor")
         req = entry.get("required", REQUIREMENTS.get(name, (False, ""))[0])
         if not isinstance(req, bool):
-            raise err(f"measurements.{name}.required must be true/false")
+            raise err(f"measurements.{name}.required must be true/false", "measurements", name, "required")
         inv = entry.get("invalid", [])
         if not isinstance(inv, list) or not all(isinstance(x, (int, float)) for x in inv):
-            raise err(f"measurements.{name}.invalid must be a list of numbers")
+            raise err(f"measurements.{name}.invalid must be a list of numbers", "measurements", name, "invalid")
         vals = entry.get("values", {})
         try:
             vals = tuple((int(a), int(b)) for a, b in vals.items())
         except (AttributeError, TypeError, ValueError):
-            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}") from None
+            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}", "measurements", name, "values") from None
         if vals and name not in INTEGER_MEASUREMENTS:
-            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}")
+            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}", "measurements", name, "values")
         mappings[name] = Mapping(name, msg, s, float(k), float(off), unit, req,
                                  frozenset(round(float(x), 6) for x in inv), vals)
     cycles, counters = {}, {}
@@ -290,14 +295,14 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
         if "cycle_time" in mt:
             ct = mt["cycle_time"]
             if not isinstance(ct, (int, float)) or isinstance(ct, bool) or not 0 < ct <= 10:
-                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]")
+                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]", "messages", mname, "cycle_time")
             cycles[mname] = float(ct)
         if "counter" in mt:
             cnt = mt["counter"]
             if isinstance(cnt, list) and cnt and all(isinstance(x, str) and x for x in cnt):
                 cnt = tuple(cnt)
             elif not isinstance(cnt, str) or not cnt:
-                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)")
+                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)", "messages", mname, "counter")
             counters[mname] = cnt
     return SignalMap(str(head.get("name", Path(path).stem)), mappings, cycles, counters,
                      str(head.get("dbc", "")), path)

@@ -7,11 +7,13 @@
 Dispatch: .asc .blf .trc .csv .mf4 .db (optionally .gz) -> python-can; everything else (.log, .txt,
 .candump, no extension) is sniffed and read by the candump reader, which takes every candump output
 format (log and screen). A missing/unreadable file or an unknown format raises `LogError` (one line).
+"-" is stdin for `open_log` (candump lines, read as they arrive) and stdout for `open_writer` (candump).
 """
 from __future__ import annotations
 
 import gzip
 import io
+import sys
 from collections import Counter
 from pathlib import Path
 from typing import Iterator
@@ -70,6 +72,9 @@ def _looks_like_candump(text: str) -> bool:
 def open_log(path: str | Path, channel: str | None = None, *, time_mode: str = "auto") -> LogSource:
     """Open a CAN log by extension/content; `channel` keeps only that interface's frames."""
     path = str(path)
+    if path == "-":     # a stream: candump lines as they arrive (`candump -L can0 | estimator replay -`)
+        return LogSource(lambda: CandumpReader(sys.stdin, channel=channel, time_mode=time_mode, name="<stdin>"),
+                         "candump", path)
     p = Path(path)
     if not p.is_file():
         raise LogError(f"cannot open log {path}: {'is a directory' if p.is_dir() else 'no such file'}")
@@ -123,6 +128,8 @@ def open_writer(path: str | Path, channel: str = "vcan0"):
     """A log writer by extension: .log/.candump (or none) -> candump -L lines; asc/blf/trc/csv/mf4/db/txt ->
     python-can's writer."""
     path = str(path)
+    if path == "-":
+        return CandumpWriter(sys.stdout, channel)
     sfx = _suffix(path)
     if sfx in WRITE_SUFFIXES:
         return PyCanWriter(path, channel)

@@ -3,9 +3,7 @@ from __future__ import annotations
 
 import can
 
-
-class LogError(Exception):
-    """An unreadable/missing/unknown-format log or an unwritable output (one-line message)."""
+from estimator.errors import LogError  # noqa: F401 - the one LogError (estimator/errors.py)
 
 
 class Closeable:
