@@ -8,7 +8,9 @@ Three threads on one in-process python-can `virtual` bus:
                the bus carries simulation time), broadcasting ClutchTorqueEst/OutputTorqueEst/Status;
   listener  -- receives the estimate frames from the bus and decodes them.
 The decoded estimates are compared with the plant's truth (evaluate/report): accuracy table on
-stdout, metrics.json + figures in --out (default out/demo).
+stdout, metrics.json + figures in --out-dir (default out/demo): the same figures as `estimator plot`
+(estimator/plot.py), one file each plus overview.png with all of them, the speeds the bus carried
+beside the plant's.
 """
 from __future__ import annotations
 
@@ -58,6 +60,24 @@ class _Listener:
         self.stop.set()
         self.th.join(2)
         self.bus.shutdown()
+
+
+def _figures(truth, est, frames, setup, out: Path, title: str) -> list[Path]:
+    """The figures of estimator/plot.py: one file each + overview.png; the bus's speeds decoded from
+    the frames the sim node sent (through the signal map, as the daemon read them)."""
+    from estimator import plot
+    from estimator.service.io.frames import FrameArrays
+
+    measured = plot.measured_from_frames(FrameArrays.from_messages(frames), setup.codec, setup.signal_map,
+                                         setup.calibration)
+    data = plot.PlotData(est, truth, measured, title)
+    paths = plot.write_figures(data, out)
+    fig = plot.overview(data)
+    fig.savefig(out / "overview.png", dpi=80)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths + [out / "overview.png"]
 
 
 def run_demo(scenario: str | None = None, duration: float | None = None, profile: str = "production",
@@ -144,7 +164,7 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     figs = []
     if plots:
         try:
-            figs = rep.plot_figures(truth, est, out)
+            figs = _figures(truth, est, frames, s, out, f"demo: {name}, {profile} sensors, {variant}")
         except ImportError:
             print("note: matplotlib not installed (extra `plot`): no figures", file=sys.stderr)
     st = daemon.pipeline.stats

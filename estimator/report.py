@@ -7,7 +7,8 @@ API used by `estimator replay --report`, `estimator demo` and benchmarks/accurac
     plot_figures(truth, est, out_dir, prefix="") -> list[Path]   # analogues of the paper's Figs. 2-8
     markdown_results(rows, window="shift", signals=...) -> str   # many runs (variant x profile x scenario)
 
-matplotlib is imported lazily (Agg backend) only by `plot_figures`; the rest is the standard library.
+matplotlib is imported lazily (Agg backend) only by `plot_figures` (estimator/plot.py draws); the rest is
+the standard library and numpy.
 """
 from __future__ import annotations
 
@@ -18,16 +19,8 @@ from typing import Iterable, Mapping, Sequence
 
 __all__ = ["format_table", "write_json", "plot_figures", "markdown_results", "FIGURES", "pct"]
 
-# (figure number of the paper, signal, title, unit)
-FIGURES = (
-    (2, "T_c", "Lumped clutch torque T_c (eq. 14)", "N·m"),
-    (3, "omega_t", "Turbine speed ω_t", "rad/s"),
-    (4, "T_c1", "Clutch 1 torque T_c1 (eq. 16)", "N·m"),
-    (5, "T_c2", "Clutch 2 torque T_c2 (eq. 17)", "N·m"),
-    (6, "T_o", "Output shaft torque T_o (eq. 11)", "N·m"),
-    (7, "omega_o", "Output shaft speed ω_o (after the final drive)", "rad/s"),
-    (8, "omega_w", "Wheel speed ω_w", "rad/s"),
-)
+from estimator.plot import FIGURES  # noqa: E402 - (number, signal, title, unit, kind); matplotlib-free
+
 _WINDOWS = ("all", "steady", "shift", "torque", "inertia")
 
 
@@ -114,48 +107,15 @@ def markdown_results(rows: Iterable[Mapping], window: str = "shift",
     return "\n".join(out)
 
 
-def plot_figures(truth: Mapping, est: Mapping, out_dir: str | Path, prefix: str = "",
-                 t_range: tuple[float, float] | None = None, dpi: int = 110) -> list[Path]:
-    """PNG figures analogous to the paper's Figs. 2-8 (truth vs estimate), shift phases shaded.
+def plot_figures(truth: Mapping | None, est: Mapping, out_dir: str | Path, prefix: str = "",
+                 t_range: tuple[float, float] | None = None, dpi: int = 110, measured: Mapping | None = None,
+                 fmt: str = "png") -> list[Path]:
+    """Figures analogous to the paper's Figs. 2-8 + T_L (estimator/plot.py: the one set of figures),
+    truth vs estimate, shift phases shaded with a legend, validity visible.
 
-    Writes ``{prefix}fig{N}_{signal}.png`` for each signal present in both dicts; returns the paths.
-    """
-    import matplotlib
+    Writes ``{prefix}fig{N}_{signal}.{fmt}`` for each signal the estimate has; returns the paths."""
+    from estimator.plot import PlotData, write_figures
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-    import numpy as np
-
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t = np.asarray(truth["t"], dtype=float)
-    te = np.asarray(est["t"], dtype=float)
-    sel = np.ones(t.shape, bool) if t_range is None else (t >= t_range[0]) & (t <= t_range[1])
-    sele = np.ones(te.shape, bool) if t_range is None else (te >= t_range[0]) & (te <= t_range[1])
-    phase = np.asarray(truth.get("phase", np.zeros_like(t)))
-    valid = np.asarray(est.get("valid", np.ones(te.shape, bool)), dtype=bool)
-    paths = []
-    for num, name, title, unit in FIGURES:
-        if name not in truth or name not in est:
-            continue
-        fig, ax = plt.subplots(figsize=(8, 3.4))
-        for ph, color in ((1, "#f3d9a4"), (2, "#c9def5")):
-            on = (phase == ph) & sel
-            if on.any():
-                edges = np.flatnonzero(np.diff(np.concatenate(([0], on.astype(int), [0]))))
-                for a, b in zip(edges[::2], edges[1::2]):
-                    ax.axvspan(t[a], t[b - 1], color=color, lw=0)
-        ax.plot(t[sel], np.asarray(truth[name])[sel], "k-", lw=1.2, label="actual")
-        xe = np.where(valid, np.asarray(est[name], dtype=float), np.nan)
-        ax.step(te[sele], xe[sele], "r--", lw=1.0, where="post", label="estimated")
-        ax.set_title(f"Fig. {num} analogue: {title}")
-        ax.set_xlabel("time (s)")
-        ax.set_ylabel(unit)
-        ax.grid(alpha=0.3)
-        ax.legend(loc="best", fontsize=8)
-        fig.tight_layout()
-        p = out_dir / f"{prefix}fig{num}_{name}.png"
-        fig.savefig(p, dpi=dpi)
-        plt.close(fig)
-        paths.append(p)
-    return paths
+    return write_figures(PlotData(dict(est), None if truth is None else dict(truth),
+                                  None if measured is None else dict(measured)),
+                         out_dir, fmt=fmt, prefix=prefix, t_range=t_range, dpi=dpi)

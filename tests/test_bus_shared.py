@@ -18,7 +18,12 @@ SHARED = _find_shared()
 
 
 def shared_file(*parts: str) -> Path:
-    """A file under shared/data; the calling test is skipped (with the reason) when it is absent."""
+    """A file under shared/data; the calling test is skipped (with the reason) when it is absent.
+    The production DBCs ("dbc", name) are the packaged copies (dbc/opendbc/), never skipped."""
+    if parts[:1] == ("dbc",):
+        from dbc import PACKAGE_DIR
+
+        return PACKAGE_DIR.joinpath("opendbc", *parts[1:])
     p = SHARED.joinpath(*parts)
     if not p.exists():
         pytest.skip(f"shared data file {p} absent")
@@ -29,7 +34,7 @@ _codecs: dict = {}
 
 
 def shared_codec(name: str):
-    """Codec of a production DBC under /work/shared/data/dbc, built once per test session."""
+    """Codec of a packaged production DBC (dbc/opendbc/), built once per test session."""
     from dbc.codec import Codec
 
     p = shared_file("dbc", name)

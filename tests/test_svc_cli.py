@@ -17,7 +17,7 @@ from test_bus_shared import SHARED
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = SHARED / "candump-samples"
-SHARED_DBC = SHARED / "dbc"
+SHARED_DBC = ROOT / "dbc" / "opendbc"      # the production DBCs, packaged
 SAMPLE_LOGS = sorted(p for p in SAMPLES.glob("*") if p.name not in ("README.md", "candump-help.txt")) \
     if SAMPLES.is_dir() else []
 
@@ -76,11 +76,15 @@ def test_sim_other_format_by_extension(tmp_path):
 
 @pytest.mark.parametrize("argv,frag", [
     (["--scenario", "nope", "--log", "/tmp/x.log"], "unknown scenario"),
-    (["--scenario", "launch"], "give --log FILE or --interface"),
+    (["--scenario", "launch"], "give --log FILE, or a bus: -i/--interface"),
+    (["--scenario", "launch", "--log", "/tmp/x.log", "--interface", "virtual"], "--interface is for a bus"),
     (["--scenario", "launch", "--log", "/no/such/dir/x.log"], "no such directory"),
     (["--scenario", "launch", "--interface", "nosuchbus", "--channel", "x"], "cannot open"),
 ])
-def test_sim_errors_one_line(capsys, argv, frag):
+def test_sim_errors_one_line(capsys, monkeypatch, tmp_path, argv, frag):
+    for k in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_BITRATE", "CAN_CONFIG"):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("HOME", str(tmp_path))          # no ~/.canrc of the machine
     code, _out, err = run(capsys, sim_main, *argv)
     assert code != 0 and frag in one_line_error(err, "vehicle-sim")
 
