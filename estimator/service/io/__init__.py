@@ -60,6 +60,27 @@ class LogSource(Closeable):
         self._reader.close()
 
 
+class LineStream:
+    """A pipe as the candump reader's text file: `read(n)` returns the whole lines available now (at
+    least one; "" at the end) instead of waiting for n characters, so frames are processed as they
+    arrive. `raw`: a binary buffered stream (sys.stdin.buffer)."""
+
+    def __init__(self, raw):
+        self._raw = raw
+
+    def readline(self) -> str:
+        return self._raw.readline().decode("utf-8", errors="replace")
+
+    def read(self, n: int = -1) -> str:
+        data = self._raw.read1(n if n and n > 0 else 1 << 16)
+        if data and not data.endswith(b"\n"):
+            data += self._raw.readline()          # complete the last line (a UTF-8 boundary too)
+        return data.decode("utf-8", errors="replace")
+
+    def close(self) -> None:
+        pass
+
+
 def _looks_like_candump(text: str) -> bool:
     """True when the first lines hold at least one frame or DROPCOUNT line the candump reader accepts."""
     lines = text.splitlines(keepends=True)[:200]
@@ -73,8 +94,8 @@ def open_log(path: str | Path, channel: str | None = None, *, time_mode: str = "
     """Open a CAN log by extension/content; `channel` keeps only that interface's frames."""
     path = str(path)
     if path == "-":     # a stream: candump lines as they arrive (`candump -L can0 | estimator replay -`)
-        return LogSource(lambda: CandumpReader(sys.stdin, channel=channel, time_mode=time_mode, name="<stdin>"),
-                         "candump", path)
+        return LogSource(lambda: CandumpReader(LineStream(sys.stdin.buffer), channel=channel, time_mode=time_mode,
+                                               name="<stdin>"), "candump", path)
     p = Path(path)
     if not p.is_file():
         raise LogError(f"cannot open log {path}: {'is a directory' if p.is_dir() else 'no such file'}")
