@@ -314,6 +314,8 @@ def cmd_replay(a) -> int:
             res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
                              engine=a.engine)
     except LogError as e:
+        if a.out == "-" and isinstance(e.__context__, BrokenPipeError):
+            raise BrokenPipeError() from None   # `... --out - | head`: the reader left (main: exit 0)
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except EngineError as e:
         raise CliError(str(e), EXIT_CONFIG) from None
