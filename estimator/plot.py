@@ -355,6 +355,6 @@ def plot_command(setup, logs, *, truth_logs=None, out=None, out_dir=None, fmt="p
     what = (f"{len(est['t'])} estimates ({np.mean(est['valid']) * 100:.1f} % valid)" if est is not None
             else "no estimates") + (", truth" if data.truth is not None else ", no truth")
     if wrote:
-        print(f"estimator plot: {what} -> {', '.join(map(str, wrote)) if len(wrote) < 4 else f'{len(wrote)} files in {out_dir}'}",
-              file=sys.stderr)
+        where = ", ".join(map(str, wrote)) if len(wrote) < 4 else f"{len(wrote)} files in {out_dir}"
+        print(f"estimator plot: {what} -> {where}", file=sys.stderr)
     return 0

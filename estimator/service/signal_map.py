@@ -259,33 +259,40 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
             raise err(f"measurements.{name}: unknown key(s) {', '.join(sorted(bad))}")
         sig = entry.get("signal")
         if not isinstance(sig, str) or sig.count(".") != 1 or "" in sig.split("."):
-            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}", "measurements", name, "signal")
+            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}",
+                      "measurements", name, "signal")
         msg, s = sig.split(".")
         unit = entry.get("unit")
         if unit is not None and ("factor" in entry or "offset" in entry):
-            raise err(f"measurements.{name}: give either unit or factor/offset, not both", "measurements", name, "unit")
+            raise err(f"measurements.{name}: give either unit or factor/offset, not both",
+                      "measurements", name, "unit")
         if unit is not None:
             if unit not in UNITS:
-                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})", "measurements", name, "unit")
+                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})",
+                          "measurements", name, "unit")
             _, k, off = UNITS[unit]
         else:
             k, off = entry.get("factor", 1.0), entry.get("offset", 0.0)
             if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                        for x in (k, off)) or k == 0:
-                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0", "measurements", name, "factor")
+                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0",
+                          "measurements", name, "factor")
         req = entry.get("required", REQUIREMENTS.get(name, (False, ""))[0])
         if not isinstance(req, bool):
             raise err(f"measurements.{name}.required must be true/false", "measurements", name, "required")
         inv = entry.get("invalid", [])
         if not isinstance(inv, list) or not all(isinstance(x, (int, float)) for x in inv):
-            raise err(f"measurements.{name}.invalid must be a list of numbers", "measurements", name, "invalid")
+            raise err(f"measurements.{name}.invalid must be a list of numbers",
+                      "measurements", name, "invalid")
         vals = entry.get("values", {})
         try:
             vals = tuple((int(a), int(b)) for a, b in vals.items())
         except (AttributeError, TypeError, ValueError):
-            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}", "measurements", name, "values") from None
+            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}",
+                      "measurements", name, "values") from None
         if vals and name not in INTEGER_MEASUREMENTS:
-            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}", "measurements", name, "values")
+            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}",
+                      "measurements", name, "values")
         mappings[name] = Mapping(name, msg, s, float(k), float(off), unit, req,
                                  frozenset(round(float(x), 6) for x in inv), vals)
     cycles, counters = {}, {}
@@ -295,14 +302,16 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
         if "cycle_time" in mt:
             ct = mt["cycle_time"]
             if not isinstance(ct, (int, float)) or isinstance(ct, bool) or not 0 < ct <= 10:
-                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]", "messages", mname, "cycle_time")
+                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]",
+                          "messages", mname, "cycle_time")
             cycles[mname] = float(ct)
         if "counter" in mt:
             cnt = mt["counter"]
             if isinstance(cnt, list) and cnt and all(isinstance(x, str) and x for x in cnt):
                 cnt = tuple(cnt)
             elif not isinstance(cnt, str) or not cnt:
-                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)", "messages", mname, "counter")
+                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)",
+                          "messages", mname, "counter")
             counters[mname] = cnt
     return SignalMap(str(head.get("name", Path(path).stem)), mappings, cycles, counters,
                      str(head.get("dbc", "")), path)
