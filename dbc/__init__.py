@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from . import _compiled  # noqa: F401,E402  (compiled kernel or plain Python: decided once, first)
+
 PACKAGE_DIR = Path(__file__).resolve().parent
 DBC_PATH = PACKAGE_DIR / "clutch_torque.dbc"
 
