@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from estimator.errors import LogError  # noqa: F401 - one tree (estimator/errors.py); replay's callers catch it
 from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
 from estimator.kernel.pipeline import Pipeline
 
@@ -37,10 +38,6 @@ TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
 #: bytes of a candump log read per block (the kernel's output is written after each)
 BLOCK = 1 << 22
-
-
-class LogError(RuntimeError):
-    """A log that cannot be read at all (missing, unreadable, not a log): one line."""
 
 
 def open_log(path, channel=None):
@@ -169,7 +166,12 @@ class _Output:
         self.est, self.res = est, res
         self.channel = None
         self.f = self.writer = None
-        if out_path:
+        self.stdout = out_path == "-"
+        if self.stdout:                 # streamed: candump lines to stdout as they come
+            import sys
+
+            self.f = sys.stdout
+        elif out_path:
             from estimator.service.io import LogError as IoLogError, open_writer
             from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
 
@@ -215,7 +217,7 @@ class _Output:
         for f in (self.f, self.writer):
             if f is not None:
                 try:
-                    f.close()
+                    f.flush() if self.stdout else f.close()
                 except OSError as e:
                     err = err or e
         self.f = self.writer = None
@@ -260,11 +262,11 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
     try:
         for path, size in zip(logs, sizes):
             src = open_log(path, channel)
-            if src.format == "candump" and _fast_scan():
+            if src.format == "candump" and _fast_scan() and str(path) != "-":
                 src.close()
                 _replay_candump(str(path), pipeline, channel, out, res, progress, done, sum(sizes))
-            else:
-                _replay_messages(src, path, pipeline, out, res)
+            else:       # python-can formats, plain Python, stdin (then each frame's output at once)
+                _replay_messages(src, path, pipeline, out, res, 1 if str(path) == "-" else 0x4000)
             done += size
             if progress is not None:
                 progress(done, sum(sizes))
@@ -306,8 +308,9 @@ def _fast_scan() -> bool:
     return _compiled.compiled()
 
 
-def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayResult) -> None:
-    """A log through python-can messages (python-can formats; candump under plain Python)."""
+def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayResult, block: int) -> None:
+    """A log through python-can messages (python-can formats; candump under plain Python; stdin);
+    the output is passed on every `block` frames."""
     from estimator.service.io import LogError as IoLogError
 
     take = pipeline.take_message
@@ -326,7 +329,7 @@ def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayRes
             out.channel = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
         take(msg)
         n += 1
-        if n & 0x3FFF == 0:
+        if n % block == 0:
             out.frames(pipeline.take_frames())
     res.log_stats.update(getattr(src, "stats", {}))
     out.frames(pipeline.take_frames())

@@ -7,11 +7,13 @@
 Dispatch: .asc .blf .trc .csv .mf4 .db (optionally .gz) -> python-can; everything else (.log, .txt,
 .candump, no extension) is sniffed and read by the candump reader, which takes every candump output
 format (log and screen). A missing/unreadable file or an unknown format raises `LogError` (one line).
+"-" is stdin for `open_log` (candump lines, read as they arrive) and stdout for `open_writer` (candump).
 """
 from __future__ import annotations
 
 import gzip
 import io
+import sys
 from collections import Counter
 from pathlib import Path
 from typing import Iterator
@@ -58,6 +60,27 @@ class LogSource(Closeable):
         self._reader.close()
 
 
+class LineStream:
+    """A pipe as the candump reader's text file: `read(n)` returns the whole lines available now (at
+    least one; "" at the end) instead of waiting for n characters, so frames are processed as they
+    arrive. `raw`: a binary buffered stream (sys.stdin.buffer)."""
+
+    def __init__(self, raw):
+        self._raw = raw
+
+    def readline(self) -> str:
+        return self._raw.readline().decode("utf-8", errors="replace")
+
+    def read(self, n: int = -1) -> str:
+        data = self._raw.read1(n if n and n > 0 else 1 << 16)
+        if data and not data.endswith(b"\n"):
+            data += self._raw.readline()          # complete the last line (a UTF-8 boundary too)
+        return data.decode("utf-8", errors="replace")
+
+    def close(self) -> None:
+        pass
+
+
 def _looks_like_candump(text: str) -> bool:
     """True when the first lines hold at least one frame or DROPCOUNT line the candump reader accepts."""
     lines = text.splitlines(keepends=True)[:200]
@@ -70,6 +93,9 @@ def _looks_like_candump(text: str) -> bool:
 def open_log(path: str | Path, channel: str | None = None, *, time_mode: str = "auto") -> LogSource:
     """Open a CAN log by extension/content; `channel` keeps only that interface's frames."""
     path = str(path)
+    if path == "-":     # a stream: candump lines as they arrive (`candump -L can0 | estimator replay -`)
+        return LogSource(lambda: CandumpReader(LineStream(sys.stdin.buffer), channel=channel, time_mode=time_mode,
+                                               name="<stdin>"), "candump", path)
     p = Path(path)
     if not p.is_file():
         raise LogError(f"cannot open log {path}: {'is a directory' if p.is_dir() else 'no such file'}")
@@ -103,6 +129,8 @@ def open_writer(path: str | Path, channel: str = "vcan0"):
     """A log writer by extension: .log/.candump (or none) -> candump -L lines; asc/blf/trc/csv/mf4/db/txt ->
     python-can's writer."""
     path = str(path)
+    if path == "-":
+        return CandumpWriter(sys.stdout, channel)
     sfx = _suffix(path)
     if sfx in WRITE_SUFFIXES:
         return PyCanWriter(path, channel)
