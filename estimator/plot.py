@@ -227,6 +227,20 @@ def overview(data: PlotData, t_range=None, show: bool = False):
 
 
 # ------------------------------------------------------------------------------------- from logs
+class FrameArrays:
+    """The frames of a log as arrays (timestamp, arbitration_id, length, data (n, 64)) and as rows."""
+
+    def __init__(self, rows: list):
+        self.rows = rows
+        n = len(rows)
+        self.timestamp = np.array([r[0] for r in rows], dtype=float)
+        self.arbitration_id = np.array([r[1] for r in rows], dtype=np.int64)
+        self.length = np.array([len(r[2]) for r in rows], dtype=np.int64)
+        self.data = np.zeros((n, 64), dtype=np.uint8)
+        for j, r in enumerate(rows):
+            self.data[j, :len(r[2])] = np.frombuffer(r[2], dtype=np.uint8)
+
+
 def measured_from_frames(fa, codec, smap, calibration) -> dict:
     """Speeds and gears the bus carried (FrameArrays of the input frames), through the signal map:
     {"omega_t" | "omega_o" | "omega_w" | "gear_actual" | "gear_target": (t, values)}."""
@@ -275,34 +289,39 @@ def measured_from_frames(fa, codec, smap, calibration) -> dict:
 def load_plot_data(setup, logs, truth_logs=None, channel=None, progress=None) -> PlotData:
     """Estimates, truth and bus measurements of `logs` (+ SimTruth of `truth_logs`). A log without our
     estimate frames but with inputs of the signal map is replayed first (the reference engine)."""
-    from estimator.compiled.outputs_batch import estimates_from_events, truth_from_frames
-    from estimator.service.io import LogError, open_log_arrays
-    from estimator.service.io.frames import FrameArrays
-    from estimator.service.pipeline import Pipeline
+    from estimator.errors import LogError
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import EstimateCollector, TruthCollector, open_log
 
-    def read(paths):
-        parts = []
+    def read(paths) -> FrameArrays:
+        rows = []
         for p in paths:
-            fa, _stats, _ch = open_log_arrays(str(p), channel)
-            parts.append(fa)
-        return FrameArrays.concat(parts) if len(parts) > 1 else parts[0]
+            rows += [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in open_log(str(p), channel)]
+        return FrameArrays(rows)
 
-    pipe = Pipeline(setup.config, setup.calibration, setup.codec, out_codec=setup.out_codec)
+    def truth_of(fa):
+        tc = TruthCollector(out_codec)
+        for t, i, d in fa.rows:
+            tc.feed_frame(t, i, d)
+        return tc.arrays() if tc else None
+
+    pipe = Pipeline.from_setup(setup)
     fa = read(logs)
     out_codec = pipe.out_codec
-    aid = np.asarray(fa.arbitration_id, np.int64)
-    est = estimates_from_events(out_codec, pipe.tx_ids, fa.timestamp, aid, np.asarray(fa.data)[:, :8])
+    ec = EstimateCollector(out_codec, pipe.tx_ids)
+    for t, i, d in fa.rows:
+        ec.feed_frame(t, i, d)
+    est = ec.arrays()
     replayed = False
-    if not len(est["t"]) and np.isin(aid, list(pipe.inputs.input_ids)).any():
+    if not len(est["t"]) and np.isin(fa.arbitration_id, list(pipe.inputs.input_ids)).any():
         from estimator.service.replay import run_replay
 
-        res = run_replay([str(p) for p in logs], pipe, channel=channel, engine="auto")
+        res = run_replay([str(p) for p in logs], pipe, channel=channel)
         est, replayed = res.estimates, True
-    truth = truth_from_frames(out_codec, fa)
+    truth = truth_of(fa)
     if truth_logs:
-        truth = truth_from_frames(out_codec, read(truth_logs))
-        if truth is None:
-            raise LogError(f"no SimTruth frames in {' '.join(map(str, truth_logs))} (--truth)")
+        truth = truth_of(read(truth_logs))
+        if truth is None:            raise LogError(f"no SimTruth frames in {' '.join(map(str, truth_logs))} (--truth)")
     measured = measured_from_frames(fa, setup.codec, setup.signal_map, setup.calibration)
     if truth_logs and not measured:
         measured = measured_from_frames(read(truth_logs), setup.codec, setup.signal_map, setup.calibration)

@@ -174,3 +174,17 @@ def test_garbage_inputs_never_raise_and_estimates_stay_finite(cal, variant):
     assert ests
     for e in ests:
         assert all(math.isfinite(x) for x in (e.T_c, e.T_c1, e.T_c2, e.T_o, e.T_L))
+
+
+def test_a_flood_of_samples_without_time_moving_on_never_fails(cal):
+    """More samples than the queue holds, all at one instant (a log of one repeated stamp): the oldest
+    are dropped and counted, nothing raises, and the core goes on when time moves again."""
+    from estimator.kernel.contract import QUEUE_CAPACITY
+
+    core = EstimatorCore(cal, "improved")
+    core.update("omega_e", 1.0, 100.0)
+    core.advance(1.0)
+    for j in range(QUEUE_CAPACITY + 500):
+        core.update("omega_t", 1.0005, 90.0 + j % 7)
+    assert core.counters["dropped"] == 500
+    assert len(core.advance(1.01)) == 10

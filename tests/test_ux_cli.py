@@ -50,10 +50,9 @@ def test_version_and_global_options_after_the_subcommand(capsys, sim_log, tmp_pa
     assert e.value.code == 0 and out.startswith("estimator 0.")
     # --debug / --log-level after the subcommand as before it
     code, _o, err = run(capsys, "replay", sim_log, "--out", tmp_path / "a.log", "--log-level", "error",
-                        "--debug", "--engine", "python")
+                        "--debug")
     assert code == 0
-    code, _o, _e = run(capsys, "--debug", "--log-level", "error", "replay", sim_log, "--out", tmp_path / "b.log",
-                       "--engine", "python")
+    code, _o, _e = run(capsys, "--debug", "--log-level", "error", "replay", sim_log, "--out", tmp_path / "b.log")
     assert code == 0 and (tmp_path / "a.log").read_bytes() == (tmp_path / "b.log").read_bytes()
 
 
@@ -124,7 +123,7 @@ def test_vehicle_sim_interface_with_log_is_an_error(capsys, tmp_path):
 def test_replay_stdin_to_stdout_streams_estimates_as_computed(sim_log, tmp_path):
     """candump lines piped in slowly; estimate frames come out before the input ends."""
     ref = tmp_path / "ref.log"
-    assert est_main(["replay", str(sim_log), "--out", str(ref), "--engine", "python"]) == 0
+    assert est_main(["replay", str(sim_log), "--out", str(ref)]) == 0
     p = subprocess.Popen(ESTIMATOR + ["replay", "-", "--out", "-"], cwd=ROOT, stdin=subprocess.PIPE,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     lines = sim_log.read_text().splitlines(keepends=True)
@@ -162,7 +161,7 @@ def test_report_without_truth_says_it_can_still_plot(capsys, tmp_path):
 def test_plot_estimate_log_with_and_without_truth(capsys, sim_log, tmp_path):
     pytest.importorskip("matplotlib")
     est = tmp_path / "est.log"
-    assert est_main(["replay", str(sim_log), "--out", str(est), "--engine", "python"]) == 0
+    assert est_main(["replay", str(sim_log), "--out", str(est)]) == 0
     code, _o, err = run(capsys, "plot", est, "--out-dir", tmp_path / "f", "--out", tmp_path / "page.svg")
     assert code == 0, err
     names = sorted(p.name for p in (tmp_path / "f").iterdir())
@@ -278,7 +277,7 @@ def test_replay_progress_bar_in_a_pseudo_terminal(sim_log, tmp_path):
     assert sim_main(["--scenario", "city-cycle", "--duration", "60", "--log", str(big)]) == 0
     env = {k: v for k, v in os.environ.items() if k not in ("JOURNAL_STREAM", "INVOCATION_ID")}
     master, slave = pty.openpty()
-    p = subprocess.Popen(ESTIMATOR + ["replay", str(big), "--out", str(tmp_path / "o.log"), "--engine", "python"],
+    p = subprocess.Popen(ESTIMATOR + ["replay", str(big), "--out", str(tmp_path / "o.log")],
                          cwd=ROOT, stdout=slave, stderr=slave, env=env)
     os.close(slave)
     buf = b""

@@ -31,7 +31,7 @@ def mixed_log(tmp_path_factory):
     d = tmp_path_factory.mktemp("mon")
     sim, est = d / "sim.log", d / "est.log"
     assert sim_main(["--scenario", "upshift-1-2", "--log", str(sim)]) == 0
-    assert est_main(["replay", str(sim), "--out", str(est), "--engine", "python"]) == 0
+    assert est_main(["replay", str(sim), "--out", str(est)]) == 0
 
     def stamp(line):
         return float(line[1:line.index(")")])

@@ -9,7 +9,7 @@ cdef class EstimatorCore:
     cdef public double dt, timeout, settle_time
     cdef public Observer observer
     cdef public tuple required
-    cdef public long long samples, late, nonfinite
+    cdef public long long samples, late, nonfinite, dropped
     cdef double q_t[QUEUE_CAPACITY]
     cdef int q_i[QUEUE_CAPACITY]
     cdef double q_v[QUEUE_CAPACITY]

@@ -67,7 +67,7 @@ class EstimatorCore:
         self.settle_time = float(max(self.observer.settle_time,
                                      cal.validity.settle_time if settle_time is None else settle_time))
         self.required = tuple(self.observer.required) or (0,)
-        self.samples = self.late = self.nonfinite = 0
+        self.samples = self.late = self.nonfinite = self.dropped = 0
         if not cython.compiled:
             self.q_t = [0.0] * QUEUE_CAPACITY
             self.q_i = [0] * QUEUE_CAPACITY
@@ -76,7 +76,8 @@ class EstimatorCore:
 
     @property
     def counters(self) -> dict[str, int]:
-        return {"samples": self.samples, "late": self.late, "nonfinite": self.nonfinite, "steps": self.k}
+        return {"samples": self.samples, "late": self.late, "nonfinite": self.nonfinite, "dropped": self.dropped,
+                "steps": self.k}
 
     def reset(self) -> None:
         """Forget every sample and the grid anchor; the next sample starts a new grid."""
@@ -129,13 +130,15 @@ class EstimatorCore:
 
     def _make_room(self) -> None:
         """The queue is full: drop the processed samples; if none, step up to just before the latest one
-        (samples arrive in time order, so no result changes; only the caller does not see those steps)."""
+        (samples arrive in time order, so no result changes; only the caller does not see those steps);
+        if still none (a flood of samples without time moving on), drop the oldest (counted)."""
         if self.q_pos == 0 and self.anchored:
             k = self._k_first_at_or_after(self.q_t[self.q_len - 1]) - 1
             if k >= self.k:
                 self.advance_to(self.t0 + k * self.dt)
         if self.q_pos == 0:
-            raise OverflowError("estimator core: sample queue full (advance() not called?)")
+            self.q_pos = 1
+            self.dropped += 1
         n = self.q_len - self.q_pos
         for j in range(n):
             self.q_t[j] = self.q_t[self.q_pos + j]
