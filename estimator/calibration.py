@@ -1,14 +1,23 @@
 """Calibration of the estimator: the nominal car and the observer gains, from a TOML file.
 
 ``load_calibration(path=None)`` reads the packaged ``data/default_calibration.toml`` when ``path`` is
-None. The keys of ``[driveline]``, ``[vehicle]`` and ``[torque_converter]`` are fixed (issue 3 item 7,
-written by tools outside the project); every other key has a default. Bad files raise
-:class:`CalibrationError` with a one-line message naming the key.
+None. The keys of ``[driveline]``, ``[vehicle]`` and ``[torque_converter]`` describe the car and are fixed
+(issue 3 item 7, written by tools outside the project): a user's file gives them. The gains of ``[uio]``,
+``[smo]``, ``[improved]`` and ``[validity]`` a user's file may leave out: **every missing gain is taken
+from the packaged file**, the one source of default numbers (no second copy here), so a file with only
+the car's keys behaves exactly as the packaged calibration.
 
-Pure apart from reading the one file; the estimator knows the car only through this.
+Every key has a physical range (``SCHEMA``, stated in the packaged file's comment of the key); a value
+outside it, a wrong type or a missing car key raises :class:`CalibrationError` with one line naming the
+key and its range. Unknown keys and sections are ignored with a warning naming the nearest known one
+(``Calibration.warnings``; a misspelt gain would otherwise silently keep its default).
+
+Pure apart from reading the files; the estimator knows the car only through this.
 """
 from __future__ import annotations
 
+import difflib
+import functools
 import hashlib
 import math
 import tomllib
@@ -18,46 +27,96 @@ from pathlib import Path
 from typing import Any
 
 G = 9.81  # m/s^2
+INF = math.inf
 
 
 class CalibrationError(ValueError):
     """A calibration file is unreadable or a key is missing / mistyped / out of range."""
 
 
-# (key, kind, default) ; kind: "pos" > 0, "nonneg" >= 0, "float", "bool", "str:a|b", "posvec", "vec"
-_REQUIRED = object()
-SCHEMA: dict[str, list[tuple[str, str, Any]]] = {
-    "driveline": [
-        ("J_e", "pos", _REQUIRED), ("J_t", "pos", _REQUIRED), ("J_o", "pos", _REQUIRED),
-        ("J_w", "nonneg", _REQUIRED), ("gear_ratios", "posvec", _REQUIRED), ("i_f", "pos", _REQUIRED),
-        ("k_o", "pos", _REQUIRED), ("b_o", "nonneg", _REQUIRED), ("r_w", "pos", _REQUIRED),
-        ("J_s1", "nonneg", 0.0), ("J_s2", "nonneg", 0.0),
-    ],
-    "vehicle": [
-        ("m_v", "pos", _REQUIRED), ("K_rr", "nonneg", _REQUIRED), ("C_d", "nonneg", _REQUIRED),
-        ("A_f", "nonneg", _REQUIRED), ("rho_air", "nonneg", _REQUIRED),
-        ("driven_axle", "str:front|rear", _REQUIRED),
-    ],
-    "torque_converter": [
-        ("speed_ratio", "vec", _REQUIRED), ("torque_ratio", "posvec", _REQUIRED),
-        ("K_factor", "vec", None), ("capacity_factor", "vec", None),
-    ],
-    "uio": [("omega_n", "pos", 60.0), ("zeta", "pos", 0.9)],
-    "smo": [("omega_n", "pos", 20.0), ("zeta", "pos", 0.9), ("delta_T", "pos", 1000.0),
-            ("l1", "pos", 100.0)],
-    "improved": [
-        ("omega_n_c", "pos", 100.0), ("zeta_c", "pos", 0.9), ("omega_n_o", "pos", 2.0),
-        ("zeta_o", "pos", 1.0), ("twist_error_clip", "pos", 150.0), ("omega_n_beta", "pos", 0.5), ("omega_low", "nonneg", 4.0), ("omega_low_loop", "pos", 100.0), ("freeze_twist_loop_in_shift", "bool", False),("omega_n_L", "pos", 2.0), ("slip_lock", "pos", 3.0),
-        ("scale_bias_limit", "nonneg", 0.05), ("use_engine_torque", "bool", True),
-        ("ecu_rate", "nonneg", 0.2), ("kappa_limit", "nonneg", 0.2),
-        ("ecu_max_speed_ratio", "pos", 0.95), ("map_uncertainty", "nonneg", 0.05),
-        ("map_uncertainty_coast", "nonneg", 0.2), ("ecu_rate_coast", "nonneg", 2.0), ("kappa_limit_coast", "nonneg", 1.0), ("ecu_uncertainty", "nonneg", 0.05),
-        ("delay_powertrain", "nonneg", 0.0), ("delay_wheels", "nonneg", 0.0),
-        ("slope_filter_powertrain", "pos", 1.0), ("slope_filter_wheels", "pos", 0.3),
-    ],
-    "validity": [("timeout", "pos", 0.1), ("settle_time", "nonneg", 0.25)],
+@dataclass(frozen=True)
+class Key:
+    """One calibration key: its type and physical range (``lo``..``hi``, ``lo_open``: lo excluded)."""
+    name: str
+    kind: str = "num"          # "num" | "vec" (list of numbers, each in the range) | "bool" | "str"
+    lo: float = -INF
+    hi: float = INF
+    unit: str = ""
+    lo_open: bool = False
+    choices: tuple[str, ...] = ()
+    optional: bool = False     # car keys only: may be left out ...
+    absent: Any = None         # ... and then mean this (None: the key stays absent)
+    inf_ok: bool = False       # vec: +inf allowed (K_factor at SR 1)
+    size: tuple[int, int] = (1, 1000)   # vec: number of entries
+
+    def range_text(self) -> str:
+        """The range as the error messages and the packaged file's comments state it: ``[0.1, 2] m``."""
+        if self.kind == "bool":
+            return "true or false"
+        if self.kind == "str":
+            return "one of " + ", ".join(self.choices)
+        text = f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]" + (f" {self.unit}" if self.unit else "")
+        return text + (" or inf" if self.inf_ok else "")
+
+    def contains(self, x: float) -> bool:
+        if self.inf_ok and x == INF:
+            return True
+        return (x > self.lo if self.lo_open else x >= self.lo) and x <= self.hi
+
+
+def _num(x: float) -> str:
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e")
+
+
+def _k(name, lo, hi, unit="", **kw) -> Key:
+    return Key(name, "num", lo, hi, unit, **kw)
+
+
+_BOOL = functools.partial(Key, kind="bool")
+
+#: The car (given by the user's file) and the gains (missing ones from the packaged file), with the
+#: physical range of every key: generous enough for any road vehicle with a DCT / converter, narrow
+#: enough that no value inside makes the observers divide by ~0 or overflow.
+CAR_SECTIONS = ("driveline", "vehicle", "torque_converter")
+GAIN_SECTIONS = ("uio", "smo", "improved", "validity")
+SCHEMA: dict[str, tuple[Key, ...]] = {
+    "driveline": (
+        _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
+        _k("J_s1", 0.0, 1.0, "kg m^2", optional=True, absent=0.0), _k("J_s2", 0.0, 1.0, "kg m^2", optional=True, absent=0.0),
+        _k("J_w", 0.0, 500.0, "kg m^2"),
+        Key("gear_ratios", "vec", 0.2, 20.0, size=(2, 13)),       # GearActual 1..13 (14 invalid, 15 R)
+        _k("i_f", 1.0, 20.0), _k("k_o", 100.0, 1e6, "N m/rad"), _k("b_o", 0.0, 1e4, "N m s/rad"),
+        _k("r_w", 0.1, 2.0, "m"),
+    ),
+    "vehicle": (
+        _k("m_v", 100.0, 60000.0, "kg"), _k("K_rr", 0.0, 0.1), _k("C_d", 0.0, 2.0), _k("A_f", 0.0, 20.0, "m^2"),
+        _k("rho_air", 0.0, 2.0, "kg/m^3"), Key("driven_axle", "str", choices=("front", "rear")),
+    ),
+    "torque_converter": (
+        Key("speed_ratio", "vec", 0.0, 5.0, size=(2, 200)), Key("torque_ratio", "vec", 0.5, 5.0, size=(2, 200)),
+        Key("K_factor", "vec", 10.0, 1e5, "rpm/sqrt(N m)", inf_ok=True, optional=True, size=(2, 200)),
+        Key("capacity_factor", "vec", -0.01, 0.01, "N m/rpm^2", optional=True, size=(2, 200)),
+    ),
+    "uio": (_k("omega_n", 1.0, 2000.0, "rad/s"), _k("zeta", 0.1, 5.0)),
+    "smo": (_k("omega_n", 0.1, 1000.0, "rad/s"), _k("zeta", 0.1, 5.0), _k("delta_T", 1.0, 1e7, "N m/s"),
+            _k("l1", 0.1, 1e5, "1/s")),
+    "improved": (
+        _k("omega_n_c", 1.0, 5000.0, "rad/s"), _k("zeta_c", 0.1, 5.0), _k("omega_n_o", 0.01, 500.0, "rad/s"),
+        _k("zeta_o", 0.1, 5.0), _k("twist_error_clip", 1.0, 1e5, "N m"), _BOOL("freeze_twist_loop_in_shift"),
+        _k("omega_low_loop", 0.1, 1e4, "rad/s"), _k("omega_low", 0.0, 50.0, "rad/s"),
+        _k("omega_n_beta", 0.01, 50.0, "rad/s"), _k("omega_n_L", 0.01, 500.0, "rad/s"),
+        _k("slip_lock", 0.01, 100.0, "rad/s"), _k("scale_bias_limit", 0.0, 0.5), _BOOL("use_engine_torque"),
+        _k("ecu_rate", 0.0, 100.0, "1/s"), _k("ecu_max_speed_ratio", 0.1, 1.0), _k("kappa_limit", 0.0, 1.0),
+        _k("map_uncertainty", 0.0, 10.0), _k("ecu_uncertainty", 0.0, 10.0),
+        _k("map_uncertainty_coast", 0.0, 10.0), _k("ecu_rate_coast", 0.0, 100.0, "1/s"),
+        _k("kappa_limit_coast", 0.0, 1.0),
+        _k("delay_powertrain", 0.0, 0.2, "s"), _k("delay_wheels", 0.0, 0.2, "s"),
+        _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
+    ),
+    "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
 }
-#: sections other modules may add (kalman etc.) are kept as plain dicts in ``Calibration.extra``
+#: other tables a calibration may carry, read by their own modules (kept in ``Calibration.extra``)
+EXTRA_SECTIONS = ("kalman",)
 
 
 class Section:
@@ -109,6 +168,7 @@ class Calibration:
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"
+    warnings: tuple[str, ...] = ()   # unknown keys / sections (ignored), one line each
 
     # ---- derived quantities used by several observers -------------------------------------------
     @property
@@ -148,54 +208,49 @@ class Calibration:
         return self.driveline.r_w * F
 
 
-def _check(section: str, key: str, kind: str, value: Any) -> Any:
-    where = f"[{section}] {key}"
-    if kind == "bool":
+def _number(where: str, x: Any) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise CalibrationError(f"calibration {where}: expected a number, got {x!r}")
+    x = float(x)
+    if math.isnan(x):
+        raise CalibrationError(f"calibration {where}: nan (not a number)")
+    return x
+
+
+def _check(section: str, key: Key, value: Any) -> Any:
+    where = f"[{section}] {key.name}"
+    if key.kind == "bool":
         if not isinstance(value, bool):
             raise CalibrationError(f"calibration {where}: expected true/false, got {value!r}")
         return value
-    if kind.startswith("str:"):
-        choices = kind[4:].split("|")
-        if value not in choices:
-            raise CalibrationError(f"calibration {where}: expected one of {choices}, got {value!r}")
+    if key.kind == "str":
+        if value not in key.choices:
+            raise CalibrationError(f"calibration {where}: expected one of {list(key.choices)}, got {value!r}")
         return value
-    if kind in ("vec", "posvec"):
+    if key.kind == "vec":
         if not isinstance(value, list) or not value:
             raise CalibrationError(f"calibration {where}: expected a non-empty list of numbers")
-        out = []
-        for i, x in enumerate(value):
-            if isinstance(x, bool) or not isinstance(x, (int, float)):
-                raise CalibrationError(f"calibration {where}[{i}]: expected a number, got {x!r}")
-            x = float(x)
-            if math.isnan(x):
-                raise CalibrationError(f"calibration {where}[{i}]: nan")
-            if kind == "posvec" and not (x > 0 and math.isfinite(x)):
-                raise CalibrationError(f"calibration {where}[{i}]: must be finite and > 0, got {x}")
-            out.append(x)
+        lo, hi = key.size
+        if not lo <= len(value) <= hi:
+            raise CalibrationError(f"calibration {where}: {len(value)} entries, expected {lo} to {hi}")
+        out = [_number(f"{where}[{i}]", x) for i, x in enumerate(value)]
+        for i, x in enumerate(out):
+            if not key.contains(x):
+                raise CalibrationError(f"calibration {where}[{i}] = {_num(x)}: outside its range {key.range_text()}")
         return out
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise CalibrationError(f"calibration {where}: expected a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value):
-        raise CalibrationError(f"calibration {where}: must be finite, got {value}")
-    if kind == "pos" and not value > 0:
-        raise CalibrationError(f"calibration {where}: must be > 0, got {value}")
-    if kind == "nonneg" and value < 0:
-        raise CalibrationError(f"calibration {where}: must be >= 0, got {value}")
-    return value
+    x = _number(where, value)
+    if not key.contains(x):
+        raise CalibrationError(f"calibration {where} = {_num(x)}: outside its range {key.range_text()}")
+    return x
 
 
 def _converter(tc: dict[str, Any]) -> None:
     sr = tc["speed_ratio"]
     n = len(sr)
-    if n < 2:
-        raise CalibrationError("calibration [torque_converter] speed_ratio: needs at least 2 points")
     if any(b <= a for a, b in zip(sr, sr[1:])):
         raise CalibrationError("calibration [torque_converter] speed_ratio: must be strictly increasing")
     if sr[0] != 0.0:
         raise CalibrationError("calibration [torque_converter] speed_ratio: must start at 0")
-    if not math.isfinite(sr[-1]):
-        raise CalibrationError("calibration [torque_converter] speed_ratio: must be finite")
     if len(tc["torque_ratio"]) != n:
         raise CalibrationError(
             f"calibration [torque_converter] torque_ratio: {len(tc['torque_ratio'])} points, speed_ratio has {n}")
@@ -207,69 +262,115 @@ def _converter(tc: dict[str, Any]) -> None:
         if len(K) != n:
             raise CalibrationError(f"calibration [torque_converter] K_factor: {len(K)} points, speed_ratio has {n}")
         cap = []
-        for i, (s, k) in enumerate(zip(sr, K)):
-            if not k > 0:
-                raise CalibrationError(f"calibration [torque_converter] K_factor[{i}]: must be > 0 (inf allowed)")
+        for s, k in zip(sr, K):
             c = 0.0 if math.isinf(k) else 1.0 / (k * k)
             cap.append(-c if s > 1.0 else c)
     else:
         if len(C) != n:
             raise CalibrationError(
                 f"calibration [torque_converter] capacity_factor: {len(C)} points, speed_ratio has {n}")
-        cap = [float(c) for c in C]
-        if any(not math.isfinite(c) for c in cap):
-            raise CalibrationError("calibration [torque_converter] capacity_factor: must be finite")
+        cap = list(C)
     # signed capacity C(SR) in N m / rpm^2: T_p = C(SR) * n_e^2 (negative = coast, SR > 1)
     tc["capacity"] = cap
 
 
+def _nearest(name: str, known, fmt: str = "{}") -> str:
+    near = difflib.get_close_matches(name, list(known), n=1, cutoff=0.6)
+    return f" (did you mean {fmt.format(near[0])}?)" if near else ""
+
+
+def _section(sec: str, table: dict[str, Any], packaged: dict[str, Any] | None, warnings: list) -> dict:
+    keys = {k.name: k for k in SCHEMA[sec]}
+    out: dict[str, Any] = {}
+    for name in table:
+        if name not in keys:
+            warnings.append(f"calibration [{sec}] {name}: unknown key, ignored{_nearest(name, keys)}")
+    for name, key in keys.items():
+        if name in table:
+            out[name] = _check(sec, key, table[name])
+        elif packaged is not None:              # a gain: the packaged file's value
+            out[name] = packaged[name]
+        elif key.optional:
+            if key.absent is not None:
+                out[name] = key.absent
+        else:
+            raise CalibrationError(f"calibration [{sec}] {name}: missing (required key, {key.range_text()})")
+    return out
+
+
 def calibration_from_dict(data: dict[str, Any], *, raw: bytes = b"", source: str = "<dict>") -> Calibration:
-    """Validate a parsed TOML document (dict of tables) into a :class:`Calibration`."""
+    """Validate a parsed TOML document (dict of tables) into a :class:`Calibration`; gains it leaves out
+    are those of the packaged file."""
+    return _from_dict(data, packaged_gains(), raw=raw, source=source)
+
+
+def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: bytes, source: str) -> Calibration:
     if not isinstance(data, dict):
         raise CalibrationError("calibration: top level must be a table")
+    warnings: list[str] = []
     sections: dict[str, dict[str, Any]] = {}
-    for sec, keys in SCHEMA.items():
+    for sec in SCHEMA:
         table = data.get(sec, {})
         if not isinstance(table, dict):
             raise CalibrationError(f"calibration [{sec}]: must be a table")
-        known = {k for k, _, _ in keys}
-        out: dict[str, Any] = {k: v for k, v in table.items() if k not in known}  # extra keys kept as is
-        for key, kind, default in keys:
-            if key not in table:
-                if default is _REQUIRED:
-                    raise CalibrationError(f"calibration [{sec}] {key}: missing (required key)")
-                if default is not None:
-                    out[key] = default
-                continue
-            out[key] = _check(sec, key, kind, table[key])
-        sections[sec] = out
+        sections[sec] = _section(sec, table, gains.get(sec) if gains is not None else None, warnings)
     _converter(sections["torque_converter"])
     gears = sections["driveline"]["gear_ratios"]
     if any(b >= a for a, b in zip(gears, gears[1:])):
         raise CalibrationError("calibration [driveline] gear_ratios: must be strictly decreasing (1st gear first)")
-    if len(gears) < 2:
-        raise CalibrationError("calibration [driveline] gear_ratios: needs at least 2 gears")
-    extra = {k: v for k, v in data.items() if k not in SCHEMA}
+    extra = {}
+    for k, v in data.items():
+        if k in SCHEMA:
+            continue
+        if k not in EXTRA_SECTIONS:
+            warnings.append(f"calibration [{k}]: unknown section, ignored{_nearest(k, (*SCHEMA, *EXTRA_SECTIONS), '[{}]')}")
+            continue
+        extra[k] = v
     return Calibration(
         **{sec: Section(sec, vals) for sec, vals in sections.items()},
-        extra=extra, hash=hashlib.sha256(raw).hexdigest(), source=source)
+        extra=extra, hash=hashlib.sha256(raw).hexdigest(), source=source, warnings=tuple(warnings))
 
 
 def default_calibration_path() -> Path:
     return Path(str(resources.files("estimator") / "data" / "default_calibration.toml"))
 
 
-def load_calibration(path: str | Path | None = None) -> Calibration:
-    """Load and validate a calibration TOML (the packaged default when ``path`` is None)."""
-    p = default_calibration_path() if path is None else Path(path)
+def _read(p: Path) -> tuple[bytes, dict]:
     try:
         raw = p.read_bytes()
     except OSError as exc:
         raise CalibrationError(f"calibration {p}: cannot read ({exc.strerror or exc})") from None
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        return raw, tomllib.loads(raw.decode("utf-8"))
     except UnicodeDecodeError:
         raise CalibrationError(f"calibration {p}: not UTF-8 text") from None
     except tomllib.TOMLDecodeError as exc:
         raise CalibrationError(f"calibration {p}: TOML syntax error: {exc}") from None
-    return calibration_from_dict(data, raw=raw, source="<default>" if path is None else str(p))
+
+
+@functools.lru_cache(maxsize=1)
+def _packaged() -> Calibration:
+    """The packaged calibration, validated as a complete file: every gain present (it is their source)."""
+    raw, data = _read(default_calibration_path())
+    for sec in GAIN_SECTIONS:
+        table = data.get(sec)
+        missing = [k.name for k in SCHEMA[sec] if not isinstance(table, dict) or k.name not in table]
+        if missing:
+            raise CalibrationError(f"packaged calibration [{sec}] lacks {', '.join(missing)} (it is the source "
+                                   "of every default gain)")
+    return _from_dict(data, None, raw=raw, source="<default>")
+
+
+def packaged_gains() -> dict[str, dict[str, Any]]:
+    """The gains of the packaged calibration, {section: {key: value}} (the defaults of every other file)."""
+    cal = _packaged()
+    return {sec: getattr(cal, sec).as_dict() for sec in GAIN_SECTIONS}
+
+
+def load_calibration(path: str | Path | None = None) -> Calibration:
+    """Load and validate a calibration TOML (the packaged default when ``path`` is None)."""
+    if path is None:
+        return _packaged()
+    p = Path(path)
+    raw, data = _read(p)
+    return calibration_from_dict(data, raw=raw, source=str(p))
