@@ -246,6 +246,12 @@ def cmd_check_config(a) -> int:
     print(f"signal map {s.signal_map.path}: ok")
     print(format_problems(s.signal_map, s.problems))
     print(f"calibration {s.calibration.source}: ok (CalibrationHash 0x{s.calibration.hash[:2].upper()})")
+    from estimator.service.checkconfig import TrialFailed, trial_run
+
+    try:
+        print("\n".join(trial_run(s)))
+    except TrialFailed as e:
+        raise CliError(str(e), EXIT_CONFIG) from None
     return EXIT_OK
 
 

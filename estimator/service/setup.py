@@ -2,10 +2,16 @@
 
 `load_setup(config_path, overrides, calibration_path) -> Setup` raises `SetupError` with a one-line
 message (the CLI prints it and exits 2). Used by `run` (start and SIGHUP), `replay`, `check-config`.
+Besides each part's own checks, what only shows where they meet: our transmit IDs must not be the ID of
+an input message (our frames would hide it: the pipeline skips its own IDs), and the configured
+variant's observer must build from the calibration (e.g. a calibration's own `[kalman]` table).
+Warnings (a misspelt calibration key, a transmit ID another node of the car's DBC uses) are logged
+and kept in `Setup.warnings`.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field
 
 from estimator.config import Config, ConfigError, load_config
 
@@ -22,6 +28,27 @@ class Setup:
     signal_map: object
     problems: list          # signal-map problems (warnings/info; errors raise)
     out_codec: object = None  # codec of our output frames (the input codec when its DBC has them)
+    warnings: list = field(default_factory=list)   # one line each, also logged
+
+
+OUR_MESSAGES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus")
+TX_KEYS = {"clutch_id": "ClutchTorqueEst", "output_id": "OutputTorqueEst", "status_id": "EstimatorStatus"}
+log = logging.getLogger("estimator.setup")
+
+
+def _check_tx_ids(config, codec, smap) -> list[str]:
+    """SetupError when a transmit ID is an input's ID; warnings when another message of the DBC has it."""
+    inputs = {codec.message(m).frame_id: m for m in smap.messages}
+    warnings = []
+    for key, ours in TX_KEYS.items():
+        tid = getattr(config.tx, key)
+        if tid in inputs:
+            raise SetupError(f"tx.{key} = 0x{tid:X} is the ID of the input message {inputs[tid]}: our frames "
+                             "would hide it (the pipeline never takes its own IDs as input); choose a free ID")
+        if tid in codec and codec.message(tid).name != ours:
+            warnings.append(f"tx.{key} = 0x{tid:X} is also the ID of {codec.message(tid).name} in the input DBC "
+                            "(another node's message): two senders on one ID")
+    return warnings
 
 
 def load_setup(config_path=None, overrides: dict | None = None, calibration_path=None) -> Setup:
@@ -52,20 +79,29 @@ def load_setup(config_path=None, overrides: dict | None = None, calibration_path
             out_codec = Codec(config.files.output_dbc or None)
         except CodecError as e:
             raise SetupError(f"output DBC: {e}") from None
-    for name in ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus"):
+    warnings = _check_tx_ids(config, codec, smap)
+    for name in OUR_MESSAGES:
         if name not in out_codec:
             raise SetupError(f"output DBC {config.files.output_dbc or 'packaged'} lacks our message {name}")
     from estimator.observers.base import UnknownVariant, observer_class
 
     try:
-        observer_class(config.estimator.variant)
+        observer = observer_class(config.estimator.variant)
     except UnknownVariant as e:
         raise SetupError(str(e)) from None
     cal_path = calibration_path or config.files.calibration or None
     try:
         calibration = load_calibration(cal_path)
     except CalibrationError as e:
-        raise SetupError(f"calibration: {e}") from None
+        raise SetupError(str(e)) from None      # names the calibration and the key
     except OSError as e:
         raise SetupError(f"cannot read calibration {cal_path}: {e.strerror or e}") from None
-    return Setup(config, calibration, codec, smap, problems, out_codec)
+    try:
+        observer.from_calibration(calibration, config.estimator.dt)   # what the core builds: fail here, in one line
+    except (CalibrationError, ValueError, ArithmeticError) as e:
+        raise SetupError(f"calibration {calibration.source} for the {config.estimator.variant} variant: {e}") \
+            from None
+    warnings += calibration.warnings
+    for w in warnings:
+        log.warning("%s", w)
+    return Setup(config, calibration, codec, smap, problems, out_codec, warnings)
