@@ -65,7 +65,7 @@ class Key:
 
 
 def _num(x: float) -> str:
-    return f"{x:g}".replace("e+0", "e").replace("e+", "e")
+    return f"{x:g}".replace("e+0", "e").replace("e+", "e").replace("e-0", "e-")
 
 
 def _k(name, lo, hi, unit="", **kw) -> Key:
