@@ -8,8 +8,9 @@ Phases: (1) the reference engine on `--lines` lines, every mutation kind (frame 
 new values with valid CRC and counter, time jitter / late frames / jumps / outlier stamps, text faults)
 with and without `--no-e2e`; (2) the compiled engine (numba) on `--compiled-lines` lines of the kinds it
 takes (time faults beyond the horizon go to the reference engine by rule); (3) five logs with one 10 MB
-line each; (4) `--setups` mutated setups. Logs are windows of a 120 s city drive made by vehicle-sim
-(accepted setups replay its first 4 s).
+line each; (4) `--setups` mutated setups; (5) every numeric calibration key at each end of its range
+(and all at once) through `check-config`, which must accept and run it. Logs are windows of a 120 s
+city drive made by vehicle-sim (accepted setups replay its first 4 s).
 Everything runs in this process through `estimator.cli.main` (as the tests do) with a watchdog per
 run (a hang is counted, not waited for).
 
@@ -37,7 +38,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests" / "faults"))
 
 from faultlib import estimator, read_frames, write_lines  # noqa: E402
-from fuzzing import KINDS, LineMutator, Tally, fuzz_replays, fuzz_setups, kinds_of  # noqa: E402
+from fuzzing import (KINDS, LineMutator, Tally, corner_calibrations, fuzz_replays, fuzz_setups,  # noqa: E402
+                     kinds_of)
 
 
 def _print(name: str, t: Tally, wall: float) -> None:
@@ -119,6 +121,25 @@ def main(argv=None) -> int:
     print(f"   accepted {accepted}, refused {a.setups - accepted}; refusals by reason (top 15):")
     for reason, n in refused.most_common(15):
         print(f"     {n:4d}  {reason}")
+    failed |= not t.ok
+
+    from estimator.calibration import SCHEMA
+
+    t0 = time.monotonic()
+    t = Tally()
+    corners = corner_calibrations((ROOT / "estimator/data/default_calibration.toml").read_text(), SCHEMA)
+    for k, (label, text) in enumerate(corners):
+        cal = work / f"corner-{k}.toml"
+        cal.write_text(text)
+        run = estimator("check-config", "--calibration", cal, timeout=120)
+        t.add(run, f"{label} ({cal})")
+        if run.code != 0:                          # inside every range: must be accepted and run
+            t.bad.append(("a calibration inside the ranges refused", f"{label} ({cal})",
+                          (run.stderr.strip().splitlines() or [""])[-1][:300]))
+        elif any(ln.startswith("warning: trial") for ln in run.stdout.splitlines()):
+            t.notes["accepted, no valid estimate in the trial"] += 1
+    _print(f"{len(corners)} calibrations at the ends of the key ranges (check-config's trial)", t,
+           time.monotonic() - t0)
     failed |= not t.ok
     print("\nfuzz: " + ("FAILURES above" if failed else "no internal error, traceback or hang"))
     return 1 if failed else 0

@@ -55,8 +55,8 @@ class Key:
             return "true or false"
         if self.kind == "str":
             return "one of " + ", ".join(self.choices)
-        text = f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]" + (f" {self.unit}" if self.unit else "")
-        return text + (" or inf" if self.inf_ok else "")
+        text = f"{'(' if self.lo_open else '['}{_num(self.lo)}, {_num(self.hi)}]"
+        return text + (f" {self.unit}" if self.unit else "") + (" or inf" if self.inf_ok else "")
 
     def contains(self, x: float) -> bool:
         if self.inf_ok and x == INF:
@@ -82,7 +82,8 @@ GAIN_SECTIONS = ("uio", "smo", "improved", "validity")
 SCHEMA: dict[str, tuple[Key, ...]] = {
     "driveline": (
         _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
-        _k("J_s1", 0.0, 1.0, "kg m^2", optional=True, absent=0.0), _k("J_s2", 0.0, 1.0, "kg m^2", optional=True, absent=0.0),
+        _k("J_s1", 0.0, 1.0, "kg m^2", optional=True, absent=0.0),     # absent: lumped into J_o
+        _k("J_s2", 0.0, 1.0, "kg m^2", optional=True, absent=0.0),
         _k("J_w", 0.0, 500.0, "kg m^2"),
         Key("gear_ratios", "vec", 0.2, 20.0, size=(2, 13)),       # GearActual 1..13 (14 invalid, 15 R)
         _k("i_f", 1.0, 20.0), _k("k_o", 100.0, 1e6, "N m/rad"), _k("b_o", 0.0, 1e4, "N m s/rad"),
@@ -323,7 +324,8 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
         if k in SCHEMA:
             continue
         if k not in EXTRA_SECTIONS:
-            warnings.append(f"calibration [{k}]: unknown section, ignored{_nearest(k, (*SCHEMA, *EXTRA_SECTIONS), '[{}]')}")
+            near = _nearest(k, (*SCHEMA, *EXTRA_SECTIONS), "[{}]")
+            warnings.append(f"calibration [{k}]: unknown section, ignored{near}")
             continue
         extra[k] = v
     return Calibration(

@@ -23,7 +23,7 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from faultlib import CODEC, INPUT_IDS, Frame, estimator, fix_crc, write_lines
+from faultlib import INPUT_IDS, Frame, estimator, fix_crc, write_lines
 
 H_US = 3_600_000_000
 OWN_IDS = (0x300, 0x301, 0x310)
@@ -408,3 +408,31 @@ def fuzz_setups(tmp: Path, log: Path, *, seed: int, n: int, default_config: str,
             cp.unlink()
             kp.unlink()
     return tally
+
+
+# ------------------------------------------------------------------------------- range corners
+def corner_calibrations(text: str, schema) -> list[tuple[str, str]]:
+    """(label, calibration TOML) with one numeric key at an end of its range (the lower end of an open
+    range just inside it), for every key and both ends; plus all keys at their lower / upper ends at once."""
+    base = tomllib.loads(text)
+
+    def end(key, hi: bool) -> float:
+        return key.hi if hi else (key.lo + 1e-9 * max(1.0, abs(key.hi)) if key.lo_open else key.lo)
+
+    out = []
+    for hi in (False, True):
+        d = {sec: dict(tab) if isinstance(tab, dict) else tab for sec, tab in base.items()}
+        for sec, keys in schema.items():
+            for key in keys:
+                if key.kind == "num":
+                    d[sec][key.name] = end(key, hi)
+        out.append((f"every key at its {'upper' if hi else 'lower'} end", to_toml(d)))
+    for sec, keys in schema.items():
+        for key in keys:
+            if key.kind != "num":
+                continue
+            for hi in (False, True):
+                d = {s: dict(tab) if isinstance(tab, dict) else tab for s, tab in base.items()}
+                d[sec][key.name] = end(key, hi)
+                out.append((f"[{sec}] {key.name} = {end(key, hi):g}", to_toml(d)))
+    return out

@@ -126,3 +126,18 @@ def test_a_production_dbc_setup_runs_its_trial_and_says_what_is_not_valid(tmp_pa
     trial = next(ln for ln in r.stdout.splitlines() if ln.startswith("trial improved (configured):"))
     assert "0 rejected" in trial
     assert "warning: trial improved: no estimate became valid" in r.stdout
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["all-keys-at-lower-end", "all-keys-at-upper-end"])
+def test_a_calibration_at_the_ends_of_every_range_is_accepted_and_runs(tmp_path, drive_log, which):
+    """The ranges are narrow enough that a calibration inside them runs: every numeric key at once at
+    the lower (upper) end of its range passes check-config's trial of every variant and replays
+    (single keys at each end: benchmarks/fuzz.py)."""
+    from estimator.calibration import SCHEMA
+    from fuzzing import corner_calibrations
+
+    label, text = corner_calibrations(CAL.read_text(), SCHEMA)[which]
+    cal = _file(tmp_path, "corner.toml", text)
+    r = check("--calibration", cal)
+    assert r.code == EXIT_OK, (label, r.stderr)
+    assert replay(drive_log, tmp_path, "--calibration", cal).code == EXIT_OK

@@ -195,8 +195,9 @@ def _output_minus_2000_then_0(drive):
     t_wheel = next(f.t for f in drive if f.can_id == WHEELS and f.t > outs[1].t)
     bad = [f for f in outs if f.t < t_wheel][-2:]
     new = {bad[0]: reencode(bad[0], OutputShaftSpeed=-2000.0), bad[1]: reencode(bad[1], OutputShaftSpeed=0.0)}
-    return [new.get(f, f) for f in drive
-            if not (f.can_id == TRANS_SPEEDS and 1.0 < f.t < 1.2) and not (f.can_id == WHEELS and t_back <= f.t < t_wheel)]
+    gone = {f for f in drive if (f.can_id == TRANS_SPEEDS and 1.0 < f.t < 1.2)
+            or (f.can_id == WHEELS and t_back <= f.t < t_wheel)}
+    return [new.get(f, f) for f in drive if f not in gone]
 
 
 @pytest.mark.parametrize("engine", ENGINES)
@@ -231,3 +232,19 @@ def test_implausible_turbine_speed_turns_estimates_invalid(tmp_path, drive, engi
     r = run_case(tmp_path, make(drive), engine)
     assert not any(e["valid"] for e in r.estimates() if e["t"] > 1.5 + within)
     assert r.input_counts()           # counted, by some kind
+
+
+@pytest.mark.xfail(strict=True, reason="issue 12.8 / 11.4: a short input gap resets the observer; valid "
+                                       "again 810 ms (improved), 260 ms (paper), 510 ms (kalman) after the "
+                                       "input returns (goal <= 100 ms)")
+@pytest.mark.parametrize("variant", ["improved", "paper", "kalman"])
+def test_estimates_valid_again_within_100_ms_after_a_short_input_gap(tmp_path, drive, variant):
+    """TransmissionSpeeds silent for 100 ms at 1.5 s: invalid meanwhile, and from 100 ms after its first
+    frame back valid exactly when the clean drive's estimates are."""
+    lines = [f for f in drive if not (f.can_id == TRANS_SPEEDS and 1.5 < f.t < 1.6)]
+    back = next(f.t for f in lines if f.can_id == TRANS_SPEEDS and f.t > 1.5)
+    ref = {e["t"]: e["valid"] for e in run_case(tmp_path, drive, "python", "--variant", variant).estimates()}
+    r = run_case(tmp_path, lines, "python", "--variant", variant)
+    after = [e for e in r.estimates() if e["t"] > back + 0.1]
+    assert sum(ref[e["t"]] for e in after) > 50          # the clean drive is valid there
+    assert [e["valid"] for e in after] == [ref[e["t"]] for e in after]
