@@ -278,20 +278,43 @@ def to_toml(d: dict) -> str:
 
 
 def _number_like(rng: random.Random, v):
-    """A value near, far from or unlike `v`: scaled, signed, extreme, of another type."""
-    choices = [
-        lambda: v * 10 ** rng.uniform(-6, 6) if isinstance(v, (int, float)) and not isinstance(v, bool) else 0,
-        lambda: -v if isinstance(v, (int, float)) and not isinstance(v, bool) else -1,
-        lambda: rng.choice((0, 0.0, 1, -1, 1e308, -1e308, 1e-308, float("inf"), float("nan"), 2 ** 63 - 1)),
-        lambda: rng.choice(("", "x", "1.0", "vcan0", True, False, [], [1, 2], {"a": 1})),
-        lambda: v * rng.choice((1.1, 0.9, 2, 0.5, 1.0000001)) if isinstance(v, float) else v,
-        lambda: round(v) if isinstance(v, float) and abs(v) < 1e18 else v,
-    ]
-    return rng.choice(choices)()
+    """A value near, far from or unlike `v`: mostly scaled (often still inside its range, so that the
+    setup is accepted and has to run), else signed, extreme or of another type."""
+    num = isinstance(v, (int, float)) and not isinstance(v, bool)
+    r = rng.random()
+    if num and r < 0.35:
+        return type(v)(v * rng.choice((1.1, 0.9, 2, 0.5, 1.0000001, 3, 0.3))) if isinstance(v, float) else \
+            v + rng.choice((-1, 1, 2, 16))
+    if num and r < 0.55:
+        return v * 10 ** rng.uniform(-6, 6)
+    if r < 0.65:
+        return -v if num else -1
+    if r < 0.8:
+        return rng.choice((0, 0.0, 1, -1, 1e308, -1e308, 1e-308, float("inf"), float("nan"), 2 ** 63 - 1))
+    if r < 0.9 and isinstance(v, float) and abs(v) < 1e18:
+        return round(v)
+    return rng.choice(("", "x", "1.0", "vcan0", True, False, [], [1, 2], {"a": 1}))
 
 
-def _mutate_table(rng, d: dict, extra_keys, n: int) -> dict:
+def _scaled(rng: random.Random, v):
+    """`v` (a number or list of numbers) scaled by 0.3 ... 3: a plausible value, often inside its range."""
+    if isinstance(v, list):
+        return [_scaled(rng, x) for x in v]
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        return v
+    f = 10 ** rng.uniform(-0.5, 0.5)
+    return v * f if isinstance(v, float) else max(0, round(v * f))
+
+
+def _mutate_table(rng, d: dict, extra_keys, n: int, gentle: bool = False) -> dict:
+    """`n` random mutations of a {section: {key: value}} document; `gentle`: only numbers, scaled."""
     d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items()}
+    if gentle:
+        pairs = [(sec, key) for sec, tab in d.items() if isinstance(tab, dict) for key, v in tab.items()
+                 if not isinstance(v, (bool, str))]
+        for sec, key in rng.sample(pairs, min(n, len(pairs))):
+            d[sec][key] = _scaled(rng, d[sec][key])
+        return d
     for _ in range(n):
         pairs = [(sec, key) for sec, tab in d.items() if isinstance(tab, dict) for key in tab]
         if not pairs or rng.random() < 0.04:          # a whole section left out or of the wrong type
@@ -346,11 +369,11 @@ _CALIBRATION_EXTRAS = [("driveline", "r_w", 1e308), ("driveline", "i_f", 1e308),
                        ("kalman", "nosuchkey", 1.0)]
 
 
-def mutate_config(rng: random.Random, text: str) -> str:
+def mutate_config(rng: random.Random, text: str, gentle: bool = False) -> str:
     """A mutated service config (mostly 1-3 changes, sometimes many)."""
     d = tomllib.loads(text)
     n = rng.choice((1, 1, 1, 2, 3, 8))
-    d = _mutate_table(rng, d, _CONFIG_EXTRAS, n)
+    d = _mutate_table(rng, d, _CONFIG_EXTRAS, n, gentle)
     for sec in ("files",):               # file paths stay the packaged ones unless emptied
         if isinstance(d.get(sec), dict):
             for k, v in list(d[sec].items()):
@@ -359,10 +382,10 @@ def mutate_config(rng: random.Random, text: str) -> str:
     return to_toml(d)
 
 
-def mutate_calibration(rng: random.Random, text: str) -> str:
+def mutate_calibration(rng: random.Random, text: str, gentle: bool = False) -> str:
     d = tomllib.loads(text)
     n = rng.choice((1, 1, 1, 2, 3, 10))
-    return to_toml(_mutate_table(rng, d, _CALIBRATION_EXTRAS, n))
+    return to_toml(_mutate_table(rng, d, _CALIBRATION_EXTRAS, n, gentle))
 
 
 def _reason(msg: str) -> str:
@@ -381,8 +404,9 @@ def fuzz_setups(tmp: Path, log: Path, *, seed: int, n: int, default_config: str,
     tmp = Path(tmp)
     for k in range(n):
         which = rng.choice(("config", "calibration", "both"))
-        cfg = mutate_config(rng, default_config) if which in ("config", "both") else default_config
-        cal = mutate_calibration(rng, default_calibration) if which in ("calibration", "both") \
+        gentle = rng.random() < 0.5          # half the setups: plausible numbers only (mostly accepted)
+        cfg = mutate_config(rng, default_config, gentle) if which in ("config", "both") else default_config
+        cal = mutate_calibration(rng, default_calibration, gentle) if which in ("calibration", "both") \
             else default_calibration
         cp, kp = tmp / f"cfg-{seed}-{k}.toml", tmp / f"cal-{seed}-{k}.toml"
         cp.write_text(cfg)
