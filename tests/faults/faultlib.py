@@ -1,6 +1,7 @@
-"""Black-box helpers of the fault campaign: read a vehicle-sim candump log, mutate its lines, run the
-`estimator` CLI on the result and read back what a user sees (exit code, stderr, the output log's
-estimate and status frames decoded on the bus contract).
+"""Black-box helpers of the fault campaign: read a vehicle-sim candump log as frames, change frames on the
+bus contract (signals re-encoded with a valid CRC and counter, raw bit patterns), run the `estimator` CLI
+on the result (in-process with a watchdog, as a process, or the daemon on a virtual bus) and read back
+what a user sees (exit code, stderr summary, the output log's estimate and status frames decoded).
 
 Nothing here touches the estimator's internals: the only estimator imports are `estimator.cli.main`
 (the command line, in-process) and the bus contract `dbc.codec.Codec`, so the suite survives a rewrite
@@ -12,6 +13,7 @@ import ast
 import contextlib
 import faulthandler
 import io
+import logging
 import os
 import re
 import signal
@@ -227,10 +229,8 @@ def estimator(*argv, out: Path | None = None, timeout: float = 60.0, process: bo
     from estimator.cli import main
 
     err, so = io.StringIO(), io.StringIO()
-    import logging
-
     root = logging.getLogger()
-    saved = root.handlers[:]
+    saved, level = root.handlers[:], root.level
     try:
         with contextlib.redirect_stderr(err), contextlib.redirect_stdout(so):
             root.handlers = []          # the CLI's logging.basicConfig binds to this run's stderr
@@ -242,10 +242,8 @@ def estimator(*argv, out: Path | None = None, timeout: float = 60.0, process: bo
             except SystemExit as e:     # argparse usage errors
                 code = e.code if isinstance(e.code, int) else 2
     finally:
-        for h in root.handlers:
-            if h not in saved:
-                root.removeHandler(h)
         root.handlers = saved
+        root.setLevel(level)
     return Run(code, err.getvalue(), so.getvalue(), out=out)
 
 
