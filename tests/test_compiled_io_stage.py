@@ -463,6 +463,8 @@ def reference_frames(p, ev_kind, ev_t, ev_counter, ev_vals):
         for j, s in enumerate(ob.EVENT_SIGNALS[k]):
             # as the pipeline passes them: ints for flags/steps/status fields, floats for torques
             sigs[s] = v[j] if (k != 2 and j >= 2) else int(v[j])
+        if k == 2:
+            sigs["RxDropCount"] = 0          # set by the live shell only (daemon receive losses): 0 in replay
         p._counters[name] = c
         out.append(p._frame(name, sigs, t))
     return out

@@ -46,6 +46,7 @@ def encode_events(pipeline, ev_kind, ev_t, ev_counter, ev_vals):
         if rows.shape[0] == 0:
             continue
         cols = {s: ev_vals[rows, j] for j, s in enumerate(sigs)}
+        cols.update({s: np.zeros(rows.shape[0]) for s in spec.payload_signals if s not in cols})  # RxDropCount: 0 in replay
         data[rows, :spec.length] = codec.encode_many(name, cols, ev_counter[rows])
         aid[rows] = pipeline.tx_ids[name]
         length[rows] = spec.length

@@ -105,6 +105,7 @@ class Pipeline:
         self._sent_step: int | None = None
         self._e2e_at_status = 0            # E2EErrorCount at the previous status frame
         self.frame_time: float | None = None
+        self.rx_dropped = 0                # set by the shell: input frames its receive path lost (RxDropCount)
 
     # ----------------------------------------------------------------------------------- setup
     @staticmethod
@@ -179,6 +180,11 @@ class Pipeline:
             self._update_state(t_us)
             out.extend(self._estimate_frames(t))
         return out
+
+    def note_lost(self, n: int, arbitration_id: int | None = None) -> None:
+        """The shell lost `n` input frames (of `arbitration_id`; None = of unknown inputs) before the next
+        frame it hands over: their counter gaps are ours, not the sender's (RxChecker.note_lost)."""
+        self.inputs.rx.note_lost(n, arbitration_id)
 
     def on_tick(self, now: float) -> list[can.Message]:
         """Process the grid instants <= now (input time base). Nothing before the first input frame.
@@ -304,8 +310,10 @@ class Pipeline:
 
     def _status_frame(self, t: float) -> can.Message:
         self._e2e_at_status = self.inputs.e2e_errors
-        return self._frame(STATUS_MSG, {
-            "EstimatorState": self.state, "EstimatorVariant": VARIANT_CODES[self.variant],
-            "InputTimeoutMask": self.timeout_mask & 0xFF,
-            "E2EErrorCount": min(self.inputs.e2e_errors, 65535),
-            "DbcHash": self.dbc_hash, "CalibrationHash": self.cal_hash}, t)
+        sig = {"EstimatorState": self.state, "EstimatorVariant": VARIANT_CODES[self.variant],
+               "InputTimeoutMask": self.timeout_mask & 0xFF,
+               "E2EErrorCount": min(self.inputs.e2e_errors, 65535),
+               "DbcHash": self.dbc_hash, "CalibrationHash": self.cal_hash}
+        if "RxDropCount" in self.out_codec.message(STATUS_MSG).by_name:   # an older output DBC lacks it
+            sig["RxDropCount"] = min(self.rx_dropped, 127)
+        return self._frame(STATUS_MSG, sig, t)

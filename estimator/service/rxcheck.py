@@ -63,13 +63,14 @@ class RxResult(NamedTuple):
 class _State:
     __slots__ = ("spec", "last_counter", "same_count", "last_t", "timeout", "timed_out", "check_e2e", "range",
                  "counts", "ids", "dec", "length", "name", "ok", "counter_sig", "counter_parts", "counter_mod",
-                 "max_delta")
+                 "max_delta", "lost")
 
     def __init__(self, spec: MessageSpec, timeout: float | None, check_e2e: bool, codec: Codec,
                  counter, max_delta: int):
         self.spec = spec
         self.last_counter: int | None = None
         self.same_count = 0
+        self.lost = 0                            # frames the receiver itself lost since the last one (note_lost)
         self.last_t: float | None = None
         self.timeout = timeout
         self.timed_out = True
@@ -184,6 +185,25 @@ class RxChecker:
         c = self._counts
         return sum(c[k] for k in E2E_KINDS)
 
+    def note_lost(self, n: int, arbitration_id: int | None = None) -> None:
+        """`n` frames were lost by the receiver itself (socket queue overflow, load shedding), not by the
+        sender, before the next frame checked here. Of a known message: its next counter is expected `n`
+        further on, so only a gap beyond `n` is the sender's (counted as usual); `n` >= counter modulus - 1
+        cannot be told apart from a wrap: that message resynchronises. Of unknown messages (None): every
+        message's counter resynchronises at its next frame (as the first frame)."""
+        if n <= 0:
+            return
+        if arbitration_id is None:
+            states = list(self._states.values())
+        else:
+            states = [self._states[arbitration_id]] if arbitration_id in self._states else []
+        for st in states:
+            if arbitration_id is None or st.lost + n >= st.counter_mod - 1:
+                st.last_counter = None          # resynchronise at the next frame
+                st.lost = 0
+            elif st.last_counter is not None:
+                st.lost += n
+
     def timeout_of(self, message: str) -> float | None:
         for st in self._states.values():
             if st.spec.name == message:
@@ -269,6 +289,9 @@ class RxChecker:
         """Alive-counter check of an accepted-so-far frame: None (in sequence), "counter_skipped"
         (accepted, lost frames counted) or the kind to reject it with."""
         last = st.last_counter
+        if st.lost:                             # frames we lost ourselves (note_lost) are no gap of the sender's
+            last = st.last_counter = (last + st.lost) % st.counter_mod
+            st.lost = 0
         silent = st.timed_out or (st.timeout is not None and t - st.last_t > st.timeout
                                   and self._silent_before(st, t))
         kind = None
