@@ -34,6 +34,7 @@ class BusConfig:
     listen_only: bool
     receive_filters: bool
     fd: bool
+    max_lag: float
 
 
 @dataclass(frozen=True)
@@ -173,6 +174,8 @@ def _validate(c: Config) -> None:
         raise ConfigError(f"bus.bitrate must be >= 0, got {c.bus.bitrate}")
     if not c.bus.interface:
         raise ConfigError("bus.interface must not be empty")
+    if c.bus.max_lag != 0:
+        _between("bus.max_lag", c.bus.max_lag, 0.01, 3600.0)
     _choice("estimator.variant", c.estimator.variant, VARIANTS)
     _between("estimator.dt", c.estimator.dt, 1e-4, 0.1)
     _choice("tx.mode", c.tx.mode, SEND_MODES)

@@ -89,14 +89,14 @@ def clock(monkeypatch):
     return fake
 
 
-def run_daemon(bus, tmp_path=None, clock="monotonic", **over):
+def run_daemon(scripted, tmp_path=None, clock="monotonic", **over):
     o = {"bus": {"interface": "virtual", "channel": "scripted"}, "estimator": {"variant": "paper"}}
     if tmp_path is not None:
         o["recording"] = {"enabled": True, "path": str(tmp_path / "rec.log"), "max_bytes": over.pop("max_bytes", 0)}
     for k, v in over.items():
         o.setdefault(k, {}).update(v)
     s = load_setup(None, o)
-    d = Daemon(s.config, s.calibration, s.codec, install_signals=False, bus_factory=bus, clock=clock)
+    d = Daemon(s.config, s.calibration, s.codec, install_signals=False, bus_factory=scripted, clock=clock)
     th = threading.Thread(target=d.run, daemon=True)
     th.start()
     return s, d, th
@@ -229,3 +229,91 @@ def test_rate_limited_warnings_carry_the_count_of_suppressed_ones(caplog):
     lines = [r.getMessage() for r in caplog.records]
     assert lines == ["bad crc 0", "bad crc again (+49 more crc since last report)", "short frame"]
     assert rl.counts["crc"] == 51
+
+
+# ------------------------------------------------------------------------ frames lost on a slow CPU
+class StallBus(ScriptedBus):
+    """The daemon is busy for `stall` s before it reads frame `at` (the frames due meanwhile queue up);
+    or the receive path loses the frames `drop` (counted in `overflows` like the kernel's SO_RXQ_OVFL
+    when count=True, silently otherwise)."""
+
+    def __init__(self, frames, clock, at=None, stall=0.0, drop=(), count=True):
+        super().__init__(frames, clock)
+        self.at, self.stall, self.drop, self.count = at, stall, set(drop), count
+        self.overflows = 0
+
+    def recv(self, timeout=None):
+        if self.i == self.at:
+            self.clock.mono += self.stall
+            self.at = None
+        while self.i in self.drop:
+            self.i += 1
+            self.overflows += self.count
+        return super().recv(timeout)
+
+
+def status_frames(s, bus):
+    return [s.codec.decode(0x310, m.data) for m in bus.sent if m is not None and m.arbitration_id == 0x310]
+
+
+def test_a_backlog_is_shed_oldest_first_counted_and_explained(clock):
+    frames = input_frames(2.0)
+    at = next(i for i, m in enumerate(frames) if m.timestamp - frames[0].timestamp >= 1.0)
+    bus = StallBus(frames, clock, at=at, stall=0.5)
+    s, d, th = run_daemon(bus)
+    assert bus.done.wait(10)
+    time.sleep(0.05)
+    stop(d, th)
+    rel = [m.timestamp - frames[0].timestamp for m in frames]
+    queued = [m for m, r in zip(frames[at:], rel[at:]) if r <= rel[at - 1] + 0.5 + 1e-9]
+    ids = {m.arbitration_id for m in queued}
+    assert len(queued) > 100 and len(ids) == 5
+    # the whole backlog was drained at once; of each input only its newest frame went on
+    assert d.sheds == 1 and d.rx_shed == len(queued) - len(ids) and d.rx_overflow == 0
+    assert d.rx_read == len(frames) and d.pipeline.stats["frames_rx"] == len(frames) - d.rx_shed
+    assert sum(d.shed_by_message.values()) == d.rx_shed and len(d.shed_by_message) == 5
+    # the counter gaps of the shed frames are ours: no E2E error, and the status frame says how many
+    assert d.pipeline.inputs.e2e_errors == 0
+    st = status_frames(s, bus)
+    assert st[0]["RxDropCount"] == 0 and st[-1]["RxDropCount"] == min(127, d.rx_shed)
+    assert st[-1]["E2EErrorCount"] == 0
+    assert f"read={len(frames)} overflow=0 shed={d.rx_shed}" in d.status_text()
+    snap = d.snapshot()
+    assert snap["rx_dropped"] == {"overflow": 0, "shed": d.rx_shed, "shed_other": 0}
+    # and it recovers by itself: back to every frame and, once the observer re-converged, valid estimates
+    # until the input ends (the paper variant: ~0.26 s after inputs return)
+    valid = [s.codec.decode(0x300, m.data)["EstimateValid"] for m in bus.sent
+             if m is not None and m.arbitration_id == 0x300 and 1.8 < m.timestamp - ScriptedBus.WALL0 <= 2.0]
+    assert len(valid) > 15 and all(valid)
+
+
+def test_max_lag_zero_never_sheds(clock):
+    frames = input_frames(1.5)
+    bus = StallBus(frames, clock, at=len(frames) // 2, stall=0.5)
+    s, d, th = run_daemon(bus, bus={"max_lag": 0.0})
+    assert bus.done.wait(10)
+    stop(d, th)
+    assert d.sheds == d.rx_shed == 0 and d.pipeline.stats["frames_rx"] == len(frames)
+    assert d.pipeline.inputs.e2e_errors == 0
+
+
+@pytest.mark.parametrize("count", [True, False])
+def test_kernel_overflow_counts_explain_the_counter_gaps(clock, count):
+    """Frames lost at the socket: counted (SO_RXQ_OVFL) -> the pipeline resynchronises its counters and
+    no sender is blamed; lost silently (what python-can's bus did) -> counter errors out of nowhere."""
+    frames = input_frames(1.5)
+    drop = range(len(frames) // 2, len(frames) // 2 + 8)
+    bus = StallBus(frames, clock, drop=drop, count=count)
+    s, d, th = run_daemon(bus)
+    assert bus.done.wait(10)
+    time.sleep(0.05)
+    stop(d, th)
+    e2e = d.pipeline.inputs.e2e_errors
+    assert d.rx_read == len(frames) - len(drop) == d.pipeline.stats["frames_rx"]
+    if count:
+        assert d.rx_overflow == len(drop) and e2e == 0
+        assert status_frames(s, bus)[-1]["RxDropCount"] == len(drop)
+        assert f"overflow={len(drop)} shed=0" in d.status_text()
+    else:               # blamed on the senders (a message that lost >= 3 periods times out instead)
+        assert d.rx_overflow == 0 and e2e >= 3
+        assert status_frames(s, bus)[-1]["RxDropCount"] == 0

@@ -2,10 +2,19 @@
 
 Loop: `bus.recv(timeout)` -> `pipeline.on_frame(msg)`; on a receive timeout `pipeline.on_tick(now)`
 with now = last frame time + monotonic seconds since it arrived - tick_margin (input time base).
-Frame timestamps are python-can's (kernel receive time on socketcan = CLOCK_REALTIME); a jump of
-the realtime clock (NTP stepping it at boot) shows up as a frame whose stamp disagrees with the
-monotonic prediction by > CLOCK_JUMP s: the shell then re-anchors (adds an offset to all later
-stamps) so the pipeline's time base stays continuous; the recording stores the corrected stamps.
+Interface `socketcan` reads through our raw CAN socket (estimator.service.canrx: kernel receive stamp,
+kernel filters, a receive queue sized from the input rates, the socket's overflow count); every other
+interface through python-can. Frame timestamps are the bus's (kernel receive time on socketcan =
+CLOCK_REALTIME); a jump of the realtime clock (NTP stepping it at boot) shows up as a frame stamped
+before the last one by > CLOCK_JUMP s, or later than it can have arrived by > CLOCK_JUMP s: the shell
+then re-anchors (adds an offset to all later stamps) so the pipeline's time base stays continuous; the
+recording stores the corrected stamps.
+
+Lost frames (docs/service.md, "Frames lost on a slow CPU"): the socket's overflow count (frames the
+kernel dropped, queue full) and our own load shedding (a frame read more than bus.max_lag after it
+arrived -> drain the queue, keep the newest frame of each input: estimator.service.shedding) are counted
+(STATUS, metrics, RxDropCount on the status frame, a rate-limited warning) and told to the pipeline
+(`note_lost`) before the next frame, so their counter gaps are not counted as the senders' errors.
 
 Signals: SIGTERM/SIGINT -> stop transmitting, flush + close recording, exit 0 (< 1 s: recv timeouts are
 capped at MAX_WAIT). SIGHUP -> reload config + calibration; on success a new Pipeline (observers
@@ -31,6 +40,7 @@ import can
 from estimator.service.notify import Notifier, watchdog_interval
 from estimator.service.pipeline import STATE_NAMES, Pipeline
 from estimator.service.ratelog import RateLimitedLog
+from estimator.service.shedding import BacklogMeter, shed
 
 log = logging.getLogger("estimator.daemon")
 
@@ -38,13 +48,24 @@ MAX_WAIT = 0.1          # s, longest blocking recv (signal latency, watchdog, ti
 CLOCK_JUMP = 1.0        # s, frame stamp vs monotonic prediction beyond which we re-anchor
 STATUS_EVERY = 1.0      # s, sd_notify STATUS= and metrics snapshot
 BACKOFF = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
+DRAIN_MAX = 20000       # frames read at most in one shedding drain (a foreign flood cannot pin us there)
+DEFAULT_RATE = 100.0    # frames/s assumed for an input message without a cycle time (receive queue size)
 
 
 class BusSetupError(RuntimeError):
     """Cannot open the configured bus at start (unknown interface, bad channel): one line."""
 
 
-def open_bus(bus_cfg, channel: str, can_filters=None, *, virtual_preserve: bool = False) -> can.BusABC:
+def open_bus(bus_cfg, channel: str, can_filters=None, *, virtual_preserve: bool = False,
+             rcvbuf: int = 0) -> can.BusABC:
+    """The configured bus; `socketcan` is our raw CAN socket (receive queue of >= `rcvbuf` bytes)."""
+    if bus_cfg.interface == "socketcan":
+        from estimator.service.canrx import RawCanBus
+
+        try:
+            return RawCanBus(channel, can_filters, fd=bus_cfg.fd, rcvbuf=rcvbuf)
+        except OSError as e:
+            raise BusSetupError(f"cannot open socketcan channel {channel!r}: {e.strerror or e}") from None
     kwargs: dict = {"interface": bus_cfg.interface, "channel": channel, "receive_own_messages": False}
     if can_filters is not None:
         kwargs["can_filters"] = can_filters
@@ -96,11 +117,8 @@ def check_bitrate(bus_cfg, channel: str) -> None:
 
 
 def kernel_rx_dropped(bus_cfg, channel: str) -> int:
-    """Interface receive drops from sysfs (socketcan); -1 when unknown.
-
-    python-can 4.6.1's socketcan reader accepts exactly one ancillary message (the timestamp), so the
-    per-socket SO_RXQ_OVFL counter cannot be enabled without breaking its recv; we report the
-    interface's rx_dropped + rx_fifo_errors instead (docs/deploy.md)."""
+    """Interface receive drops from sysfs (socketcan: the driver's rx_dropped + rx_fifo_errors); -1 when
+    unknown. Drops at our own socket are the bus's `overflows` (SO_RXQ_OVFL), counted apart."""
     if bus_cfg.interface != "socketcan":
         return -1
     base = Path("/sys/class/net") / channel / "statistics"
@@ -146,6 +164,18 @@ class Daemon:
         self.reloads = 0
         self.metrics_config = config.metrics
         self._drops_seen = -1
+        # receive path: frames read from the bus; lost at the socket (kernel queue overflow) and shed by us
+        self.rx_read = self.rx_overflow = self.rx_shed = self.rx_shed_other = self.sheds = 0
+        self.shed_by_message: dict[str, int] = {}
+        self.lag_max = 0.0                  # s, largest queue delay since the last status
+        self._meter = BacklogMeter()
+        self._bus_overflows = 0             # the open bus's overflow count at the last frame
+        self._lost_unknown = 0              # overflow not yet told to the pipeline
+
+    @property
+    def rx_dropped(self) -> int:
+        """Input frames lost in our receive path (RxDropCount): socket queue overflow + shed."""
+        return self.rx_overflow + self.rx_shed
 
     # ------------------------------------------------------------------------------- lifecycle
     def request_stop(self, *_a) -> None:
@@ -164,19 +194,35 @@ class Daemon:
         return [{"can_id": i, "can_mask": 0x1FFFFFFF if i > 0x7FF else 0x7FF, "extended": i > 0x7FF}
                 for i in sorted(self.pipeline.inputs.input_ids)]
 
+    def _rx_rate(self) -> float:
+        """Input frames per second the configuration expects (DBC cycle times)."""
+        inputs = self.pipeline.inputs
+        cycles = [inputs.codec.message(i).cycle_time for i in inputs.input_ids]
+        return sum(1.0 / ct if ct else DEFAULT_RATE for ct in cycles)
+
     def _open(self) -> None:
         b = self.config.bus
-        factory = self.bus_factory or (lambda ch, filters: open_bus(b, ch, filters))
+        if self.bus_factory is None:
+            from estimator.service.canrx import rx_buffer_bytes
+
+            rcvbuf = rx_buffer_bytes(self._rx_rate())
+            factory = lambda ch, filters: open_bus(b, ch, filters, rcvbuf=rcvbuf)  # noqa: E731
+        else:
+            factory = self.bus_factory
         check_bitrate(b, b.channel)
         self.bus = factory(b.channel, self._filters())
+        self._bus_overflows = getattr(self.bus, "overflows", 0)
+        self._meter.reset()
         if b.tx_channel and b.tx_channel != b.channel and not b.listen_only:
             self.tx_bus = factory(b.tx_channel, [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF,
                                                   "extended": True}])
         else:
             self.tx_bus = self.bus
-        log.info("bus open: %s channel %s%s%s", b.interface, b.channel,
+        rcvbuf = getattr(self.bus, "rcvbuf", None)
+        log.info("bus open: %s channel %s%s%s%s", b.interface, b.channel,
                  f", tx on {b.tx_channel}" if self.tx_bus is not self.bus else "",
-                 ", listen-only" if b.listen_only else "")
+                 ", listen-only" if b.listen_only else "",
+                 f", receive queue {rcvbuf} bytes" if rcvbuf else "")
 
     def _close_bus(self) -> None:
         for bus in {id(x): x for x in (self.tx_bus, self.bus) if x is not None}.values():
@@ -199,19 +245,24 @@ class Daemon:
             self.metrics = Metrics(c.metrics.address, c.metrics.port)
 
     # ---------------------------------------------------------------------------------- timing
+    def _jumped(self, ts: float, mono: float) -> bool:
+        """The frame clock jumped: a stamp before the last frame's (a backlog only ever lags, never goes
+        back in time) or after any possible arrival (mono - stamp below its floor) by > CLOCK_JUMP."""
+        if self._anchor is None or self.clock != "monotonic":
+            return False
+        return ts < self._anchor[0] - CLOCK_JUMP or self._meter.ahead(ts, mono) > CLOCK_JUMP
+
     def _frame_time(self, msg: can.Message, mono: float) -> float:
         ts = (msg.timestamp or 0.0) + self._offset
-        if self._anchor is not None and self.clock == "monotonic":
+        if self._jumped(ts, mono):
             last_t, last_mono = self._anchor
             predicted = last_t + (mono - last_mono)
-            # forward: stamp ahead of any possible arrival; backward: before the last frame (a queue
-            # backlog only ever lags, never goes back in time)
-            if ts > predicted + CLOCK_JUMP or ts < last_t - CLOCK_JUMP:
-                self._offset += predicted - ts
-                self.clock_jumps += 1
-                log.warning("frame clock jumped by %+.3f s against the monotonic clock; re-anchored",
-                            ts - predicted)
-                ts = predicted
+            self._offset += predicted - ts
+            self.clock_jumps += 1
+            log.warning("frame clock jumped by %+.3f s against the monotonic clock; re-anchored",
+                        ts - predicted)
+            ts = predicted
+            self._meter.reset()
         self._anchor = (ts, mono)
         return ts
 
@@ -249,21 +300,90 @@ class Daemon:
                 "frames_rejected": p.stats["frames_rejected"], "errors": errors,
                 "steps": p.stats["steps"], "step_seconds": p.step_time_ns / 1e9,
                 "state": STATE_NAMES[p.state], "timeout_mask": p.timeout_mask,
+                "frames_read": self.rx_read, "rx_dropped": {"overflow": self.rx_overflow, "shed": self.rx_shed,
+                                                            "shed_other": self.rx_shed_other},
+                "shed_by_message": dict(self.shed_by_message), "sheds": self.sheds, "lag_max": self.lag_max,
                 "kernel_rx_dropped": kernel_rx_dropped(self.config.bus, self.config.bus.channel)}
+
+    def status_text(self) -> str:
+        """The pipeline's status + the receive path: read = frames read from the bus, overflow = lost at
+        the socket (queue full), shed = input frames we dropped (read = rx + shed + error frames)."""
+        return (f"{self.pipeline.status_text()} read={self.rx_read} overflow={self.rx_overflow} "
+                f"shed={self.rx_shed}")
 
     def _status(self) -> None:
         snap = self.snapshot()
+        self.lag_max = 0.0
         drops = snap["kernel_rx_dropped"]
         if drops > self._drops_seen >= 0:
             self.ratelog.warn("kernel_rx_dropped", f"{self.config.bus.channel}: the kernel dropped "
                               f"{drops - self._drops_seen} received frames (rx_dropped + rx_fifo_errors "
                               f"now {drops})")
         self._drops_seen = drops
-        text = self.pipeline.status_text() + (f" kernel_drops={drops}" if drops >= 0 else "")
+        text = self.status_text() + (f" kernel_drops={drops}" if drops >= 0 else "")
         self.notifier.status(text)
         if self.metrics is not None:
             self.metrics.publish(snap)
         log.debug("%s", text)
+
+    # ------------------------------------------------------------------------------ receive path
+    def _overflowed(self) -> None:
+        """Count what the kernel dropped at our socket up to the frame just read (SO_RXQ_OVFL)."""
+        n = getattr(self.bus, "overflows", None)
+        if n is None or n == self._bus_overflows:
+            return
+        lost = n - self._bus_overflows
+        self._bus_overflows = n
+        self.rx_overflow += lost
+        self._lost_unknown += lost
+        self.pipeline.rx_dropped = self.rx_dropped
+        self.ratelog.warn("rx_overflow", f"{self.config.bus.channel}: receive queue full, the kernel dropped "
+                          f"{lost} frames ({self.rx_overflow} since start; the process falls behind: "
+                          f"docs/service.md)")
+
+    def _received(self, msg: can.Message, mono: float) -> list[can.Message]:
+        """The frames to process for one frame read: it alone, or, when it waited longer than
+        bus.max_lag, the newest frame of each input from the drained queue (the rest counted as shed)."""
+        self.rx_read += 1
+        self._overflowed()
+        batch = [msg]
+        ts = (msg.timestamp or 0.0) + self._offset
+        if self.clock == "monotonic" and not msg.is_error_frame and not self._jumped(ts, mono):
+            lag = self._meter.lag(ts, mono)
+            self.lag_max = max(self.lag_max, lag)
+            if 0 < self.config.bus.max_lag < lag:
+                batch = self._shed(msg, lag)
+        if self._lost_unknown:
+            self.pipeline.note_lost(self._lost_unknown)     # of unknown inputs: all resynchronise
+            self._lost_unknown = 0
+        return batch
+
+    def _shed(self, first: can.Message, lag: float) -> list[can.Message]:
+        frames = [first]
+        while len(frames) < DRAIN_MAX:
+            try:
+                m = self.bus.recv(0)
+            except (can.CanError, OSError):     # the main loop's next recv meets it again and reopens
+                break
+            if m is None:
+                break
+            self.rx_read += 1
+            self._overflowed()
+            frames.append(m)
+        p = self.pipeline
+        res = shed(frames, {(i, p.inputs.extended[i]) for i in p.inputs.input_ids})
+        for (aid, _ext), n in res.lost.items():
+            p.note_lost(n, aid)
+            name = p.inputs.codec.message(aid).name
+            self.shed_by_message[name] = self.shed_by_message.get(name, 0) + n
+        n = sum(res.lost.values())
+        self.rx_shed += n
+        self.rx_shed_other += res.other
+        self.sheds += 1
+        p.rx_dropped = self.rx_dropped
+        self.ratelog.warn("rx_shed", f"{self.config.bus.channel}: {lag:.3f} s behind: shed {n} of {len(frames)} "
+                          f"queued frames, kept the newest of each input ({self.rx_shed} shed since start)")
+        return res.kept
 
     # ---------------------------------------------------------------------------------- reload
     def _do_reload(self) -> None:
@@ -279,6 +399,7 @@ class Daemon:
             self.notifier.ready(self.pipeline.status_text())
             return
         new._counters = dict(self.pipeline._counters)   # receivers see a continuous alive counter
+        new.rx_dropped = self.rx_dropped
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new
@@ -364,29 +485,33 @@ class Daemon:
                 if msg is None:
                     self._tick(mono)
                     continue
-                if msg.is_error_frame:
-                    self._count("error_frame", "CAN error frame received")
-                    continue
-                t = self._frame_time(msg, mono)
-                if t != msg.timestamp:
-                    msg.timestamp = t
-                rejected = self.pipeline.stats["frames_rejected"]
-                out = self.pipeline.on_frame(msg)
-                if self.recorder is not None:
-                    ft = self.pipeline.frame_time
-                    earlier = [m for m in out if m.timestamp < ft]   # grid instants before the frame
-                    for m in earlier:
-                        self.recorder.tx(m)
-                    self.recorder.rx(msg, ft)
-                    self._send(earlier, record=False)
-                    out = out[len(earlier):]
-                if self.pipeline.stats["frames_rejected"] != rejected:
-                    self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
-                                      f"{self.pipeline.inputs.last_error}")
-                self._send(out)
+                for m in self._received(msg, mono):
+                    self._process(m, mono)
         finally:
             self._shutdown()
         return 0
+
+    def _process(self, msg: can.Message, mono: float) -> None:
+        if msg.is_error_frame:
+            self._count("error_frame", "CAN error frame received")
+            return
+        t = self._frame_time(msg, mono)
+        if t != msg.timestamp:
+            msg.timestamp = t
+        rejected = self.pipeline.stats["frames_rejected"]
+        out = self.pipeline.on_frame(msg)
+        if self.recorder is not None:
+            ft = self.pipeline.frame_time
+            earlier = [m for m in out if m.timestamp < ft]   # grid instants before the frame
+            for m in earlier:
+                self.recorder.tx(m)
+            self.recorder.rx(msg, ft)
+            self._send(earlier, record=False)
+            out = out[len(earlier):]
+        if self.pipeline.stats["frames_rejected"] != rejected:
+            self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
+                              f"{self.pipeline.inputs.last_error}")
+        self._send(out)
 
     def _tick(self, mono: float) -> None:
         now = self._now(mono)
@@ -403,5 +528,5 @@ class Daemon:
             self.metrics.close()
             self.metrics = None
         self.ratelog.flush()
-        log.info("stopped: %s", self.pipeline.status_text())
+        log.info("stopped: %s", self.status_text())
         self.notifier.close()

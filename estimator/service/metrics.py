@@ -7,6 +7,9 @@ loop never blocks on a scrape and no metric object is touched from two threads. 
     cte_errors_total{kind=...}            (rx check kinds, tx errors, bus errors, late frames, ...)
     cte_observer_steps_total, cte_observer_step_seconds_total (sum of core.advance wall time)
     cte_state{state=...} (1 for the current state), cte_input_timeout_mask, cte_kernel_rx_dropped
+    cte_frames_read_total                 (frames read from the bus: received + shed + error frames)
+    cte_rx_dropped_total{kind=overflow|shed|shed_other}   (lost at the socket / dropped by load shedding)
+    cte_rx_lag_seconds                    (largest queue delay of a frame in the last status period)
 """
 from __future__ import annotations
 
@@ -66,6 +69,13 @@ class Metrics:
             st.add_metric([name], 1.0 if s.get("state") == name else 0.0)
         yield st
         yield G("cte_input_timeout_mask", "InputTimeoutMask", value=s.get("timeout_mask", 0))
+        yield C("cte_frames_read", "CAN frames read from the bus", value=s.get("frames_read", 0))
+        d = C("cte_rx_dropped", "frames lost in the receive path by kind", labels=["kind"])
+        for kind, n in sorted(s.get("rx_dropped", {}).items()):
+            d.add_metric([kind], n)
+        yield d
+        yield G("cte_rx_lag_seconds", "largest queue delay of a frame in the last status period",
+                value=s.get("lag_max", 0.0))
         yield G("cte_kernel_rx_dropped", "interface rx_dropped (sysfs), -1 unknown",
                 value=s.get("kernel_rx_dropped", -1))
 

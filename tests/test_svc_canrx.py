@@ -1,0 +1,219 @@
+"""The raw CAN socket reader's parsing on real kernel sockets of this host (no SocketCAN here: an AF_UNIX
+socketpair carries can_frame bytes with the kernel's SO_TIMESTAMPNS stamp; a loopback UDP socket with a
+tiny receive buffer makes the kernel drop and report SO_RXQ_OVFL), the shedding rule and the backlog
+meter, and the receive checks' rule for gaps we caused ourselves (RxChecker.note_lost). The CAN socket
+itself (filters, error frames, vcan0) runs in the VM: tests/socketcan/test_socketcan_shedding.py."""
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from collections import Counter
+
+import can
+import pytest
+
+from estimator.service import canrx
+from estimator.service.canrx import RawCanBus, pack_filters, pack_frame, parse_ancillary, parse_frame
+from estimator.service.shedding import BacklogMeter, shed
+
+
+def frame(can_id: int, data: bytes, flags: int = 0) -> bytes:
+    return struct.pack("=IB3x8s", can_id | flags, len(data), data)
+
+
+@pytest.fixture
+def pair():
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    bus = RawCanBus("pair0", sock=b)
+    yield a, bus
+    bus.shutdown()
+    a.close()
+
+
+def test_frames_and_kernel_receive_stamps_through_a_socketpair(pair):
+    a, bus = pair
+    t0 = time.time()
+    a.send(frame(0x123, b"\x01\x02\x03"))
+    a.send(frame(0x1234567, bytes(range(8)), canrx.CAN_EFF_FLAG))
+    a.send(frame(0x100, b"", canrx.CAN_RTR_FLAG))
+    a.send(frame(0x4, bytes(8), canrx.CAN_ERR_FLAG | canrx.CAN_EFF_FLAG))
+    a.send(struct.pack("=IBB2x64s", 0x321, 12, canrx.CANFD_BRS, bytes(range(12))))
+    a.send(b"\x00" * 5)                                  # neither a can_frame nor a canfd_frame
+    got = [bus.recv(0.5) for _ in range(5)]
+    t1 = time.time()
+    assert all(t0 <= m.timestamp <= t1 for m in got)     # the kernel's CLOCK_REALTIME stamp
+    assert [m.timestamp for m in got] == sorted(m.timestamp for m in got)
+    std, ext, rtr, err, fd = got
+    assert (std.arbitration_id, std.is_extended_id, bytes(std.data), std.dlc, std.channel) == \
+        (0x123, False, b"\x01\x02\x03", 3, "pair0")
+    assert (ext.arbitration_id, ext.is_extended_id, bytes(ext.data)) == (0x1234567, True, bytes(range(8)))
+    assert rtr.is_remote_frame and not rtr.is_error_frame and rtr.arbitration_id == 0x100
+    assert err.is_error_frame and err.arbitration_id == 0x4
+    assert fd.is_fd and fd.bitrate_switch and bytes(fd.data) == bytes(range(12)) and fd.dlc == 12
+    assert bus.recv(0) is None and bus.malformed == 1
+    assert bus.overflows == 0
+
+
+def test_recv_times_out_and_never_blocks_at_zero(pair):
+    _a, bus = pair
+    t = time.monotonic()
+    assert bus.recv(0) is None
+    assert bus.recv(0.05) is None
+    assert 0.04 <= time.monotonic() - t < 1.0
+
+
+def test_send_packs_can_frames(pair):
+    a, bus = pair
+    bus.send(can.Message(arbitration_id=0x310, data=b"\xAA\xBB", is_extended_id=False))
+    bus.send(can.Message(arbitration_id=0x18FF0001, data=bytes(8), is_extended_id=True))
+    raw = a.recv(100), a.recv(100)
+    assert raw[0] == frame(0x310, b"\xAA\xBB")
+    assert struct.unpack_from("=I", raw[1])[0] == 0x18FF0001 | canrx.CAN_EFF_FLAG
+    m = parse_frame(pack_frame(can.Message(arbitration_id=0x7FF, data=b"\x01", is_extended_id=False)), 1.0)
+    assert (m.arbitration_id, bytes(m.data), m.timestamp) == (0x7FF, b"\x01", 1.0)
+
+
+def test_kernel_overflow_count_from_a_full_receive_queue():
+    """A real SO_RXQ_OVFL: the kernel drops datagrams at a full queue and tells the count with the next
+    datagram it queues (cumulative); the bus adds it up in `overflows`."""
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    rx.bind(("127.0.0.1", 0))
+    rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    bus = RawCanBus("udp", sock=rx)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        total = 0
+        read = 0
+        for burst in (300, 200):
+            for i in range(burst):
+                tx.sendto(frame(0x100, bytes([i & 0xFF])), rx.getsockname())
+            total += burst
+            while bus.recv(0) is not None:
+                read += 1
+        assert 0 < read < 100
+        tx.sendto(frame(0x100, b"\xEE"), rx.getsockname())   # carries the drop count of the last burst
+        last = bus.recv(0.5)
+        read += 1
+        assert bytes(last.data) == b"\xEE"
+        assert bus.overflows == total + 1 - read > 300      # every frame sent was read or counted
+    finally:
+        bus.shutdown()
+        tx.close()
+
+
+def test_ancillary_parsing_and_counter_wrap():
+    ts = canrx.TIMESPEC.pack(1_800_000_000, 250_000_000)
+    assert parse_ancillary([(socket.SOL_SOCKET, canrx.SO_TIMESTAMPNS, ts)]) == (1_800_000_000.25, None)
+    assert parse_ancillary([(socket.SOL_SOCKET, canrx.SO_RXQ_OVFL, struct.pack("=I", 7)),
+                            (socket.SOL_SOCKET, canrx.SO_TIMESTAMPNS, ts)]) == (1_800_000_000.25, 7)
+    assert parse_ancillary([(socket.SOL_SOCKET + 1, canrx.SO_RXQ_OVFL, struct.pack("=I", 7))]) == (None, None)
+
+    class Sock:      # recvmsg replaying drop counters across the u32 wrap; a real fd for poll()
+        def __init__(self):
+            self.real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.counts = [0xFFFFFFF0, 0xFFFFFFFF, 2]
+
+        def recvmsg(self, *_):
+            return frame(0x100, b"\x01"), [(socket.SOL_SOCKET, canrx.SO_RXQ_OVFL,
+                                            struct.pack("=I", self.counts.pop(0)))], 0, None
+
+        def __getattr__(self, name):
+            return getattr(self.real, name)
+
+    bus = RawCanBus("fake", sock=Sock())
+    seen = [(bus.recv(0), bus.overflows)[1] for _ in range(3)]
+    assert seen == [0xFFFFFFF0, 0xFFFFFFFF, 0xFFFFFFFF + 3]
+    bus.shutdown()
+
+
+def test_filter_packing_as_the_kernel_reads_it():
+    assert pack_filters(None) == struct.pack("=II", 0, 0)
+    got = struct.unpack("=4I", pack_filters([{"can_id": 0x100, "can_mask": 0x7FF, "extended": False},
+                                             {"can_id": 0x18FF0001, "can_mask": 0x1FFFFFFF, "extended": True}]))
+    assert got == (0x100, 0x7FF | canrx.CAN_EFF_FLAG, 0x18FF0001 | canrx.CAN_EFF_FLAG,
+                   0x1FFFFFFF | canrx.CAN_EFF_FLAG)
+
+
+def test_rx_buffer_holds_the_configured_seconds_of_traffic():
+    assert canrx.rx_buffer_bytes(400.0) == 400 * canrx.RX_BUFFER_SECONDS * canrx.FRAME_TRUESIZE
+    assert canrx.rx_buffer_bytes(400.0, seconds=0.5) == 200 * canrx.FRAME_TRUESIZE
+
+
+# ------------------------------------------------------------------------------------------- shedding
+def msg(aid, t, ext=False, err=False, rtr=False):
+    return can.Message(timestamp=t, arbitration_id=aid, is_extended_id=ext, is_error_frame=err,
+                       is_remote_frame=rtr, data=b"" if rtr else bytes([int(t * 100) & 0xFF]))
+
+
+def test_shed_keeps_the_newest_frame_of_each_input_in_order():
+    inputs = {(0x100, False), (0x110, False), (0x120, False)}
+    frames = [msg(0x100, 0.00), msg(0x110, 0.001), msg(0x100, 0.01), msg(0x7A0, 0.011),
+              msg(0x5, 0.012, ext=True, err=True), msg(0x110, 0.013), msg(0x100, 0.02, rtr=True),
+              msg(0x100, 0.021, ext=True), msg(0x100, 0.03)]
+    res = shed(frames, inputs)
+    assert [(m.arbitration_id, m.timestamp) for m in res.kept] == [(0x5, 0.012), (0x110, 0.013), (0x100, 0.03)]
+    assert res.lost == Counter({(0x100, False): 2, (0x110, False): 1})
+    assert res.other == 3                       # 0x7A0, the remote frame, the 29-bit 0x100
+    assert len(res.kept) + sum(res.lost.values()) + res.other == len(frames)
+    only = [msg(0x120, 0.5)]
+    assert shed(only, inputs) == (only, Counter(), 0)
+
+
+def test_backlog_meter_reads_queue_delay_on_any_clock_base():
+    m = BacklogMeter(creep=1e-3)
+    base = 5000.0                                # stamps on another clock: only differences count
+    assert m.lag(base + 0.0, 10.0) == 0.0
+    assert m.lag(base + 0.01, 10.012) == pytest.approx(0.002, abs=2e-5)    # floor creeps 1e-3 s/s
+    assert m.lag(base + 0.02, 10.5) == pytest.approx(0.48, abs=1e-3)      # waited in the queue
+    assert m.lag(base + 0.51, 10.51) == 0.0                                # fresh again
+    # a stamp clock 500 ppm slower than monotonic: never reads as lag (the floor creeps 1 ms/s)
+    lags = [m.lag(base + 0.51 + k * (1 - 5e-4), 10.51 + k) for k in range(1, 600)]
+    assert max(lags) < 1e-3
+    assert m.ahead(base + 600 + 3600.0, 10.51 + 600) > 3599                # a forward clock jump
+    m.reset()
+    assert m.ahead(base, 0.0) == 0.0
+
+
+# --------------------------------------------------------------------------- counter gaps we caused
+@pytest.fixture
+def rx():
+    from dbc.codec import Codec
+    from estimator.service.rxcheck import RxChecker
+
+    # long timeouts: the counter rule alone decides (a real loss of > 3 frames also times a message out)
+    return RxChecker(Codec(), ["EngineData", "TransmissionSpeeds"], timeout_factor=100.0, max_delta=3)
+
+
+def payload(codec, aid, counter):
+    spec = codec.message(aid)
+    mid = {s.name: round((s.lo + s.hi) / 2 / s.scale) * s.scale for s in spec.signals
+           if s.name in spec.payload_signals}
+    return codec.encode(aid, mid, counter)
+
+
+def feed(rx, counters, t0=0.0, aid=0x100):
+    return [rx.check_raw(t0 + i * 0.01, aid, payload(rx.codec, aid, c % 16)).error_kind
+            for i, c in enumerate(counters)]
+
+
+def test_a_gap_we_announced_is_no_sender_error_a_larger_one_is(rx):
+    feed(rx, [0, 1, 2])
+    rx.note_lost(3, 0x100)                      # we dropped counters 3, 4, 5
+    assert feed(rx, [6, 7], t0=0.03) == [None, None]
+    rx.note_lost(2, 0x100)                      # we dropped 8, 9; the sender also skipped 10
+    assert feed(rx, [11], t0=0.05) == ["counter_skipped"]
+    assert rx.e2e_errors == 1 and rx.counts["frames_lost"] == 1
+    rx.note_lost(1, 0x100)                      # we dropped 12, and the sender repeats it: still caught
+    assert feed(rx, [12, 13], t0=0.06) == ["counter_repeated", None]
+
+
+def test_unknown_or_wrapping_losses_resynchronise(rx):
+    assert feed(rx, [0, 1, 2]) == [None] * 3 and feed(rx, [5, 6], aid=0x110) == [None] * 2
+    rx.note_lost(40)                            # kernel overflow: which messages is unknown
+    assert feed(rx, [9], t0=0.03) == [None] and feed(rx, [13], t0=0.03, aid=0x110) == [None]
+    rx.note_lost(15, 0x100)                     # 15 of a mod-16 counter: cannot tell from a repeat
+    assert feed(rx, [(9 + 15 + 1) % 16], t0=0.2) == [None]
+    assert rx.e2e_errors == 0
+    assert feed(rx, [11], t0=0.21) == ["counter_skipped"]   # checking goes on afterwards
+    assert feed(rx, [1], t0=0.04, aid=0x110) == ["counter_sequence"]      # and on the other message
