@@ -75,28 +75,38 @@ def test_send_packs_can_frames(pair):
 
 
 def test_kernel_overflow_count_from_a_full_receive_queue():
-    """A real SO_RXQ_OVFL: the kernel drops datagrams at a full queue and tells the count with the next
-    datagram it queues (cumulative); the bus adds it up in `overflows`."""
+    """A real kernel drop count (a loopback UDP socket drops at a full queue like a CAN_RAW one): it comes
+    with the next datagram queued after the drops (SO_RXQ_OVFL), or is read from the socket when the
+    queue is found empty (SO_MEMINFO); counted once either way."""
     rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     rx.bind(("127.0.0.1", 0))
     rx.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     bus = RawCanBus("udp", sock=rx)
     tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def burst(n, tag=0):
+        for i in range(n):
+            tx.sendto(frame(0x100, bytes([tag, i & 0xFF])), rx.getsockname())
     try:
-        total = 0
-        read = 0
-        for burst in (300, 200):
-            for i in range(burst):
-                tx.sendto(frame(0x100, bytes([i & 0xFF])), rx.getsockname())
-            total += burst
-            while bus.recv(0) is not None:
-                read += 1
-        assert 0 < read < 100
-        tx.sendto(frame(0x100, b"\xEE"), rx.getsockname())   # carries the drop count of the last burst
-        last = bus.recv(0.5)
-        read += 1
-        assert bytes(last.data) == b"\xEE"
-        assert bus.overflows == total + 1 - read > 300      # every frame sent was read or counted
+        burst(300)
+        queued = []
+        while len(queued) < 5:                   # read part of the queue: nothing is known yet
+            queued.append(bus.recv(0))
+        assert bus.overflows == 0
+        rest = []
+        while (m := bus.recv(0)) is not None:    # ... the queue ran empty: counted from the socket
+            rest.append(m)
+        read = len(queued) + len(rest)
+        assert 0 < read < 100 and bus.overflows == 300 - read
+        burst(300, tag=1)
+        while len(queued) < read + 5:
+            queued.append(bus.recv(0))
+        burst(1, tag=2)                          # queued after the second burst's drops: carries them
+        while (m := bus.recv(0)) is not None:
+            queued.append(m)
+            if bytes(m.data[:1]) == b"\x02":
+                carried = bus.overflows
+        assert carried == bus.overflows == 601 - len(queued) - len(rest) > 400    # once, exactly
     finally:
         bus.shutdown()
         tx.close()
@@ -112,7 +122,7 @@ def test_ancillary_parsing_and_counter_wrap():
     class Sock:      # recvmsg replaying drop counters across the u32 wrap; a real fd for poll()
         def __init__(self):
             self.real = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            self.counts = [0xFFFFFFF0, 0xFFFFFFFF, 2]
+            self.counts = [0x7FFFFFF0, 0xFFFFFF00, 0xFFFFFFFF, 2, 1]    # 1: from a frame queued earlier
 
         def recvmsg(self, *_):
             return frame(0x100, b"\x01"), [(socket.SOL_SOCKET, canrx.SO_RXQ_OVFL,
@@ -122,8 +132,8 @@ def test_ancillary_parsing_and_counter_wrap():
             return getattr(self.real, name)
 
     bus = RawCanBus("fake", sock=Sock())
-    seen = [(bus.recv(0), bus.overflows)[1] for _ in range(3)]
-    assert seen == [0xFFFFFFF0, 0xFFFFFFFF, 0xFFFFFFFF + 3]
+    seen = [(bus.recv(0), bus.overflows)[1] for _ in range(5)]
+    assert seen == [0x7FFFFFF0, 0xFFFFFF00, 0xFFFFFFFF, 0xFFFFFFFF + 3, 0xFFFFFFFF + 3]
     bus.shutdown()
 
 

@@ -16,6 +16,8 @@ The socket (AF_CAN, SOCK_RAW, CAN_RAW), per the kernel's SocketCAN documentation
 - SO_RXQ_OVFL: with every frame, the socket's drop counter as it was when that frame was queued (u32,
   cumulative since the socket was created, wrapping at 2^32; the kernel leaves the message out while it is
   0). A rise between two frames = that many frames lost just before the second one: `overflows`.
+  Frames lost after the last one queued would only show with a later frame: when `recv` finds the queue
+  empty it also reads the counter itself (SO_MEMINFO), so nothing lost waits for traffic to be counted.
 - SO_RCVBUF: at least `rcvbuf` bytes of queue (the kernel doubles the value asked for and caps it at
   net.core.rmem_max; never made smaller than the system default). `rx_buffer_bytes` sizes it from the
   configured input rates.
@@ -44,6 +46,8 @@ log = logging.getLogger("estimator.canrx")
 # Linux asm-generic values (x86, arm, arm64, riscv); the socket module lacks these names
 SO_TIMESTAMPNS = 35           # SO_TIMESTAMPNS_OLD: struct timespec of the platform's `long`
 SO_RXQ_OVFL = 40
+SO_MEMINFO = 55               # u32 sk_meminfo[]: index 8 = the socket's drop counter (Linux >= 4.12)
+SK_MEMINFO_DROPS = 8
 CAN_RAW_ERR_FILTER = 2
 CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 CAN_SFF_MASK, CAN_EFF_MASK, CAN_ERR_MASK = 0x7FF, 0x1FFFFFFF, 0x1FFFFFFF
@@ -141,6 +145,7 @@ class RawCanBus(can.BusABC):
         self._can_options = sock is None
         self.overflows = 0
         self._drops_raw = 0
+        self._meminfo = True
         self.malformed = 0
         if sock is None:
             sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
@@ -192,13 +197,30 @@ class RawCanBus(can.BusABC):
     def _read(self):
         raw, anc, _flags, _addr = self._sock.recvmsg(CANFD_MTU, ANC_SIZE)
         stamp, drops = parse_ancillary(anc)
-        if drops is not None and drops != self._drops_raw:
-            self.overflows += (drops - self._drops_raw) & 0xFFFFFFFF
-            self._drops_raw = drops
+        if drops is not None:
+            self._drops_at(drops)
         msg = parse_frame(raw, time.time() if stamp is None else stamp, self.channel)
         if msg is None:
             self.malformed += 1
         return msg
+
+    def _drops_at(self, drops: int) -> None:
+        """The socket's drop counter (u32, cumulative) was `drops`: add what is new (an older value, from a
+        frame queued before drops we already counted, is ignored)."""
+        d = (drops - self._drops_raw) & 0xFFFFFFFF
+        if 0 < d < 0x80000000:
+            self.overflows += d
+            self._drops_raw = drops
+
+    def _queue_empty(self):
+        """Nothing queued: frames lost since the last one queued are counted now (SO_MEMINFO)."""
+        if self._meminfo:
+            try:
+                info = self._sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * (SK_MEMINFO_DROPS + 1))
+                self._drops_at(struct.unpack_from(f"={SK_MEMINFO_DROPS + 1}I", info)[SK_MEMINFO_DROPS])
+            except (OSError, struct.error):
+                self._meminfo = False             # kernel < 4.12: counted with the next frame only
+        return None, self._is_filtered
 
     def _recv_internal(self, timeout):
         try:
@@ -207,12 +229,12 @@ class RawCanBus(can.BusABC):
             except BlockingIOError:
                 pass
             if timeout is not None and timeout <= 0:
-                return None, self._is_filtered
+                return self._queue_empty()
             if not self._poll.poll(None if timeout is None else max(1, round(timeout * 1000))):
-                return None, self._is_filtered
+                return self._queue_empty()
             return self._read(), self._is_filtered
         except BlockingIOError:
-            return None, self._is_filtered
+            return self._queue_empty()
         except OSError as e:          # interface down or gone: the daemon reopens
             raise can.CanOperationError(f"receive failed: {e.strerror or e}", e.errno) from None
 

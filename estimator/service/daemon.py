@@ -307,13 +307,13 @@ class Daemon:
 
     def status_text(self) -> str:
         """The pipeline's status + the receive path: read = frames read from the bus, overflow = lost at
-        the socket (queue full), shed = input frames we dropped (read = rx + shed + error frames)."""
+        the socket (queue full), shed = input frames we dropped (read = rx + shed + error frames), lag = the
+        longest a frame waited in the queue since the last status (s)."""
         return (f"{self.pipeline.status_text()} read={self.rx_read} overflow={self.rx_overflow} "
-                f"shed={self.rx_shed}")
+                f"shed={self.rx_shed} lag={self.lag_max:.3f}")
 
     def _status(self) -> None:
         snap = self.snapshot()
-        self.lag_max = 0.0
         drops = snap["kernel_rx_dropped"]
         if drops > self._drops_seen >= 0:
             self.ratelog.warn("kernel_rx_dropped", f"{self.config.bus.channel}: the kernel dropped "
@@ -325,6 +325,7 @@ class Daemon:
         if self.metrics is not None:
             self.metrics.publish(snap)
         log.debug("%s", text)
+        self.lag_max = 0.0
 
     # ------------------------------------------------------------------------------ receive path
     def _overflowed(self) -> None:
@@ -483,6 +484,7 @@ class Daemon:
                     continue
                 mono = time.monotonic()
                 if msg is None:
+                    self._overflowed()          # the bus counts, on an empty queue, what it lost last
                     self._tick(mono)
                     continue
                 for m in self._received(msg, mono):
