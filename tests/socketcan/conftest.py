@@ -55,3 +55,9 @@ def service_config(fixtures_dir) -> Path:
 def faults_config(fixtures_dir) -> Path:
     """service_config + timeouts.silence = 60 s (estimates keep coming, invalid, while inputs are gone)."""
     return fixtures_dir / "config-faults.toml"
+
+
+@pytest.fixture(scope="session")
+def shed_config(fixtures_dir) -> Path:
+    """service_config with the production default bus.max_lag (load shedding on)."""
+    return fixtures_dir / "config-shed.toml"

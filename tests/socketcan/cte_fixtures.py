@@ -4,7 +4,8 @@
     steady.log  the same for steady-3 (the fault suite plays it in a loop)
     config.toml the service config both use: the input timeout factor is 10 in the VM (TCG makes
                 canplayer's pacing jitter reach ~40 ms: with the default 3 x period every such gap would
-                be an input timeout), the default 3 elsewhere
+                be an input timeout), the default 3 elsewhere; load shedding off (bus.max_lag = 0)
+    config-shed.toml  the same with the production default bus.max_lag (the shedding suite)
     ref.log     `estimator replay drive.log --config config.toml --out ref.log` (the reference estimates)
     meta.json   scenario, duration, commands, seconds taken
 
@@ -32,10 +33,14 @@ def make_fixtures(out: Path, python: str = sys.executable, scenario: str = SCENA
     out.mkdir(parents=True, exist_ok=True)
     (out / "error.txt").unlink(missing_ok=True)
     factor = 10.0 if vm else 3.0
-    (out / "config.toml").write_text(f"# written by tests/socketcan/cte_fixtures.py\n[timeouts]\nfactor = {factor}\n")
+    head = "# written by tests/socketcan/cte_fixtures.py\n"
+    # the identity and fault suites need every frame: load shedding off (the guest's 8 MiB socket buffers
+    # hold a lagging daemon's backlog); the shedding suite runs with the production default
+    (out / "config.toml").write_text(f"{head}[bus]\nmax_lag = 0.0\n[timeouts]\nfactor = {factor}\n")
+    (out / "config-shed.toml").write_text(f"{head}[timeouts]\nfactor = {factor}\n")
     # the fault suite: silence long enough that the daemon keeps sending (invalid) estimates across gaps
     # under emulation also estimates every 50 ms (not 10): the daemon must keep up with its input there
-    (out / "config-faults.toml").write_text("# written by tests/socketcan/cte_fixtures.py\n[timeouts]\n"
+    (out / "config-faults.toml").write_text(f"{head}[bus]\nmax_lag = 0.0\n[timeouts]\n"
                                             f"factor = {factor}\nsilence = 60.0\n"
                                             + ("[tx]\nperiod = 0.05\n" if vm else ""))
     cmds = {

@@ -31,7 +31,6 @@ TX_IDS = (CLUTCH_ID, OUTPUT_ID, STATUS_ID)
 
 CAN_EFF_FLAG, CAN_RTR_FLAG, CAN_ERR_FLAG = 0x80000000, 0x40000000, 0x20000000
 SOL_CAN_RAW, CAN_RAW_FILTER, CAN_RAW_ERR_FILTER = 101, 1, 2
-SO_RXQ_OVFL = 40
 CAN_FRAME = struct.Struct("=IB3x8s")
 
 
@@ -159,16 +158,13 @@ def unpack(raw: bytes) -> tuple[int, bytes, bool, bool]:
     return cid & (0x1FFFFFFF if ext else 0x7FF), data[:dlc], ext, bool(cid & CAN_ERR_FLAG)
 
 
-def open_raw(iface: str = IFACE, ids: tuple[int, ...] | None = None, rxq_ovfl: bool = False,
-             errors: bool = False) -> socket.socket:
+def open_raw(iface: str = IFACE, ids: tuple[int, ...] | None = None, errors: bool = False) -> socket.socket:
     s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
     if ids is not None:
         filt = b"".join(struct.pack("=II", i, 0x7FF | CAN_EFF_FLAG | CAN_RTR_FLAG) for i in ids)
         s.setsockopt(SOL_CAN_RAW, CAN_RAW_FILTER, filt)
     if errors:
         s.setsockopt(SOL_CAN_RAW, CAN_RAW_ERR_FILTER, struct.pack("=I", 0x1FFFFFFF))
-    if rxq_ovfl:
-        s.setsockopt(socket.SOL_SOCKET, SO_RXQ_OVFL, 1)
     s.bind((iface,))
     return s
 

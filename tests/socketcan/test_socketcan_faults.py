@@ -6,25 +6,21 @@ status frame's E2EErrorCount, estimates stay valid; sustained faults (stuck coun
 timeout bit + EstimateValid = 0, then back; `ip link set vcan0 down/up` and delete + re-create -> the
 daemon survives, sends invalid estimates while inputs are gone, resumes by itself; a cangen flood of
 unrelated IDs -> kernel filters keep it away: CPU cost and lost frames (counter gaps, recording vs sent,
-SO_RXQ_OVFL of a socket with the daemon's filters) are reported and bounded.
+the daemon's own socket overflow count and shed count) are reported and bounded.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import select
-import socket
-import struct
-import threading
 import time
 
 import pytest
 
 from test_socketcan_live import save_artifacts
 
-from cte_vcan import (CLUTCH_ID, IFACE, INPUT_IDS, SO_RXQ_OVFL, STATUS_ID, Background, Receiver,
-                      Sender, decode, fast_fields, ensure_vcan, iface_stats, ip, link_admin_skip_reason, open_raw,
+from cte_vcan import (CLUTCH_ID, IFACE, INPUT_IDS, STATUS_ID, Background, Receiver,
+                      Sender, decode, fast_fields, ensure_vcan, iface_stats, ip, link_admin_skip_reason,
                       proc_cpu_seconds, read_candump, run_tool, start_daemon)
 
 pytestmark = pytest.mark.socketcan
@@ -259,35 +255,10 @@ def test_interface_deleted_and_recreated(live):
     assert live.rx.reopens > 0
 
 
-class OvflCounter(threading.Thread):
-    """A raw socket with SO_RXQ_OVFL: counts frames and reads the kernel's drop counter from the cmsg."""
-
-    def __init__(self, ids):
-        super().__init__(daemon=True)
-        self.s = open_raw(IFACE, ids, rxq_ovfl=True)
-        self.frames = 0
-        self.dropped = 0
-        self._halt = threading.Event()
-        self.start()
-
-    def run(self):
-        while not self._halt.is_set():
-            r, _, _ = select.select([self.s], [], [], 0.1)
-            if not r:
-                continue
-            try:
-                _, anc, _, _ = self.s.recvmsg(16, socket.CMSG_SPACE(4))
-            except OSError:
-                continue
-            self.frames += 1
-            for level, kind, data in anc:
-                if level == socket.SOL_SOCKET and kind == SO_RXQ_OVFL and len(data) >= 4:
-                    self.dropped = struct.unpack("=I", data[:4])[0]
-
-    def stop(self):
-        self._halt.set()
-        self.join(3)
-        self.s.close()
+def _lost(live) -> tuple[int, int]:
+    """(frames lost at the daemon's socket, frames it shed) from its sd_notify STATUS."""
+    st = live.d.status()
+    return int(st.get("overflow", -1)), int(st.get("shed", -1))
 
 
 def _cpu_window(live, seconds: float) -> float:
@@ -303,7 +274,7 @@ def test_flood_of_unrelated_ids(live):
     window = 3.0
     REPORT["cpu_no_flood_pct"] = round(_cpu_window(live, window), 1)
     e2e0 = live.settle_status()
-    ovfl_ours = OvflCounter(INPUT_IDS)        # the daemon's filters
+    lost0 = _lost(live)
     stats0 = iface_stats()
     live.sender.sent_log = []
     with Background(["cangen", IFACE, "-g", "0", "-i", "-e", "-I", "r", "-L", "8", "-D", "r"]) as flood:
@@ -315,20 +286,21 @@ def test_flood_of_unrelated_ids(live):
     live.sender.sent_log = None
     stats1 = iface_stats()
     time.sleep(0.5 * SLOW)
-    ovfl_ours.stop()
     e2e1 = live.settle_status()
+    time.sleep(1.5)                           # a fresh sd_notify STATUS (every 1 s)
+    lost1 = _lost(live)
     REPORT.update({
         "cpu_flood_pct": round(cpu, 1),
         "flood_frames_per_s": round((stats1["rx_packets"] - stats0["rx_packets"] - len(sent)) / dt),
         "our_frames_sent_in_flood": len(sent),
         "e2e_errors_in_flood": e2e1 - e2e0,
-        "so_rxq_ovfl_daemon_filters": ovfl_ours.dropped,
+        "daemon_socket_overflow": lost1[0] - lost0[0], "daemon_shed": lost1[1] - lost0[1],
         "iface_rx_dropped": stats1["rx_dropped"] - stats0["rx_dropped"],
     })
     live.flood_sent = sent
     assert live.d.alive()
     assert e2e1 - e2e0 == 0, f"{e2e1 - e2e0} E2E errors (counter gaps = lost frames) during the flood"
-    assert ovfl_ours.dropped == 0, f"a socket with the daemon's filters dropped {ovfl_ours.dropped} frames"
+    assert lost1 == lost0, f"the daemon's socket overflowed / it shed frames in the flood: {lost0} -> {lost1}"
     # The kernel filter itself: with our sender paused, not one flood frame may reach the daemon's socket
     # (its sd_notify STATUS rx= count stays put). Independent of CPU accounting under emulation.
     live.sender.paused.set()

@@ -8,8 +8,9 @@ exec >"$J/output" 2>&1 </dev/null
 read -r up _ </proc/uptime
 echo "job_start $up" >"$J/times"
 ip link set lo up
-# The emulated CPU is ~15x slower than the host: a daemon that keeps up natively lags here, and the default
-# 208 KiB socket receive buffer (~250 CAN frames) would then overflow. 8 MiB holds ~10000 frames.
+# The emulated CPU is ~15-40x slower than the host: a daemon that keeps up natively lags here. The suites
+# that need every frame (the identity, the fault counts) turn load shedding off and rely on this 8 MiB
+# default receive buffer (~10000 CAN frames at 768 B each); the shedding suite lowers it for one daemon.
 echo 8388608 >/proc/sys/net/core/rmem_default
 echo 8388608 >/proc/sys/net/core/rmem_max
 if [ "${VMJOB_VCAN:-1}" = 1 ]; then
