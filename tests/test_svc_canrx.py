@@ -227,3 +227,10 @@ def test_unknown_or_wrapping_losses_resynchronise(rx):
     assert rx.e2e_errors == 0
     assert feed(rx, [11], t0=0.21) == ["counter_skipped"]   # checking goes on afterwards
     assert feed(rx, [1], t0=0.04, aid=0x110) == ["counter_sequence"]      # and on the other message
+
+
+def test_backlog_meter_with_a_known_clock_offset_measures_an_early_backlog():
+    m = BacklogMeter()
+    m.reset(floor=10.0 - 5000.0, mono=10.0)      # stamps on a clock 4990 s ahead of monotonic
+    assert m.lag(5000.0 + 0.5, 11.7) == pytest.approx(1.2, abs=2e-3)   # the very first frame, 1.2 s late
+    assert m.lag(5000.0 + 1.69, 11.7) == pytest.approx(0.01, abs=2e-3)

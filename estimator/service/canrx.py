@@ -144,6 +144,7 @@ class RawCanBus(can.BusABC):
         self._is_filtered = False
         self._can_options = sock is None
         self.overflows = 0
+        self.stamp_clock = "realtime"     # SO_TIMESTAMPNS: the kernel's CLOCK_REALTIME receive time
         self._drops_raw = 0
         self._meminfo = True
         self.malformed = 0

@@ -212,7 +212,11 @@ class Daemon:
         check_bitrate(b, b.channel)
         self.bus = factory(b.channel, self._filters())
         self._bus_overflows = getattr(self.bus, "overflows", 0)
-        self._meter.reset()
+        if getattr(self.bus, "stamp_clock", None) == "realtime":     # our socket: kernel CLOCK_REALTIME
+            mono = time.monotonic()
+            self._meter.reset(floor=mono - time.time() - self._offset, mono=mono)
+        else:
+            self._meter.reset()
         if b.tx_channel and b.tx_channel != b.channel and not b.listen_only:
             self.tx_bus = factory(b.tx_channel, [{"can_id": 0x1FFFFFFF, "can_mask": 0x1FFFFFFF,
                                                   "extended": True}])
@@ -487,7 +491,10 @@ class Daemon:
                     self._overflowed()          # the bus counts, on an empty queue, what it lost last
                     self._tick(mono)
                     continue
-                for m in self._received(msg, mono):
+                batch = self._received(msg, mono)
+                if len(batch) != 1 or batch[0] is not msg:
+                    mono = time.monotonic()         # read during the drain: none arrived after this
+                for m in batch:
                     self._process(m, mono)
         finally:
             self._shutdown()

@@ -11,8 +11,9 @@ data frame (oldest frames go first, whole frames, no message is left out); error
 counted), remote and foreign frames go. The kept frames keep their order and their own receive stamps.
 
 Lag = (monotonic time read - frame stamp) above its smallest value seen: the stamps may be on any clock
-that runs at real-time rate (the kernel's CLOCK_REALTIME on SocketCAN, an adapter's clock elsewhere),
-only their difference to the monotonic clock matters. The floor creeps up by `creep` s per s so that a
+that runs at real-time rate (an adapter's clock), only their difference to the monotonic clock matters;
+where the stamp clock is known (SocketCAN: CLOCK_REALTIME) the floor starts at the clocks' offset, so a
+daemon already behind with its first frames is measured too. The floor creeps up by `creep` s per s so that a
 clock running slightly slower than the monotonic one (NTP slewing: <= 500 ppm) never reads as lag.
 Pure: the caller passes both times.
 """
@@ -30,9 +31,11 @@ class BacklogMeter:
         self._floor: float | None = None      # smallest (mono - stamp) seen
         self._floor_mono = 0.0
 
-    def reset(self) -> None:
-        """Forget the floor (a new bus, a re-anchored clock)."""
-        self._floor = None
+    def reset(self, floor: float | None = None, mono: float = 0.0) -> None:
+        """Forget the floor (a new bus, a re-anchored clock), or start from a known one: (monotonic -
+        stamp clock) when the stamp clock is known (SocketCAN: CLOCK_REALTIME), so that a backlog at
+        the very start is measured too."""
+        self._floor, self._floor_mono = floor, mono
 
     def ahead(self, stamp: float, mono: float) -> float:
         """How much later the stamp is than any arrival could be (> 0: the frame clock jumped forward)."""

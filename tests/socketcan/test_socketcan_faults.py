@@ -255,6 +255,20 @@ def test_interface_deleted_and_recreated(live):
     assert live.rx.reopens > 0
 
 
+def _rx_settled(live, timeout: float = 30.0 * SLOW) -> int:
+    """The daemon's rx count once it stopped moving for two sd_notify STATUS periods (1 s each)."""
+    last, since = -2, time.monotonic()
+    end = since + timeout
+    while time.monotonic() < end:
+        rx = int(live.d.status().get("rx", -1))
+        if rx != last:
+            last, since = rx, time.monotonic()
+        elif time.monotonic() - since >= 2.2:
+            return rx
+        time.sleep(0.2)
+    return last
+
+
 def _lost(live) -> tuple[int, int]:
     """(frames lost at the daemon's socket, frames it shed) from its sd_notify STATUS."""
     st = live.d.status()
@@ -304,12 +318,10 @@ def test_flood_of_unrelated_ids(live):
     # The kernel filter itself: with our sender paused, not one flood frame may reach the daemon's socket
     # (its sd_notify STATUS rx= count stays put). Independent of CPU accounting under emulation.
     live.sender.paused.set()
-    time.sleep(1.5)
-    rx0 = int(live.d.status().get("rx", -1))
+    rx0 = _rx_settled(live)                   # the lagging daemon has processed its queue
     with Background(["cangen", IFACE, "-g", "0", "-i", "-e", "-I", "r", "-L", "8", "-D", "r"]):
         time.sleep(2.5)
-    time.sleep(1.5)
-    rx1 = int(live.d.status().get("rx", -1))
+    rx1 = _rx_settled(live)
     live.sender.paused.clear()
     REPORT["daemon_rx_during_idle_flood"] = rx1 - rx0
     assert rx0 >= 0 and rx1 == rx0, f"flood frames reached the daemon: rx {rx0} -> {rx1}"

@@ -54,7 +54,9 @@ def journal(since: str = "") -> str:
 
 def write_config(path: Path, variant: str = "improved", broken: bool = False) -> None:
     factor = 10.0 if IN_VM else 3.0
-    text = (f'[bus]\ninterface = "socketcan"\nchannel = "{IFACE}"\n'
+    # load shedding off: under TCG the daemon cannot keep up with production traffic and would shed
+    # (estimates invalid across the gaps); the shedding suite tests that (test_socketcan_shedding.py)
+    text = (f'[bus]\ninterface = "socketcan"\nchannel = "{IFACE}"\nmax_lag = {0.0 if IN_VM else 0.25}\n'
             f'[estimator]\nvariant = "{variant}"\n'
             f"[timeouts]\nfactor = {factor}\n"
             f'[recording]\nenabled = true\npath = "{STATE_DIR}/recording.log"\nmax_bytes = 0\n')
