@@ -134,6 +134,7 @@ def live(tmp_path_factory, steady_log, faults_config):
         rc = d.stop()
         REPORT["daemon_rc"] = rc
         REPORT["stop_s"] = d.extra.get("stop_s")
+        (tmp / "daemon.stderr.txt").write_text(d.stderr)
         REPORT["error_frame_logged"] = "error frame" in d.stderr
         REPORT["daemon_stderr_tail"] = d.stderr[-600:]
         ensure_vcan()

@@ -35,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("check", help="exit 0 if the harness can run here, else 77 with the reason")
     for name in ("run", "suites"):
         r = sub.add_parser(name)
-        r.add_argument("--timeout", type=float, default=300.0 if name == "run" else 900.0,
+        r.add_argument("--timeout", type=float, default=300.0 if name == "run" else 1800.0,
                        help="job timeout inside the guest, seconds")
         r.add_argument("--mem", type=int, default=2048, help="guest memory, MiB")
         r.add_argument("--smp", type=int, default=2, help="guest vCPUs (one host thread each under TCG)")
