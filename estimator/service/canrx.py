@@ -16,8 +16,8 @@ The socket (AF_CAN, SOCK_RAW, CAN_RAW), per the kernel's SocketCAN documentation
 - SO_RXQ_OVFL: with every frame, the socket's drop counter as it was when that frame was queued (u32,
   cumulative since the socket was created, wrapping at 2^32; the kernel leaves the message out while it is
   0). A rise between two frames = that many frames lost just before the second one: `overflows`.
-  Frames lost after the last one queued would only show with a later frame: when `recv` finds the queue
-  empty it also reads the counter itself (SO_MEMINFO), so nothing lost waits for traffic to be counted.
+  Frames lost after the last one queued would only show with a later frame: when the queue runs empty
+  `recv` also reads the counter itself (SO_MEMINFO), so nothing lost waits for traffic to be counted.
 - SO_RCVBUF: at least `rcvbuf` bytes of queue (the kernel doubles the value asked for and caps it at
   net.core.rmem_max; never made smaller than the system default). `rx_buffer_bytes` sizes it from the
   configured input rates.
@@ -26,14 +26,15 @@ The socket (AF_CAN, SOCK_RAW, CAN_RAW), per the kernel's SocketCAN documentation
 Frames: `struct can_frame` (16 bytes: u32 can_id with the EFF/RTR/ERR flags, u8 len, 3 bytes, 8 data) and
 `struct canfd_frame` (72 bytes: u32 can_id, u8 len, u8 flags, 2 bytes, 64 data).
 
-The socket is non-blocking: `recv` first tries to read (a backlog costs one syscall per frame) and only
-then waits with poll(2); `send` waits for writability up to its timeout (ENOBUFS and other errors raise
+The socket is non-blocking: after a frame `recv` tries the next read at once (a backlog costs one syscall
+per frame), on an empty queue it waits with poll(2) (an idle bus: one syscall per receive timeout); `send` waits for writability up to its timeout (ENOBUFS and other errors raise
 `can.CanOperationError` with the errno, as python-can's bus does).
 """
 from __future__ import annotations
 
 import errno
 import logging
+import math
 import select
 import socket
 import struct
@@ -147,6 +148,7 @@ class RawCanBus(can.BusABC):
         self.stamp_clock = "realtime"     # SO_TIMESTAMPNS: the kernel's CLOCK_REALTIME receive time
         self._drops_raw = 0
         self._meminfo = True
+        self._reading = True              # whether the last receive read a frame (try before polling)
         self.malformed = 0
         if sock is None:
             sock = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
@@ -200,6 +202,7 @@ class RawCanBus(can.BusABC):
         stamp, drops = parse_ancillary(anc)
         if drops is not None:
             self._drops_at(drops)
+        self._reading = True
         msg = parse_frame(raw, time.time() if stamp is None else stamp, self.channel)
         if msg is None:
             self.malformed += 1
@@ -213,29 +216,34 @@ class RawCanBus(can.BusABC):
             self.overflows += d
             self._drops_raw = drops
 
-    def _queue_empty(self):
-        """Nothing queued: frames lost since the last one queued are counted now (SO_MEMINFO)."""
+    def _emptied(self) -> None:
+        """The queue just ran empty: frames lost since the last one queued are counted now (SO_MEMINFO).
+        Exact: the kernel drops only at a full queue, so new drops need new frames read before them."""
+        self._reading = False
         if self._meminfo:
             try:
                 info = self._sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * (SK_MEMINFO_DROPS + 1))
                 self._drops_at(struct.unpack_from(f"={SK_MEMINFO_DROPS + 1}I", info)[SK_MEMINFO_DROPS])
             except (OSError, struct.error):
                 self._meminfo = False             # kernel < 4.12: counted with the next frame only
-        return None, self._is_filtered
 
     def _recv_internal(self, timeout):
         try:
-            try:
-                return self._read(), self._is_filtered
-            except BlockingIOError:
-                pass
-            if timeout is not None and timeout <= 0:
-                return self._queue_empty()
-            if not self._poll.poll(None if timeout is None else max(1, round(timeout * 1000))):
-                return self._queue_empty()
+            now = timeout is not None and timeout <= 0
+            if self._reading or now:              # the last call read a frame (more may be queued), or no wait
+                try:
+                    return self._read(), self._is_filtered
+                except BlockingIOError:
+                    if self._reading:
+                        self._emptied()
+                    if now:
+                        return None, self._is_filtered
+            if not self._poll.poll(None if timeout is None else math.ceil(timeout * 1000)):
+                return None, self._is_filtered
             return self._read(), self._is_filtered
         except BlockingIOError:
-            return self._queue_empty()
+            self._emptied()
+            return None, self._is_filtered
         except OSError as e:          # interface down or gone: the daemon reopens
             raise can.CanOperationError(f"receive failed: {e.strerror or e}", e.errno) from None
 
