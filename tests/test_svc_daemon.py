@@ -265,10 +265,15 @@ def test_a_backlog_is_shed_oldest_first_counted_and_explained(clock):
     time.sleep(0.05)
     stop(d, th)
     rel = [m.timestamp - frames[0].timestamp for m in frames]
-    queued = [m for m, r in zip(frames[at:], rel[at:]) if r <= rel[at - 1] + 0.5 + 1e-9]
+    # drained at once: the queued frames up to the first that waited <= max_lag / 2 (0.125 s; the floor
+    # of the lag crept 1 ms/s over the 0.5 s stall); of each input only its newest frame went on
+    queued = []
+    for m, r in zip(frames[at:], rel[at:]):
+        queued.append(m)
+        if rel[at - 1] + 0.5 - 0.0005 - r <= 0.125:
+            break
     ids = {m.arbitration_id for m in queued}
     assert len(queued) > 100 and len(ids) == 5
-    # the whole backlog was drained at once; of each input only its newest frame went on
     assert d.sheds == 1 and d.rx_shed == len(queued) - len(ids) and d.rx_overflow == 0
     assert d.rx_read == len(frames) and d.pipeline.stats["frames_rx"] == len(frames) - d.rx_shed
     assert sum(d.shed_by_message.values()) == d.rx_shed and len(d.shed_by_message) == 5

@@ -348,7 +348,8 @@ class Daemon:
 
     def _received(self, msg: can.Message, mono: float) -> list[can.Message]:
         """The frames to process for one frame read: it alone, or, when it waited longer than
-        bus.max_lag, the newest frame of each input from the drained queue (the rest counted as shed)."""
+        bus.max_lag, the newest frame of each input among the queued frames up to the first one that
+        waited less than max_lag / 2 (the rest counted as shed)."""
         self.rx_read += 1
         self._overflowed()
         batch = [msg]
@@ -365,6 +366,7 @@ class Daemon:
 
     def _shed(self, first: can.Message, lag: float) -> list[can.Message]:
         frames = [first]
+        fresh = self.config.bus.max_lag / 2
         while len(frames) < DRAIN_MAX:
             try:
                 m = self.bus.recv(0)
@@ -375,6 +377,11 @@ class Daemon:
             self.rx_read += 1
             self._overflowed()
             frames.append(m)
+            # caught up: the rest of the queue is fresh (on a CPU that reads hardly faster than frames
+            # arrive, draining to the very end would take as long as the traffic lasts)
+            if not m.is_error_frame and self._meter.lag((m.timestamp or 0.0) + self._offset,
+                                                        time.monotonic()) <= fresh:
+                break
         p = self.pipeline
         res = shed(frames, {(i, p.inputs.extended[i]) for i in p.inputs.input_ids})
         for (aid, _ext), n in res.lost.items():

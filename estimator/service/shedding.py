@@ -6,8 +6,8 @@
     res = shed(frames, inputs)             # the newest data frame of each input message, in order
 
 The rule (docs/service.md, "Frames lost on a slow CPU"): when a frame is read more than `bus.max_lag`
-after it arrived, the daemon drains the socket's queue and keeps, of every input message, only its newest
-data frame (oldest frames go first, whole frames, no message is left out); error frames stay (they are
+after it arrived, the daemon drains the socket's queue up to the first frame that waited less than
+max_lag / 2 and keeps, of every input message, only its newest data frame (oldest frames go first, whole frames, no message is left out); error frames stay (they are
 counted), remote and foreign frames go. The kept frames keep their order and their own receive stamps.
 
 Lag = (monotonic time read - frame stamp) above its smallest value seen: the stamps may be on any clock
