@@ -41,7 +41,7 @@ def make_fixtures(out: Path, python: str = sys.executable, scenario: str = SCENA
     # the fault suite: silence long enough that the daemon keeps sending (invalid) estimates across gaps
     # under emulation also estimates every 50 ms (not 10): the daemon must keep up with its input there
     (out / "config-faults.toml").write_text(f"{head}[bus]\nmax_lag = 0.0\n[timeouts]\n"
-                                            f"factor = {factor}\nsilence = 60.0\n"
+                                            f"factor = {factor}\nsilence = 60.0\nhorizon = 120.0\n"
                                             + ("[tx]\nperiod = 0.05\n" if vm else ""))
     cmds = {
         "drive": [python, "-m", "vehicle_sim", "--scenario", scenario, "--duration", f"{duration:g}",
