@@ -8,7 +8,9 @@ Three threads on one in-process python-can `virtual` bus:
                the bus carries simulation time), broadcasting ClutchTorqueEst/OutputTorqueEst/Status;
   listener  -- receives the estimate frames from the bus and decodes them.
 The decoded estimates are compared with the plant's truth (evaluate/report): accuracy table on
-stdout, metrics.json + figures in --out (default out/demo).
+stdout, metrics.json + figures in --out-dir (default out/demo): the same figures as `estimator plot`
+(estimator/plot.py), one file each plus overview.png with all of them, the speeds the bus carried
+beside the plant's.
 """
 from __future__ import annotations
 
@@ -60,6 +62,24 @@ class _Listener:
         self.bus.shutdown()
 
 
+def _figures(truth, est, frames, setup, out: Path, title: str) -> list[Path]:
+    """The figures of estimator/plot.py: one file each + overview.png; the bus's speeds decoded from
+    the frames the sim node sent (through the signal map, as the daemon read them)."""
+    from estimator import plot
+    from estimator.service.io.frames import FrameArrays
+
+    measured = plot.measured_from_frames(FrameArrays.from_messages(frames), setup.codec, setup.signal_map,
+                                         setup.calibration)
+    data = plot.PlotData(est, truth, measured, title)
+    paths = plot.write_figures(data, out)
+    fig = plot.overview(data)
+    fig.savefig(out / "overview.png", dpi=80)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths + [out / "overview.png"]
+
+
 def run_demo(scenario: str | None = None, duration: float | None = None, profile: str = "production",
              seed: int = 0, variant: str = "improved", out_dir: str | Path = "out/demo",
              plots: bool = True, speed: float = 0.0, quiet: bool = False) -> dict:
@@ -107,7 +127,7 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     n_inputs = sum(m.arbitration_id in input_ids for m in frames)
     t0 = time.perf_counter()
     sent_inputs = 0
-    stats = daemon.pipeline.stats
+    pipe = daemon.pipeline
     try:
         for m in frames:
             if speed > 0:
@@ -115,14 +135,14 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
                 if delay > 0:
                     time.sleep(delay)
             else:   # as fast as the daemon keeps up: at most MAX_AHEAD input frames in flight
-                while sent_inputs - stats["frames_rx"] > MAX_AHEAD and th.is_alive():
+                while sent_inputs - pipe.n_frames_rx > MAX_AHEAD and th.is_alive():
                     time.sleep(0.001)
             sim_bus.send(m)
             sent_inputs += m.arbitration_id in input_ids
         last, t_last = -1, time.monotonic()
-        while stats["frames_rx"] < n_inputs and th.is_alive() and time.monotonic() - t_last < 2.0:
-            if stats["frames_rx"] != last:
-                last, t_last = stats["frames_rx"], time.monotonic()
+        while pipe.n_frames_rx < n_inputs and th.is_alive() and time.monotonic() - t_last < 2.0:
+            if pipe.n_frames_rx != last:
+                last, t_last = pipe.n_frames_rx, time.monotonic()
             time.sleep(0.01)
         time.sleep(0.1)        # the last estimate frames reach the listener
     finally:
@@ -144,7 +164,7 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     figs = []
     if plots:
         try:
-            figs = rep.plot_figures(truth, est, out)
+            figs = _figures(truth, est, frames, s, out, f"demo: {name}, {profile} sensors, {variant}")
         except ImportError:
             print("note: matplotlib not installed (extra `plot`): no figures", file=sys.stderr)
     st = daemon.pipeline.stats

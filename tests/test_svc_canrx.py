@@ -1,7 +1,7 @@
 """The raw CAN socket reader's parsing on real kernel sockets of this host (no SocketCAN here: an AF_UNIX
 socketpair carries can_frame bytes with the kernel's SO_TIMESTAMPNS stamp; a loopback UDP socket with a
 tiny receive buffer makes the kernel drop and report SO_RXQ_OVFL), the shedding rule and the backlog
-meter, and the receive checks' rule for gaps we caused ourselves (RxChecker.note_lost). The CAN socket
+meter. The CAN socket
 itself (filters, error frames, vcan0) runs in the VM: tests/socketcan/test_socketcan_shedding.py."""
 from __future__ import annotations
 
@@ -183,50 +183,6 @@ def test_backlog_meter_reads_queue_delay_on_any_clock_base():
     assert m.ahead(base + 600 + 3600.0, 10.51 + 600) > 3599                # a forward clock jump
     m.reset()
     assert m.ahead(base, 0.0) == 0.0
-
-
-# --------------------------------------------------------------------------- counter gaps we caused
-@pytest.fixture
-def rx():
-    from dbc.codec import Codec
-    from estimator.service.rxcheck import RxChecker
-
-    # long timeouts: the counter rule alone decides (a real loss of > 3 frames also times a message out)
-    return RxChecker(Codec(), ["EngineData", "TransmissionSpeeds"], timeout_factor=100.0, max_delta=3)
-
-
-def payload(codec, aid, counter):
-    spec = codec.message(aid)
-    mid = {s.name: round((s.lo + s.hi) / 2 / s.scale) * s.scale for s in spec.signals
-           if s.name in spec.payload_signals}
-    return codec.encode(aid, mid, counter)
-
-
-def feed(rx, counters, t0=0.0, aid=0x100):
-    return [rx.check_raw(t0 + i * 0.01, aid, payload(rx.codec, aid, c % 16)).error_kind
-            for i, c in enumerate(counters)]
-
-
-def test_a_gap_we_announced_is_no_sender_error_a_larger_one_is(rx):
-    feed(rx, [0, 1, 2])
-    rx.note_lost(3, 0x100)                      # we dropped counters 3, 4, 5
-    assert feed(rx, [6, 7], t0=0.03) == [None, None]
-    rx.note_lost(2, 0x100)                      # we dropped 8, 9; the sender also skipped 10
-    assert feed(rx, [11], t0=0.05) == ["counter_skipped"]
-    assert rx.e2e_errors == 1 and rx.counts["frames_lost"] == 1
-    rx.note_lost(1, 0x100)                      # we dropped 12, and the sender repeats it: still caught
-    assert feed(rx, [12, 13], t0=0.06) == ["counter_repeated", None]
-
-
-def test_unknown_or_wrapping_losses_resynchronise(rx):
-    assert feed(rx, [0, 1, 2]) == [None] * 3 and feed(rx, [5, 6], aid=0x110) == [None] * 2
-    rx.note_lost(40)                            # kernel overflow: which messages is unknown
-    assert feed(rx, [9], t0=0.03) == [None] and feed(rx, [13], t0=0.03, aid=0x110) == [None]
-    rx.note_lost(15, 0x100)                     # 15 of a mod-16 counter: cannot tell from a repeat
-    assert feed(rx, [(9 + 15 + 1) % 16], t0=0.2) == [None]
-    assert rx.e2e_errors == 0
-    assert feed(rx, [11], t0=0.21) == ["counter_skipped"]   # checking goes on afterwards
-    assert feed(rx, [1], t0=0.04, aid=0x110) == ["counter_sequence"]      # and on the other message
 
 
 def test_backlog_meter_with_a_known_clock_offset_measures_an_early_backlog():

@@ -38,7 +38,8 @@ from typing import Callable
 import can
 
 from estimator.service.notify import Notifier, watchdog_interval
-from estimator.service.pipeline import STATE_NAMES, Pipeline
+from estimator.kernel.contract import STATE_NAMES
+from estimator.kernel.pipeline import Pipeline
 from estimator.service.ratelog import RateLimitedLog
 from estimator.service.shedding import BacklogMeter, shed
 
@@ -52,7 +53,10 @@ DRAIN_MAX = 20000       # frames read at most in one shedding drain (a foreign f
 DEFAULT_RATE = 100.0    # frames/s assumed for an input message without a cycle time (receive queue size)
 
 
-class BusSetupError(RuntimeError):
+from estimator.errors import BusError  # noqa: E402
+
+
+class BusSetupError(BusError):
     """Cannot open the configured bus at start (unknown interface, bad channel): one line."""
 
 
@@ -71,6 +75,9 @@ def open_bus(bus_cfg, channel: str, can_filters=None, *, virtual_preserve: bool 
         kwargs["can_filters"] = can_filters
     if bus_cfg.fd:
         kwargs["fd"] = True
+    if getattr(bus_cfg, "data_bitrate", 0):
+        kwargs["data_bitrate"] = bus_cfg.data_bitrate
+    kwargs.update(getattr(bus_cfg, "kwargs", None) or {})     # --bus-kwargs / [bus.kwargs] / python-can's config
     if bus_cfg.interface == "virtual" and virtual_preserve:
         kwargs["preserve_timestamps"] = True
     if bus_cfg.bitrate and bus_cfg.interface not in ("socketcan", "virtual"):
@@ -341,10 +348,22 @@ class Daemon:
         self._bus_overflows = n
         self.rx_overflow += lost
         self._lost_unknown += lost
-        self.pipeline.rx_dropped = self.rx_dropped
+        self._set_rx_dropped()
         self.ratelog.warn("rx_overflow", f"{self.config.bus.channel}: receive queue full, the kernel dropped "
                           f"{lost} frames ({self.rx_overflow} since start; the process falls behind: "
                           f"docs/service.md)")
+
+    def _note_lost(self, n: int, arbitration_id: int | None = None) -> None:
+        """Tell the pipeline's receive checks that a counter gap is ours (Pipeline.note_lost, docs/dbc.md);
+        a pipeline without the hook (the kernel, until it is ported) counts such gaps as the senders'."""
+        note = getattr(self.pipeline, "note_lost", None)
+        if note is not None:
+            note(n, arbitration_id)
+
+    def _set_rx_dropped(self) -> None:
+        """RxDropCount on the status frame (Pipeline.rx_dropped), where the pipeline has it."""
+        if hasattr(self.pipeline, "rx_dropped"):
+            self.pipeline.rx_dropped = self.rx_dropped
 
     def _received(self, msg: can.Message, mono: float) -> list[can.Message]:
         """The frames to process for one frame read: it alone, or, when it waited longer than
@@ -360,7 +379,7 @@ class Daemon:
             if 0 < self.config.bus.max_lag < lag:
                 batch = self._shed(msg, lag)
         if self._lost_unknown:
-            self.pipeline.note_lost(self._lost_unknown)     # of unknown inputs: all resynchronise
+            self._note_lost(self._lost_unknown)             # of unknown inputs: all resynchronise
             self._lost_unknown = 0
         return batch
 
@@ -385,14 +404,14 @@ class Daemon:
         p = self.pipeline
         res = shed(frames, {(i, p.inputs.extended[i]) for i in p.inputs.input_ids})
         for (aid, _ext), n in res.lost.items():
-            p.note_lost(n, aid)
+            self._note_lost(n, aid)
             name = p.inputs.codec.message(aid).name
             self.shed_by_message[name] = self.shed_by_message.get(name, 0) + n
         n = sum(res.lost.values())
         self.rx_shed += n
         self.rx_shed_other += res.other
         self.sheds += 1
-        p.rx_dropped = self.rx_dropped
+        self._set_rx_dropped()
         self.ratelog.warn("rx_shed", f"{self.config.bus.channel}: {lag:.3f} s behind: shed {n} of {len(frames)} "
                           f"queued frames, kept the newest of each input ({self.rx_shed} shed since start)")
         return res.kept
@@ -410,8 +429,9 @@ class Daemon:
             log.error("reload failed, keeping the running configuration: %s", e)
             self.notifier.ready(self.pipeline.status_text())
             return
-        new._counters = dict(self.pipeline._counters)   # receivers see a continuous alive counter
-        new.rx_dropped = self.rx_dropped
+        new.alive_counters = self.pipeline.alive_counters   # receivers see a continuous alive counter
+        if hasattr(new, "rx_dropped"):
+            new.rx_dropped = self.rx_dropped
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new
@@ -514,7 +534,7 @@ class Daemon:
         t = self._frame_time(msg, mono)
         if t != msg.timestamp:
             msg.timestamp = t
-        rejected = self.pipeline.stats["frames_rejected"]
+        rejected = self.pipeline.n_frames_rejected
         out = self.pipeline.on_frame(msg)
         if self.recorder is not None:
             ft = self.pipeline.frame_time
@@ -524,7 +544,7 @@ class Daemon:
             self.recorder.rx(msg, ft)
             self._send(earlier, record=False)
             out = out[len(earlier):]
-        if self.pipeline.stats["frames_rejected"] != rejected:
+        if self.pipeline.n_frames_rejected != rejected:
             self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
                               f"{self.pipeline.inputs.last_error}")
         self._send(out)

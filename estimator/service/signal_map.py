@@ -4,7 +4,8 @@ A map is a TOML file (format in docs/dbc.md, "Signal maps"; packaged maps in est
 
     [map]
     name = "hyundai_2015_ccan"
-    dbc = "hyundai_2015_ccan.dbc"          # the DBC it was written for (informational)
+    dbc = "opendbc/hyundai_2015_ccan.dbc"  # the DBC it was written for: beside the map, or a packaged
+                                            # DBC's name (dbc.resolve_dbc); the default of files.dbc
 
     [messages.TCU11]                        # optional per-message settings
     cycle_time = 0.010                      # s, when the DBC has no GenMsgCycleTime (timeouts need it)
@@ -20,7 +21,7 @@ A map is a TOML file (format in docs/dbc.md, "Signal maps"; packaged maps in est
     invalid = [14]                          # DBC values meaning "no valid value" (dropped)
 
 Pure: `load_signal_map(path_or_name)` reads TOML (the only I/O), `check_signal_map(map, db)` returns the
-problems, `SignalMap.compile(codec)` precompiles `apply(message_name, signals) -> [(measurement, SI)]`.
+problems, `SignalMap.apply(message_name, signals) -> [(measurement, SI)]` converts decoded signals.
 """
 from __future__ import annotations
 
@@ -28,6 +29,8 @@ import math
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+
+from estimator.errors import SignalMapError, located
 
 MAPS_DIR = Path(__file__).resolve().parent.parent / "data" / "signal_maps"
 DEFAULT_MAP = "ours"
@@ -92,10 +95,6 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
 }
 
 
-class SignalMapError(ValueError):
-    """An unreadable or malformed signal map (one-line message)."""
-
-
 @dataclass(frozen=True)
 class Problem:
     severity: str        # "error" (check-config fails) | "warning" (runs, degraded) | "info"
@@ -128,8 +127,6 @@ class SignalMap:
     counters: dict = field(default_factory=dict)     # message -> its alive-counter signal (or parts, LSB first)
     dbc: str = ""
     path: str = ""
-    _compiled: dict | None = None
-    _entries: dict | None = None
 
     @property
     def messages(self) -> list[str]:
@@ -147,66 +144,23 @@ class SignalMap:
         to = "omega_out" in has and wheels >= 2
         return {"T_c": tc, "T_c1/T_c2": tc and to and "gear_actual" in has, "T_o": to, "T_L": wheels >= 2}
 
-    def compile(self, codec=None) -> "SignalMap":
-        """Precompile per message one function signals -> [(measurement, SI value)] (generated code, the
-        same arithmetic as `apply_reference`)."""
-        comp: dict[str, list] = {}
-        for m in self.mappings.values():
-            comp.setdefault(m.message, []).append(
-                (m.signal, m.measurement, m.factor, m.offset, m.measurement in INTEGER_MEASUREMENTS, m.invalid,
-                 dict(m.values) or None))
-        self._entries = {k: tuple(v) for k, v in comp.items()}
-        self._compiled = {k: _gen_apply(v) for k, v in self._entries.items()}
-        return self
-
     def apply(self, message_name: str, signals: dict) -> list[tuple[str, float]]:
-        """Canonical SI values of one decoded frame's (valid) signals; absent/invalid signals are skipped."""
-        comp = self._compiled
-        if comp is None:
-            comp = self.compile()._compiled
-        fn = comp.get(message_name)
-        return fn(signals) if fn is not None else []
-
-    def apply_reference(self, message_name: str, signals: dict) -> list[tuple[str, float]]:
-        """`apply` written as a plain loop (the definition the generated code is tested against)."""
-        if self._compiled is None:
-            self.compile()
+        """Canonical SI values of one decoded message's signals (a dict of DBC values; absent or
+        map-invalid signals skipped). For evaluation tools that hold decoded signals; the service's
+        frames go through the pipeline kernel's input stage (estimator/kernel/inputs.py), same arithmetic."""
         out = []
-        for sig, meas, k, off, is_int, invalid, values in self._entries.get(message_name, ()):
-            v = signals.get(sig)
-            if v is None or (invalid and round(v, 6) in invalid):
+        for m in self.mappings.values():
+            if m.message != message_name:
                 continue
-            if is_int:
-                v = int(round(k * v + off))
-                out.append((meas, values.get(v, v) if values else v))
+            v = signals.get(m.signal)
+            if v is None or (m.invalid and round(v, 6) in m.invalid):
+                continue
+            if m.measurement in INTEGER_MEASUREMENTS:
+                v = int(round(m.factor * v + m.offset))
+                out.append((m.measurement, dict(m.values).get(v, v) if m.values else v))
             else:
-                out.append((meas, k * v + off))
+                out.append((m.measurement, m.factor * v + m.offset))
         return out
-
-
-def _gen_apply(entries):
-    """Source of one message's apply function, from its (signal, measurement, factor, offset, ...) entries."""
-    ns: dict = {}
-    lines = ["def _apply(s):", "    out = []", "    add = out.append"]
-    for i, (sig, meas, k, off, is_int, invalid, values) in enumerate(entries):
-        lines.append(f"    v = s.get({sig!r})")
-        cond = "v is not None"
-        if invalid:
-            ns[f"_inv{i}"] = invalid
-            cond += f" and round(v, 6) not in _inv{i}"
-        lines.append(f"    if {cond}:")
-        expr = f"{k!r} * v + {off!r}"          # exactly the reference arithmetic (types and -0.0 included)
-        if is_int:
-            lines.append(f"        v = int(round({expr}))")
-            if values:
-                ns[f"_val{i}"] = values
-                lines.append(f"        v = _val{i}.get(v, v)")
-            lines.append(f"        add(({meas!r}, v))")
-        else:
-            lines.append(f"        add(({meas!r}, {expr}))")
-    lines.append("    return out")
-    exec("\n".join(lines), ns)  # noqa: S102 - source built from the map's names and numbers (repr-quoted)
-    return ns["_apply"]
 
 
 def _resolve(path_or_name: str | Path | None) -> Path:
@@ -231,12 +185,18 @@ def load_signal_map(path_or_name: str | Path | None = None) -> SignalMap:
         raise SignalMapError(f"cannot read signal map {p}: {e.strerror or e}") from None
     except tomllib.TOMLDecodeError as e:
         raise SignalMapError(f"signal map {p}: invalid TOML: {e}") from None
-    return parse_signal_map(doc, str(p))
+    try:
+        smap = parse_signal_map(doc, str(p))
+    except SignalMapError as e:       # "FILE, line N: ..." where the field is known
+        raise located(e, p, p.read_text(encoding="utf-8")) from None
+    if smap.dbc and not Path(smap.dbc).is_absolute() and (p.parent / smap.dbc).is_file():
+        smap.dbc = str((p.parent / smap.dbc).resolve())    # a DBC beside the map; else a packaged name
+    return smap
 
 
 def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
-    def err(msg):
-        return SignalMapError(f"signal map {path}: {msg}")
+    def err(msg, *field):
+        return SignalMapError(f"signal map {path}: {msg}", field=field or None)
 
     unknown = set(doc) - {"map", "messages", "measurements"}
     if unknown:
@@ -254,33 +214,40 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
             raise err(f"measurements.{name}: unknown key(s) {', '.join(sorted(bad))}")
         sig = entry.get("signal")
         if not isinstance(sig, str) or sig.count(".") != 1 or "" in sig.split("."):
-            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}")
+            raise err(f"measurements.{name}.signal must be \"Message.Signal\", got {sig!r}",
+                      "measurements", name, "signal")
         msg, s = sig.split(".")
         unit = entry.get("unit")
         if unit is not None and ("factor" in entry or "offset" in entry):
-            raise err(f"measurements.{name}: give either unit or factor/offset, not both")
+            raise err(f"measurements.{name}: give either unit or factor/offset, not both",
+                      "measurements", name, "unit")
         if unit is not None:
             if unit not in UNITS:
-                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})")
+                raise err(f"measurements.{name}: unknown unit {unit!r} (known: {', '.join(UNITS)})",
+                          "measurements", name, "unit")
             _, k, off = UNITS[unit]
         else:
             k, off = entry.get("factor", 1.0), entry.get("offset", 0.0)
             if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
                        for x in (k, off)) or k == 0:
-                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0")
+                raise err(f"measurements.{name}: factor/offset must be finite numbers, factor != 0",
+                          "measurements", name, "factor")
         req = entry.get("required", REQUIREMENTS.get(name, (False, ""))[0])
         if not isinstance(req, bool):
-            raise err(f"measurements.{name}.required must be true/false")
+            raise err(f"measurements.{name}.required must be true/false", "measurements", name, "required")
         inv = entry.get("invalid", [])
         if not isinstance(inv, list) or not all(isinstance(x, (int, float)) for x in inv):
-            raise err(f"measurements.{name}.invalid must be a list of numbers")
+            raise err(f"measurements.{name}.invalid must be a list of numbers",
+                      "measurements", name, "invalid")
         vals = entry.get("values", {})
         try:
             vals = tuple((int(a), int(b)) for a, b in vals.items())
         except (AttributeError, TypeError, ValueError):
-            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}") from None
+            raise err(f"measurements.{name}.values must be a table {{ \"dbc value\" = integer }}",
+                      "measurements", name, "values") from None
         if vals and name not in INTEGER_MEASUREMENTS:
-            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}")
+            raise err(f"measurements.{name}.values: only for {', '.join(sorted(INTEGER_MEASUREMENTS))}",
+                      "measurements", name, "values")
         mappings[name] = Mapping(name, msg, s, float(k), float(off), unit, req,
                                  frozenset(round(float(x), 6) for x in inv), vals)
     cycles, counters = {}, {}
@@ -290,14 +257,16 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
         if "cycle_time" in mt:
             ct = mt["cycle_time"]
             if not isinstance(ct, (int, float)) or isinstance(ct, bool) or not 0 < ct <= 10:
-                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]")
+                raise err(f"messages.{mname}.cycle_time must be a number of seconds in (0, 10]",
+                          "messages", mname, "cycle_time")
             cycles[mname] = float(ct)
         if "counter" in mt:
             cnt = mt["counter"]
             if isinstance(cnt, list) and cnt and all(isinstance(x, str) and x for x in cnt):
                 cnt = tuple(cnt)
             elif not isinstance(cnt, str) or not cnt:
-                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)")
+                raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)",
+                          "messages", mname, "counter")
             counters[mname] = cnt
     return SignalMap(str(head.get("name", Path(path).stem)), mappings, cycles, counters,
                      str(head.get("dbc", "")), path)
