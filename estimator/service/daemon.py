@@ -203,8 +203,7 @@ class Daemon:
 
     def _rx_rate(self) -> float:
         """Input frames per second the configuration expects (DBC cycle times)."""
-        inputs = self.pipeline.inputs
-        cycles = [inputs.codec.message(i).cycle_time for i in inputs.input_ids]
+        cycles = [self.codec.message(i).cycle_time for i in self.pipeline.inputs.input_ids]
         return sum(1.0 / ct if ct else DEFAULT_RATE for ct in cycles)
 
     def _open(self) -> None:
@@ -405,7 +404,7 @@ class Daemon:
         res = shed(frames, {(i, p.inputs.extended[i]) for i in p.inputs.input_ids})
         for (aid, _ext), n in res.lost.items():
             self._note_lost(n, aid)
-            name = p.inputs.codec.message(aid).name
+            name = self.codec.message(aid).name
             self.shed_by_message[name] = self.shed_by_message.get(name, 0) + n
         n = sum(res.lost.values())
         self.rx_shed += n
