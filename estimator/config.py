@@ -32,6 +32,7 @@ class BusConfig:
     listen_only: bool
     receive_filters: bool
     fd: bool
+    max_lag: float = 0.25
     data_bitrate: int = 0
     kwargs: dict = field(default_factory=dict)   # extra python-can Bus arguments (--bus-kwargs)
 
@@ -184,6 +185,8 @@ def _validate(c: Config) -> None:
         raise ConfigError(f"bus.bitrate must be >= 0, got {c.bus.bitrate}", field=("bus", "bitrate"))
     if c.bus.data_bitrate < 0:
         raise ConfigError(f"bus.data_bitrate must be >= 0, got {c.bus.data_bitrate}", field=("bus", "data_bitrate"))
+    if c.bus.max_lag != 0:
+        _between("bus.max_lag", c.bus.max_lag, 0.01, 3600.0)
     _choice("estimator.variant", c.estimator.variant, VARIANTS)
     _between("estimator.dt", c.estimator.dt, 1e-4, 0.1)
     _choice("tx.mode", c.tx.mode, SEND_MODES)
