@@ -190,3 +190,53 @@ def test_backlog_meter_with_a_known_clock_offset_measures_an_early_backlog():
     m.reset(floor=10.0 - 5000.0, mono=10.0)      # stamps on a clock 4990 s ahead of monotonic
     assert m.lag(5000.0 + 0.5, 11.7) == pytest.approx(1.2, abs=2e-3)   # the very first frame, 1.2 s late
     assert m.lag(5000.0 + 1.69, 11.7) == pytest.approx(0.01, abs=2e-3)
+
+
+# ------------------------------------------------------------ gaps we caused ourselves (Pipeline.note_lost)
+@pytest.fixture
+def stage():
+    from dbc.codec import Codec
+    from estimator.kernel.inputs import InputStage
+    from estimator.service.signal_map import load_signal_map
+
+    return InputStage(Codec(), load_signal_map(), timeout_factor=100.0, max_delta=3)
+
+
+def _payload(codec, aid, counter):
+    spec = codec.message(aid)
+    mid = {s.name: round((s.lo + s.hi) / 2 / s.scale) * s.scale for s in spec.signals
+           if s.name in spec.payload_signals}
+    return codec.encode(aid, mid, counter)
+
+
+def _feed(stage, counters, t0=0.0, aid=0x100):
+    from dbc.codec import Codec
+
+    codec = Codec()
+    out = []
+    for i, c in enumerate(counters):
+        stage.on_frame(aid, _payload(codec, aid, c % 16), t0 + i * 0.01)
+        out.append(stage.last_verdict)
+    return out
+
+
+def test_a_gap_we_announced_is_no_sender_error_a_larger_one_is(stage):
+    _feed(stage, [0, 1, 2])
+    stage.note_lost(3, 0x100)                   # we dropped counters 3, 4, 5
+    assert _feed(stage, [6, 7], t0=0.03) == ["ok", "ok"]
+    stage.note_lost(2, 0x100)                   # we dropped 8, 9; the sender also skipped 10
+    assert _feed(stage, [11], t0=0.05) == ["counter_skipped"]
+    assert stage.e2e_errors == 1 and stage.counts()["frames_lost"] == 1
+    stage.note_lost(1, 0x100)                   # we dropped 12, and the sender repeats it: still caught
+    assert _feed(stage, [12, 13], t0=0.06) == ["counter_repeated", "ok"]
+
+
+def test_unknown_or_wrapping_losses_resynchronise(stage):
+    assert _feed(stage, [0, 1, 2]) == ["ok"] * 3 and _feed(stage, [5, 6], aid=0x110) == ["ok"] * 2
+    stage.note_lost(40)                         # kernel overflow: which messages is unknown
+    assert _feed(stage, [9], t0=0.03) == ["ok"] and _feed(stage, [13], t0=0.03, aid=0x110) == ["ok"]
+    stage.note_lost(15, 0x100)                  # 15 of a mod-16 counter: cannot tell from a repeat
+    assert _feed(stage, [(9 + 15 + 1) % 16], t0=0.2) == ["ok"]
+    assert stage.e2e_errors == 0
+    assert _feed(stage, [11], t0=0.21) == ["counter_skipped"]   # checking goes on afterwards
+    assert _feed(stage, [1], t0=0.04, aid=0x110) == ["counter_sequence"]      # and on the other message

@@ -256,17 +256,6 @@ def status_frames(s, bus):
     return [s.codec.decode(0x310, m.data) for m in bus.sent if m is not None and m.arbitration_id == 0x310]
 
 
-def _hook() -> bool:
-    from estimator.service.daemon import Pipeline
-
-    return hasattr(Pipeline, "note_lost")
-
-
-NEEDS_HOOK = pytest.mark.skipif("not _hook()", reason="the pipeline has no note_lost / rx_dropped hook yet "
-                                "(estimator/kernel: to be ported, docs/dbc.md receive checks)")
-
-
-@NEEDS_HOOK
 def test_a_backlog_is_shed_oldest_first_counted_and_explained(clock):
     frames = input_frames(2.0)
     at = next(i for i, m in enumerate(frames) if m.timestamp - frames[0].timestamp >= 1.0)
@@ -313,7 +302,6 @@ def test_max_lag_zero_never_sheds(clock):
     assert d.pipeline.inputs.e2e_errors == 0
 
 
-@NEEDS_HOOK
 @pytest.mark.parametrize("count", [True, False])
 def test_kernel_overflow_counts_explain_the_counter_gaps(clock, count):
     """Frames lost at the socket: counted (SO_RXQ_OVFL) -> the pipeline resynchronises its counters and

@@ -10,7 +10,7 @@ cdef class CounterPart:
 cdef class MessageCheck:
     cdef public MessageLayout layout
     cdef public str name
-    cdef public int length, stuck_after, last_counter, same_count, counter_mode, counter_mod, max_delta
+    cdef public int length, stuck_after, last_counter, same_count, counter_mode, counter_mod, max_delta, lost
     cdef public double timeout, last_t
     cdef public bint has_last, timed_out, check_crc
     cdef public list parts, ranged, bad
@@ -28,5 +28,6 @@ cdef class MessageCheck:
     cdef int _reject(self, int kind)
     cdef bint _silent_before(self, double t)
     cpdef bint poll_timeout(self, double now)
+    cpdef void note_lost(self, int n, bint resync)
     cpdef void restart_time(self)
     cpdef long long count(self, int kind)

@@ -70,6 +70,7 @@ class MessageCheck:
         self.stuck_after = stuck_after
         self.last_counter = -1
         self.same_count = 0
+        self.lost = 0                   # frames the receiver itself lost since the last one (note_lost)
         self.counter_mode = NO_COUNTER
         self.check_crc = e2e and lay.has_e2e
         self.parts = []
@@ -167,6 +168,9 @@ class MessageCheck:
         """Alive-counter check of an accepted-so-far frame: K_OK (in sequence), K_COUNTER_SKIPPED
         (accepted, lost frames counted) or the kind to reject it with."""
         last = self.last_counter
+        if self.lost and last >= 0:     # frames we lost ourselves (note_lost) are no gap of the sender's
+            last = self.last_counter = (last + self.lost) % self.counter_mod
+        self.lost = 0
         silent = self.timed_out or (self.timeout >= 0.0 and t - self.last_t > self.timeout
                                     and self._silent_before(t))
         kind = K_OK
@@ -212,6 +216,19 @@ class MessageCheck:
                 self.counts[K_TIMEOUT] += 1
             return True
         return False
+
+    def note_lost(self, n: int, resync: bool) -> None:
+        """`n` frames of this message were lost by the receiver itself (socket queue overflow, load
+        shedding), not by the sender, before its next frame: its next counter is expected `n` further on,
+        so only a gap beyond that is the sender's. `resync` (which message was lost is unknown), or a loss
+        that cannot be told apart from a counter wrap: the counter resynchronises at the next frame."""
+        if n <= 0:
+            return
+        if resync or self.lost + n >= self.counter_mod - 1:
+            self.last_counter = -1
+            self.lost = 0
+        elif self.last_counter >= 0:
+            self.lost += n
 
     def restart_time(self) -> None:
         """A new time base: timed out as before the first frame (nothing counted); the counter resyncs."""

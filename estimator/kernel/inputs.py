@@ -65,11 +65,14 @@ class InputMessage:
 
 
 class InputStage:
-    def __init__(self, codec, smap, *, no_e2e: bool = False, timeout_factor: float = 3.0):
-        """`smap`: a `signal_map.SignalMap` whose messages exist in `codec`'s DBC (check_signal_map)."""
+    def __init__(self, codec, smap, *, no_e2e: bool = False, timeout_factor: float = 3.0,
+                 max_delta: int | None = None):
+        """`smap`: a `signal_map.SignalMap` whose messages exist in `codec`'s DBC (check_signal_map);
+        `max_delta`: the largest counter gap accepted as lost frames (default ceil(timeout_factor), >= 2)."""
         if timeout_factor <= 0:
             raise ValueError(f"timeout_factor must be > 0, got {timeout_factor}")
-        max_delta = max(2, math.ceil(timeout_factor))
+        if max_delta is None:
+            max_delta = max(2, math.ceil(timeout_factor))
         if not 1 <= max_delta <= 15:
             raise ValueError(f"max_delta must be in 1..15, got {max_delta}")
         self.smap = smap
@@ -212,6 +215,15 @@ class InputStage:
         """(InputTimeoutMask, measurements of the messages that timed out since the last call)."""
         mask = self.poll_timeouts(now)
         return mask, [MEASUREMENT_NAMES[self.invalid_meas[j]] for j in range(self.n_invalid)]
+
+    def note_lost(self, n: int, arbitration_id: int | None = None) -> None:
+        """The receiver lost `n` frames of `arbitration_id` (None: of unknown messages, e.g. a kernel socket
+        overflow) before the next it hands over: their counter gaps are ours (MessageCheck.note_lost)."""
+        if arbitration_id is None:
+            for m in self.messages:
+                m.check.note_lost(n, True)
+        elif arbitration_id in self.by_id:
+            self.by_id[arbitration_id].check.note_lost(n, False)
 
     def restart_time(self) -> None:
         """A new time base: every message timed out as at start (checks.MessageCheck.restart_time)."""

@@ -62,6 +62,7 @@ class OutputFrames:
         self.s_state, self.s_variant = s.signal("EstimatorState"), s.signal("EstimatorVariant")
         self.s_mask, self.s_e2e = s.signal("InputTimeoutMask"), s.signal("E2EErrorCount")
         self.s_dbc, self.s_cal = s.signal("DbcHash"), s.signal("CalibrationHash")
+        self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
@@ -80,13 +81,15 @@ class OutputFrames:
         self._emit(self.output, t_us)
 
     def status_frame(self, t_us: int, state: int, variant: int, mask: int, e2e: int, dbc_hash: int,
-                     cal_hash: int) -> None:
+                     cal_hash: int, rx_dropped: int) -> None:
         self.s_state.value = state
         self.s_variant.value = variant
         self.s_mask.value = mask
         self.s_e2e.value = e2e
         self.s_dbc.value = dbc_hash
         self.s_cal.value = cal_hash
+        if self.s_drop is not None:
+            self.s_drop.value = rx_dropped if rx_dropped < 127 else 127
         self._emit(self.status, t_us)
 
     def _emit(self, m: OurMessage, t_us: int) -> None:

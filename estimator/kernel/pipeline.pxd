@@ -21,7 +21,7 @@ cdef class Pipeline:
     cdef public double dt
     cdef public long long n_frames_rx, n_frames_input, n_frames_rejected, n_frames_ignored, n_frames_own
     cdef public long long n_late_frames, n_frames_tx, n_estimates, n_steps, n_resumes, n_resets
-    cdef public long long n_time_outliers, n_time_jumps
+    cdef public long long n_time_outliers, n_time_jumps, rx_dropped
     cdef public list tapped
     cdef public EstimatorCore core
 

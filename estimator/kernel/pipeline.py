@@ -105,6 +105,7 @@ class Pipeline:
         self.step_time_ns = 0      # time spent in core.advance, if the shell gave a timer (metrics)
         for name in STAT_NAMES:
             setattr(self, "n_" + name, 0)
+        self.rx_dropped = 0        # set by the shell: input frames its receive path lost (RxDropCount)
         self.tap_ids = frozenset()
         self.tapped = []
         self.core = EstimatorCore(calibration, variant=self.variant, dt=self.dt)
@@ -143,6 +144,12 @@ class Pipeline:
         self.ever_valid = False
         self.has_sent = False
         self.n_resets += 1
+
+    def note_lost(self, n: int, arbitration_id: int | None = None) -> None:
+        """The shell's receive path lost `n` frames of `arbitration_id` (None: unknown ones) before the next
+        frame it hands over: their counter gaps are ours, not the sender's (docs/service.md, "Frames lost
+        on a slow CPU")."""
+        self.inputs.note_lost(n, arbitration_id)
 
     def tap(self, ids) -> None:
         """Also keep the frames of these (non-input) IDs in `tapped` as (t, id, data): e.g. SimTruth."""
@@ -451,7 +458,7 @@ class Pipeline:
         e2e = self.inputs.e2e_errors
         self.e2e_at_status = e2e
         self.out.status_frame(t_us, self.state, self.variant_code, self.timeout_mask & 0xFF,
-                              e2e if e2e < 65535 else 65535, self.dbc_hash, self.cal_hash)
+                              e2e if e2e < 65535 else 65535, self.dbc_hash, self.cal_hash, self.rx_dropped)
         self.n_frames_tx += 1
 
 

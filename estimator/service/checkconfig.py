@@ -114,9 +114,10 @@ def synthetic_frames(setup, duration: float = TRIAL_S) -> tuple[list[can.Message
 
 # ------------------------------------------------------------------------------------ the trial
 def _run_variant(setup, variant: str, frames: list[can.Message], duration: float) -> dict:
-    from estimator.service.pipeline import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG, STATE_NAMES, Pipeline
+    from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATE_NAMES, STATUS_MSG
+    from estimator.kernel.pipeline import Pipeline
 
-    pipe = Pipeline(setup.config, setup.calibration, setup.codec, variant, out_codec=setup.out_codec)
+    pipe = Pipeline.from_setup(setup, variant)
     sent = []
     for msg in frames:
         sent += pipe.on_frame(msg)

@@ -353,16 +353,12 @@ class Daemon:
                           f"docs/service.md)")
 
     def _note_lost(self, n: int, arbitration_id: int | None = None) -> None:
-        """Tell the pipeline's receive checks that a counter gap is ours (Pipeline.note_lost, docs/dbc.md);
-        a pipeline without the hook (the kernel, until it is ported) counts such gaps as the senders'."""
-        note = getattr(self.pipeline, "note_lost", None)
-        if note is not None:
-            note(n, arbitration_id)
+        """Tell the pipeline's receive checks that a counter gap is ours (Pipeline.note_lost, docs/dbc.md)."""
+        self.pipeline.note_lost(n, arbitration_id)
 
     def _set_rx_dropped(self) -> None:
-        """RxDropCount on the status frame (Pipeline.rx_dropped), where the pipeline has it."""
-        if hasattr(self.pipeline, "rx_dropped"):
-            self.pipeline.rx_dropped = self.rx_dropped
+        """RxDropCount on the status frame (Pipeline.rx_dropped)."""
+        self.pipeline.rx_dropped = self.rx_dropped
 
     def _received(self, msg: can.Message, mono: float) -> list[can.Message]:
         """The frames to process for one frame read: it alone, or, when it waited longer than
@@ -429,8 +425,7 @@ class Daemon:
             self.notifier.ready(self.pipeline.status_text())
             return
         new.alive_counters = self.pipeline.alive_counters   # receivers see a continuous alive counter
-        if hasattr(new, "rx_dropped"):
-            new.rx_dropped = self.rx_dropped
+        new.rx_dropped = self.rx_dropped
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new

@@ -8,8 +8,9 @@ import pytest
 
 from faultlib import read_frames, replay
 
-# the engines a replay case runs on: the reference, and the compiled batch engine where numba is installed
-ENGINES = ["python"] + (["compiled"] if importlib.util.find_spec("numba") else [])
+# a replay case runs on the one engine, the kernel (compiled where it is built; compiled == plain Python is
+# tests/test_kernel_replay.py's)
+ENGINES = ["kernel"]
 
 
 @pytest.fixture(scope="session")
@@ -31,9 +32,7 @@ def drive(drive_log):
 def clean(drive_log, tmp_path_factory):
     """The clean drive's replay per engine: {engine: Run}."""
     tmp = tmp_path_factory.mktemp("clean")
-    # the first compiled replay may compile the kernels (numba caches them): minutes on a loaded machine
-    runs = {e: replay(drive_log, tmp, name=f"clean-{e}", engine=e, timeout=900 if e == "compiled" else 60)
-            for e in ENGINES + ["auto"]}
+    runs = {e: replay(drive_log, tmp, name=f"clean-{e}", engine=e, timeout=120) for e in ENGINES}
     for r in runs.values():
         r.assert_clean()
         assert r.code == 0 and r.estimates()

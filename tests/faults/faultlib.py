@@ -248,12 +248,12 @@ def estimator(*argv, out: Path | None = None, timeout: float = 60.0, process: bo
 
 
 def replay(log, tmp: Path, *extra, name: str = "est", timeout: float = 60.0, process: bool = False,
-           engine: str = "python") -> Run:
-    """`estimator replay LOG --out tmp/NAME.log --engine ENGINE EXTRA...`."""
+           engine: str = "kernel") -> Run:
+    """`estimator replay LOG --out tmp/NAME.log EXTRA...` (one engine: the kernel; `engine` only names the
+    run)."""
     out = Path(tmp) / f"{name}.log"
     logs = log if isinstance(log, (list, tuple)) else [log]
-    return estimator("replay", *logs, "--out", out, "--engine", engine, *extra, out=out, timeout=timeout,
-                     process=process)
+    return estimator("replay", *logs, "--out", out, *extra, out=out, timeout=timeout, process=process)
 
 
 # ------------------------------------------------------------------------------------- the daemon

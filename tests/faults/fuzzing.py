@@ -229,7 +229,7 @@ class Tally:
 
 
 def fuzz_replays(base: list[Frame], tmp: Path, *, seed: int, kinds, lines: int, chunk: int = 5000,
-                 rate: float = 0.1, extra=(), engine: str = "python", process: bool = False,
+                 rate: float = 0.1, extra=(), engine: str = "kernel", process: bool = False,
                  timeout: float = 60.0, keep: bool = False, tally: Tally | None = None) -> Tally:
     """`lines` mutated lines in logs of `chunk` frames (windows of `base`, wrapping), each replayed."""
     tally = tally or Tally()
@@ -244,7 +244,7 @@ def fuzz_replays(base: list[Frame], tmp: Path, *, seed: int, kinds, lines: int, 
         name = f"fuzz-{seed}-{zlib.crc32(','.join(kinds).encode()) & 0xFFFF:04x}-{k}"
         log = write_lines(Path(tmp) / f"{name}.log", out)
         est = Path(tmp) / f"{name}.out.log"
-        run = estimator("replay", log, "--out", est, "--engine", engine, *extra, timeout=timeout, process=process)
+        run = estimator("replay", log, "--out", est, *extra, timeout=timeout, process=process)
         tally.add(run, f"{log} (seed {seed}, chunk {k}, kinds {','.join(sorted(set(mut.counts)))})", len(out))
         tally.kinds.update(mut.counts)
         if not keep and not (tally.bad and tally.bad[-1][1].startswith(str(log))):
@@ -415,7 +415,7 @@ def fuzz_setups(tmp: Path, log: Path, *, seed: int, n: int, default_config: str,
         tally.add(chk, f"check-config {cp} --calibration {kp}")
         if chk.code == 0:
             out = tmp / f"est-{seed}-{k}.log"
-            run = estimator("replay", log, "--out", out, "--config", cp, "--calibration", kp, "--engine", "python",
+            run = estimator("replay", log, "--out", out, "--config", cp, "--calibration", kp,
                             *replay_extra, timeout=60)
             m = re.search(r"\(([\d.]+) % valid\)", run.stderr)
             if run.code == 0 and (m is None or float(m.group(1)) == 0.0):

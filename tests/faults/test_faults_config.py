@@ -10,8 +10,7 @@ import pytest
 from faultlib import EXIT_CONFIG, EXIT_OK, INPUT_IDS, ROOT, estimator, replay
 
 CAL = ROOT / "estimator" / "data" / "default_calibration.toml"
-SHARED_DBC = next((p for p in (ROOT.parent / "shared" / "data" / "dbc", ROOT.parents[1] / "shared" / "data" / "dbc")
-                   if p.is_dir()), ROOT.parents[2] / "shared" / "data" / "dbc")
+SHARED_DBC = ROOT / "dbc" / "opendbc"      # the production DBCs ship with the package
 
 
 def _file(tmp_path, name, text):

@@ -19,7 +19,7 @@ from faultlib import EXIT_CONFIG, EXIT_LOG, EXIT_OK, ROOT, estimator, replay, wr
 EXIT_SIGINT, EXIT_SIGTERM = 130, 143
 
 
-def run(tmp_path, log, *extra, engine="python"):
+def run(tmp_path, log, *extra, engine="kernel"):
     r = replay(log, tmp_path, *extra, engine=engine)
     r.assert_clean() if r.code not in (EXIT_SIGINT, EXIT_SIGTERM) else None
     return r
@@ -80,7 +80,7 @@ def _long_gz(drive, copies=4) -> bytes:
     return gzip.compress("".join(f.line() + "\n" for f in frames).encode())
 
 
-@pytest.mark.parametrize("engine", ["python", "auto"])
+@pytest.mark.parametrize("engine", ["kernel"])
 @pytest.mark.parametrize("damage", ["truncated", "zeroed-block", "bit-flip", "not-gzip"])
 def test_a_broken_gz_log_is_exit_3(tmp_path, drive, engine, damage):
     """Issue 12.4: a truncated or corrupt .gz ended with exit 1 (EOFError / zlib.error)."""
@@ -114,21 +114,21 @@ def test_an_output_equal_to_the_input_is_refused_and_the_input_kept(tmp_path, dr
     p.write_bytes(drive_log.read_bytes())
     before = p.read_bytes()
     for target in (p, tmp_path / "." / "in.log"):
-        r = estimator("replay", p, flag, target, "--engine", "python")
+        r = estimator("replay", p, flag, target)
         r.assert_clean()
         assert r.code == EXIT_CONFIG and p.read_bytes() == before
 
 
 @pytest.mark.parametrize("flag", ["--out", "--csv"])
 def test_an_output_in_a_missing_directory_is_exit_3_before_any_work(tmp_path, drive_log, flag):
-    r = estimator("replay", drive_log, flag, tmp_path / "no" / "such" / "x.log", "--engine", "python")
+    r = estimator("replay", drive_log, flag, tmp_path / "no" / "such" / "x.log")
     r.assert_clean()
     assert r.code == EXIT_LOG and not (tmp_path / "no").exists()
 
 
 def test_a_report_directory_under_a_file_is_exit_3(tmp_path, drive_log):
     (tmp_path / "a").write_text("a file\n")
-    r = estimator("replay", drive_log, "--report", tmp_path / "a" / "rep", "--engine", "python")
+    r = estimator("replay", drive_log, "--report", tmp_path / "a" / "rep")
     r.assert_clean()
     assert r.code == EXIT_LOG and (tmp_path / "a").read_text() == "a file\n"
 
@@ -137,7 +137,7 @@ def test_a_report_directory_under_a_file_is_exit_3(tmp_path, drive_log):
 @pytest.mark.parametrize("flag", ["--out", "--csv"])
 def test_a_full_disk_is_exit_3(tmp_path, drive_log, flag):
     """Issue 12.4: ENOSPC on --out was an internal error (exit 1)."""
-    r = estimator("replay", drive_log, flag, "/dev/full", "--engine", "python")
+    r = estimator("replay", drive_log, flag, "/dev/full")
     r.assert_clean()
     assert r.code == EXIT_LOG and "No space left" in r.stderr
 
@@ -150,7 +150,7 @@ def test_a_failed_replay_leaves_an_existing_output_untouched(tmp_path, drive):
     p = tmp_path / "drive.log.gz"
     z = _long_gz(drive)
     p.write_bytes(z[: len(z) * 3 // 4])
-    r = estimator("replay", p, "--out", out, "--engine", "python")
+    r = estimator("replay", p, "--out", out)
     r.assert_clean()
     assert r.code == EXIT_LOG and out.read_text() == "precious\n"
     assert not list(tmp_path.glob(".tmp-*"))
@@ -165,9 +165,9 @@ def test_an_interrupted_replay_keeps_a_partial_output(tmp_path, drive, sig, code
     log = write_lines(tmp_path / "long.log", frames)
     out = tmp_path / "est.log"
     out.write_text("precious\n")
-    proc = subprocess.Popen([sys.executable, "-m", "estimator", "replay", str(log), "--out", str(out),
-                             "--engine", "python"], cwd=ROOT, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONPATH": str(ROOT)})
+    proc = subprocess.Popen([sys.executable, "-m", "estimator", "replay", str(log), "--out", str(out)],
+                            cwd=ROOT, stderr=subprocess.PIPE, text=True,     # (plain Python: slow enough)
+                            env={**os.environ, "PYTHONPATH": str(ROOT), "CTE_PURE_PYTHON": "1"})
     t0 = time.monotonic()                      # signal once the replay writes (its temporary output)
     while not any(p.stat().st_size for p in tmp_path.glob(".tmp-*")) and time.monotonic() - t0 < 120:
         assert proc.poll() is None, proc.communicate()[1]

@@ -37,12 +37,12 @@ def test_fuzzed_log_lines_never_crash_or_hang_the_replay(tmp_path, city, extra, 
     assert set(t.codes) == {0}, _report(t)          # a log with bad lines is still a log
 
 
-@pytest.mark.skipif("compiled" not in ENGINES, reason="numba not installed: no compiled engine")
-def test_fuzzed_log_lines_through_the_compiled_engine(tmp_path, city, clean):
-    """The batch engine on 20 k lines (its scanner hands every line it does not take to the reference
-    reader); time jumps beyond the horizon are not its job (`--engine compiled` says so, exit 2)."""
+def test_fuzzed_log_lines_through_the_plain_python_kernel(tmp_path, city, clean, monkeypatch):
+    """The other way the one source runs: plain Python (as a process, CTE_PURE_PYTHON=1), on 20 k lines
+    (the candump reader then reads every line; compiled, the byte scanner hands it what it does not take)."""
+    monkeypatch.setenv("CTE_PURE_PYTHON", "1")
     t = fuzz_replays(read_frames(city), tmp_path, seed=13, kinds=kinds_of("frame", "time", "text"),
-                     lines=20_000, chunk=5000, rate=0.05, engine="compiled", timeout=120)
+                     lines=20_000, chunk=5000, rate=0.05, process=True, timeout=300)
     assert t.lines >= 20_000 and t.ok and set(t.codes) == {0}, _report(t)
 
 

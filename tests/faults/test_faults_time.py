@@ -16,7 +16,7 @@ import pytest
 from faultlib import TRANS_SPEEDS, Frame, replay, write_lines
 
 H_US = 3_600_000_000
-ENGINES_T = ["python", "auto"]
+ENGINES_T = ["kernel"]
 
 
 def run_case(tmp_path, lines, engine, timeout=60.0):
