@@ -305,8 +305,6 @@ def cmd_replay(a) -> int:
         with _interruptible(plan, "replay"), plan.writing(out) as tmp, _replay_progress(a.logs, pipe):
             res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel)
     except LogError as e:
-        if a.out == "-" and isinstance(e.__context__, BrokenPipeError):
-            raise BrokenPipeError() from None   # `... --out - | head`: the reader left (main: exit 0)
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
         raise CliError(str(e), EXIT_LOG) from None

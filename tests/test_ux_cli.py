@@ -208,7 +208,7 @@ def test_errors_name_file_line_and_field(capsys, tmp_path):
     cal = tmp_path / "cal.toml"
     cal.write_text(default_calibration_path().read_text().replace("J_e = ", "J_e = -", 1))
     line = next(i for i, ln in enumerate(cal.read_text().splitlines(), 1) if ln.startswith("J_e = -"))
-    with pytest.raises(CalibrationError, match=rf"{cal}, line {line}: calibration \[driveline\] J_e: must be > 0"):
+    with pytest.raises(CalibrationError, match=rf"{cal}, line {line}: calibration \[driveline\] J_e = -0.2: outside its range"):
         load_calibration(cal)
     smap = tmp_path / "m.toml"
     smap.write_text('[map]\nname = "x"\n\n[measurements.omega_e]\nsignal = "EngineData.EngineSpeed"\n'

@@ -78,7 +78,7 @@ def test_state_counts_a_bad_crc_and_names_timed_out_inputs():
     codec = Codec()
     good = codec.encode("EstimatorStatus", {"EstimatorState": 2, "EstimatorVariant": 1,
                                             "InputTimeoutMask": 0b01010, "E2EErrorCount": 7, "DbcHash": 1,
-                                            "CalibrationHash": 2}, 3)
+                                            "CalibrationHash": 2, "RxDropCount": 0}, 3)
     st.feed(can.Message(timestamp=1.0, arbitration_id=0x310, data=good))
     assert st.status["state"] == "degraded" and st.status["e2e_errors"] == 7
     assert st.timeouts() == ["TransmissionSpeeds", "WheelSpeeds"]

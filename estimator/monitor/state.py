@@ -74,7 +74,7 @@ class MonitorState:
     def from_setup(cls, setup, history: float = 10.0) -> "MonitorState":
         """From `estimator.service.setup.load_setup(...)`: our IDs (config [tx]), the output DBC, the
         input DBC's gear signals (signal map) and the InputTimeoutMask bits (as the daemon assigns them)."""
-        from estimator.service.inputs import InputStage
+        from estimator.kernel.inputs import InputStage
 
         tx = setup.config.tx
         ids = {"ClutchTorqueEst": tx.clutch_id, "OutputTorqueEst": tx.output_id, "EstimatorStatus": tx.status_id}

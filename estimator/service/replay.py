@@ -275,6 +275,8 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         out.close()
     except _WriteError as w:
         e = w.args[0]
+        if isinstance(e, BrokenPipeError):     # `--out - | head`: the reader left (the CLI exits 0)
+            raise e from None
         raise LogError(f"cannot write {out_path}: {e.strerror or e}") from None
     finally:
         try:

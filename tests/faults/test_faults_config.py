@@ -111,7 +111,7 @@ def test_a_car_only_calibration_passes_check_config_and_replays_as_the_packaged_
     assert check("--calibration", cal).code == EXIT_OK
     r = replay(drive_log, tmp_path, "--calibration", cal)
     assert r.code == EXIT_OK
-    assert [f for f in r.frames if f.can_id != 0x310] == [f for f in clean["python"].frames if f.can_id != 0x310]
+    assert [f for f in r.frames if f.can_id != 0x310] == [f for f in clean["kernel"].frames if f.can_id != 0x310]
 
 
 @pytest.mark.skipif(not (SHARED_DBC / "hyundai_2015_ccan.dbc").exists(), reason="no production DBCs")

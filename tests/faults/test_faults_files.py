@@ -41,7 +41,7 @@ def _insert(drive, *bad):
 def test_bad_lines_are_counted_and_change_nothing_else(tmp_path, drive, clean, bad, counts):
     r = run(tmp_path, write_lines(tmp_path / "bad.log", _insert(drive, *bad)))
     assert r.code == EXIT_OK and r.reader_counts() == counts
-    assert r.frames == clean["python"].frames
+    assert r.frames == clean["kernel"].frames
 
 
 def test_a_last_line_cut_in_the_middle_is_counted(tmp_path, drive, clean):
@@ -103,7 +103,7 @@ def test_a_good_gz_log_replays_as_the_plain_one(tmp_path, drive_log, clean):
     p = tmp_path / "drive.log.gz"
     p.write_bytes(gzip.compress(drive_log.read_bytes()))
     r = run(tmp_path, p)
-    assert r.code == EXIT_OK and r.frames == clean["python"].frames
+    assert r.code == EXIT_OK and r.frames == clean["kernel"].frames
 
 
 # ------------------------------------------------------------------------------------------ outputs
