@@ -286,3 +286,110 @@ def baseline_from_rows(rows: Sequence[Mapping]) -> dict:
         out[key] = sig
     return {"note": "NRMSE of the short suite; regenerate: .venv/bin/python benchmarks/accuracy.py --short "
                     "--write-baseline", "runs": out}
+
+
+# --------------------------------------------------------------------------------------------------
+# the bus path of the fleet (benchmarks/fleet.py, tools/tune_kalman.py --fleet, tests/test_fleet*.py):
+# sensor model -> frames encoded with the one codec -> a candump log -> the service's replay in-process
+def write_bus_log(result, profile, seed: int, path) -> int:
+    """The drive's frames (inputs + SimTruth*) as a candump log at ``path``, encoded by the one codec
+    (vehicle_sim.cli.write_log → encoded_frames). Returns the frame count."""
+    from dbc.codec import Codec
+    from vehicle_sim import sensors
+    from vehicle_sim.cli import write_log
+
+    arrays = sensors.bus_sample_arrays(result, profile, seed, truth=True)
+    return write_log(arrays, Codec(), path)
+
+
+def replay_service(log_path, variant: str, kalman_tuning: Mapping[str, float] | None = None
+                   ) -> tuple[dict, dict]:
+    """THE one call into the service (public API only): replay ``log_path`` through a Pipeline of
+    ``variant`` set up exactly as `estimator replay` does (packaged config + nominal calibration; the
+    ``kalman_tuning`` table replaces the calibration's ``[kalman]`` when given, for the tuner).
+    Returns (estimates, truth), both decoded from the bus frames (replay.EstimateCollector /
+    TruthCollector): estimates t, step, valid, T_c, T_c1, T_c2, T_o, T_L; truth t, phase, T_c, T_c1,
+    T_c2, T_o, T_L."""
+    from estimator.service.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+
+    s = load_setup(None, {"estimator": {"variant": variant}})
+    cal = s.calibration if kalman_tuning is None else with_kalman_tuning(s.calibration, kalman_tuning)
+    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
+    res = run_replay([str(log_path)], p, collect=True, engine="python")
+    if res.truth is None:
+        raise ValueError(f"{log_path}: no SimTruth frames to score against")
+    return res.estimates, res.truth
+
+
+#: "confidently wrong": flagged valid while |error| > CW_FRACTION x the signal's peak |truth| (the
+#: NRMSE scale) for longer than CW_MIN_DURATION (docs/accuracy.md, "The fleet")
+CW_FRACTION = 0.25
+CW_MIN_DURATION = 0.050
+
+
+def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarray, np.ndarray]:
+    """(estimate, valid) of ``signal`` held onto the truth instants, as estimator.evaluate resamples
+    (causal zero-order hold; no estimate yet = not valid)."""
+    from estimator.evaluate import resample_zoh
+
+    t = np.asarray(truth["t"], dtype=float)
+    x, has = resample_zoh(est["t"], np.asarray(est[signal], dtype=float), t)
+    v, _ = resample_zoh(est["t"], np.asarray(est["valid"], dtype=float), t)
+    return x, has & (np.nan_to_num(v) > 0.5) & np.isfinite(x)
+
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """[start, stop) index ranges of the True runs of ``mask``."""
+    m = np.concatenate(([False], np.asarray(mask, dtype=bool), [False]))
+    d = np.flatnonzero(np.diff(m.astype(np.int8)))
+    return list(zip(d[0::2].tolist(), d[1::2].tolist()))
+
+
+def confidently_wrong(truth: Mapping, est: Mapping, signal: str, fraction: float = CW_FRACTION,
+                      min_duration: float = CW_MIN_DURATION) -> list[dict]:
+    """Intervals in which ``signal`` is flagged valid while |estimate − truth| > ``fraction`` × peak
+    |truth| (over the whole drive): maximal runs of consecutive truth instants (10 ms SimTruth grid)
+    where that holds, counted when the run lasts longer than ``min_duration`` (duration = instants ×
+    the grid step, so > 50 ms = at least 6 instants at 10 ms). Each: t0, t1, duration, the largest
+    error and the truth and estimate there (N·m), the shift phase at t0."""
+    t = np.asarray(truth["t"], dtype=float)
+    x = np.asarray(truth[signal], dtype=float)
+    dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    scale = max(float(np.max(np.abs(x[np.isfinite(x)]))) if np.isfinite(x).any() else 0.0, 1e-9)
+    xe, valid = held_estimates(truth, est, signal)
+    err = np.abs(xe - x)
+    bad = valid & (err > fraction * scale)
+    out = []
+    for a, b in _runs(bad):
+        dur = (b - a) * dt
+        if dur <= min_duration + 1e-9:
+            continue
+        k = a + int(np.argmax(err[a:b]))
+        out.append({"signal": signal, "t0": float(t[a]), "t1": float(t[b - 1]), "duration": dur,
+                    "max_err": float(err[k]), "scale": scale, "truth": float(x[k]), "estimate": float(xe[k]),
+                    "phase": int(truth["phase"][a]) if "phase" in truth else None})
+    return out
+
+
+def shift_window_valid_shares(truth: Mapping, est: Mapping, skip: float = 1.0, margin: float = 0.5
+                              ) -> list[dict]:
+    """Per shift window (torque + inertia phase ± ``margin``, estimator.evaluate.windows; one entry per
+    contiguous window) the share of its instants after the first ``skip`` seconds of the drive in
+    which the estimate is flagged valid. Windows wholly inside the first ``skip`` s are left out."""
+    from estimator.evaluate import windows
+
+    t = np.asarray(truth["t"], dtype=float)
+    w = windows(t, np.asarray(truth["phase"]), margin)["shift"]
+    _, valid = held_estimates(truth, est, "T_c")
+    late = t >= t[0] + skip
+    out = []
+    for a, b in _runs(w):
+        sel = np.zeros(t.size, dtype=bool)
+        sel[a:b] = True
+        sel &= late
+        n = int(sel.sum())
+        if n:
+            out.append({"t0": float(t[a]), "t1": float(t[b - 1]), "share": float(valid[sel].mean()), "n": n})
+    return out

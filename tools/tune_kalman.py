@@ -3,11 +3,16 @@
 
     .venv/bin/python tools/tune_kalman.py                 # writes estimator/data/kalman_tuning.toml
     .venv/bin/python tools/tune_kalman.py --dry-run       # prints before/after only
+    .venv/bin/python tools/tune_kalman.py --fleet 1000-1005 --step 0.5   # train on the fleet's tuning cars
 
 Training data: ``vehicle_sim.scenarios.random_scenario(seed)`` for the seeds ``--seeds`` (never the named
-evaluation suite), production sensor profile, sensor seed = scenario seed. Objective: mean NRMSE of
-T_c, T_c1, T_c2, T_o over the shift and steady windows (``benchmarks.harness.mean_nrmse``), averaged
-over the training runs. Search: deterministic coordinate descent on the log10 noise intensities
+evaluation suite), production sensor profile, sensor seed = scenario seed — or, with ``--fleet CARS``, the
+randomised fleet's TUNING cars (``vehicle_sim.fleet.TUNING_SEEDS``, disjoint from the test cars) in every
+scenario class, each drive through the real bus path (candump log written once, replayed through the
+service for every candidate: ``benchmarks.harness.replay_service``), as benchmarks/fleet.py scores them.
+
+Objective: mean NRMSE of T_c, T_c1, T_c2, T_o over the shift and steady windows
+(``benchmarks.harness.mean_nrmse``), averaged over the training runs. Search: deterministic coordinate descent on the log10 noise intensities
 (each coordinate tried at ±step in a fixed order, the better side kept; the step halves when a full
 sweep brings nothing), at most ``--max-evals`` objective evaluations, the two sides evaluated in
 parallel on 2 workers. Same effort budget as the ``improved`` variant's gains got.
@@ -33,16 +38,27 @@ COORDS = ("log_q_Tc", "log_q_Tc_shift", "log_r_t", "log_q_w", "log_r_o", "log_r_
           "log_r_a", "log_q_g", "log_q_p", "log_r_e", "log_r_open", "log_q_b", "log_q_L_brake")
 BOUNDS = (-12.0, 14.0)
 
-_DATA: list = []      # (truth, meas) of the training runs, filled before the pool forks
+_DATA: list = []      # (truth, meas) of the training runs, or candump log paths (--fleet); filled before fork
 _CAL = None
+
+
+def _run_metrics(item, cal, tuning_dict):
+    """evaluate() metrics of the kalman variant on one training item (a (truth, meas) pair or a log)."""
+    if isinstance(item, (str, Path)):
+        from estimator.evaluate import evaluate
+
+        est, truth = harness.replay_service(item, "kalman", tuning_dict)
+        return evaluate(truth, est, lags=False)
+    truth, meas = item
+    return harness.evaluate_run(truth, meas, cal, "kalman", lags=False)[1]
 
 
 def _objective(tuning_dict: dict) -> float:
     cal = harness.with_kalman_tuning(_CAL, tuning_dict)
     vals = []
-    for truth, meas in _DATA:
+    for item in _DATA:
         try:
-            _, m = harness.evaluate_run(truth, meas, cal, "kalman", lags=False)
+            m = _run_metrics(item, cal, tuning_dict)
             v = harness.mean_nrmse(m)
         except (FloatingPointError, ValueError, ArithmeticError, OverflowError):
             v = math.inf
@@ -61,6 +77,24 @@ def load_training(seeds, profile: str):
     return data
 
 
+def load_fleet_training(cars, out_dir: Path) -> list[str]:
+    """Candump logs of the fleet's tuning cars in every scenario class (benchmarks/fleet.py's drives)."""
+    from benchmarks import fleet as fleet_bench
+    from vehicle_sim import fleet
+
+    bad = sorted(set(cars) & set(fleet.TEST_SEEDS))
+    if bad:
+        raise SystemExit(f"tune_kalman: cars {bad} are fleet TEST cars; train on the tuning cars "
+                         f"{fleet.TUNING_SEEDS[0]}-{fleet.TUNING_SEEDS[-1]}")
+    logs = []
+    for car in cars:
+        for cls in fleet.CLASSES:
+            path = out_dir / f"car{car}-{cls.replace(' ', '_')}.log"
+            fleet_bench.write_drive_log(car, cls, path)
+            logs.append(str(path))
+    return logs
+
+
 def write_tuning(tuning: KalmanTuning, path: Path, header: list[str]) -> None:
     lines = ["# Noise intensities of the kalman baseline (log10; see estimator/observers/kalman.py)."]
     lines += ["# " + h for h in header]
@@ -75,6 +109,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", default="101,102,103,104", help="random_scenario seeds (training set)")
     ap.add_argument("--profile", default="production")
+    ap.add_argument("--fleet", default="", metavar="CARS",
+                    help="train on these fleet tuning cars (e.g. 1000-1005) in every scenario class instead")
     ap.add_argument("--max-evals", type=int, default=60)
     ap.add_argument("--step", type=float, default=1.0, help="initial log10 step")
     ap.add_argument("--min-step", type=float, default=0.25)
@@ -92,9 +128,27 @@ def main(argv=None) -> int:
 
     _CAL = load_calibration()
     t0 = time.perf_counter()
-    _DATA = load_training(seeds, a.profile)
-    print(f"training: random_scenario seeds {seeds}, profile {a.profile}, "
-          f"{sum(float(tr['t'][-1]) for tr, _ in _DATA):.0f} s simulated in {time.perf_counter() - t0:.0f} s")
+    tmp = None
+    if a.fleet:
+        import tempfile
+
+        from benchmarks.fleet import parse_seeds
+
+        try:
+            cars = parse_seeds(a.fleet)
+        except ValueError:
+            print(f"tune_kalman: --fleet must be car seeds like 1000-1005, got {a.fleet!r}", file=sys.stderr)
+            return 2
+        tmp = tempfile.TemporaryDirectory(prefix="tune-kalman-")
+        _DATA = load_fleet_training(cars, Path(tmp.name))
+        training = f"--fleet {a.fleet}"
+        print(f"training: fleet tuning cars {cars} x every scenario class = {len(_DATA)} drives through the bus "
+              f"path, logs written in {time.perf_counter() - t0:.0f} s")
+    else:
+        _DATA = load_training(seeds, a.profile)
+        training = f"--seeds {a.seeds} --profile {a.profile}"
+        print(f"training: random_scenario seeds {seeds}, profile {a.profile}, "
+              f"{sum(float(tr['t'][-1]) for tr, _ in _DATA):.0f} s simulated in {time.perf_counter() - t0:.0f} s")
     start = KalmanTuning() if a.from_defaults else load_tuning()
     cur = start.as_dict()
     import multiprocessing as mp
@@ -108,8 +162,8 @@ def main(argv=None) -> int:
         return pool.map(_objective, cands) if pool else [_objective(c) for c in cands]
 
     def header(note):
-        return [f"Written by tools/tune_kalman.py --seeds {a.seeds} --profile {a.profile} --max-evals "
-                f"{a.max_evals}{' --from-defaults' if a.from_defaults else ''}",
+        return [f"Written by tools/tune_kalman.py {training} --max-evals {a.max_evals} --step {a.step:g}"
+                f"{' --from-defaults' if a.from_defaults else ''}",
                 f"training objective (mean NRMSE of T_c,T_c1,T_c2,T_o over shift+steady): "
                 f"{100 * f_start:.3f} % -> {100 * f_cur:.3f} % {note}"]
 
@@ -145,6 +199,8 @@ def main(argv=None) -> int:
         if pool:
             pool.close()
             pool.join()
+        if tmp is not None:
+            tmp.cleanup()
     best = KalmanTuning(**cur)
     print(f"before: {100 * f_start:.3f} %   after: {100 * f_cur:.3f} %   ({evals} evaluations, "
           f"{time.perf_counter() - t0:.0f} s)")

@@ -24,16 +24,21 @@ torques positive turbine → shaft, docs/conventions.md); slip_j = σ_j·(ω_t �
 """
 from __future__ import annotations
 
+import math
+
 from ._jit import njit
 from ._num import sgn
 
 
 @njit
-def mu_slip(mu_k, mu_d, mu_max, slip):
+def mu_slip(mu_k, mu_d, mu_max, slip, mu_e=0.0, omega_mu=1.0):
     """Friction law μ(ω_slip) of eq. (12) (consistent form, see the module docstring): rising for
     μ_d > 0 (default, capped at μ_max); μ_d < 0 configures a falling (shudder-prone) law, floored at
-    half of μ_k."""
+    half of μ_k. ``mu_e`` > 0 adds a saturating low-slip rise μ_e·(1 − exp(−|ω|/ω_μ)) (another lining's
+    curve shape, used by the fleet's cars; 0 = the linear law exactly)."""
     m = mu_k + mu_d * abs(slip)
+    if mu_e != 0.0:
+        m += mu_e * (1.0 - math.exp(-abs(slip) / omega_mu))
     if m > mu_max:
         m = mu_max
     if m < 0.5 * mu_k:
@@ -42,12 +47,12 @@ def mu_slip(mu_k, mu_d, mu_max, slip):
 
 
 @njit
-def slipping_torque(mu_k, mu_d, mu_max, RN, F_n, b_drag, slip, direction):
+def slipping_torque(mu_k, mu_d, mu_max, RN, F_n, b_drag, slip, direction, mu_e=0.0, omega_mu=1.0):
     """Friction + drag torque of a slipping clutch; ``direction`` gives the sign when slip is exactly 0."""
     s = sgn(slip)
     if s == 0.0:
         s = direction
-    return mu_slip(mu_k, mu_d, mu_max, slip) * RN * F_n * s + b_drag * slip
+    return mu_slip(mu_k, mu_d, mu_max, slip, mu_e, omega_mu) * RN * F_n * s + b_drag * slip
 
 
 @njit

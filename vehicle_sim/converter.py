@@ -81,3 +81,72 @@ def converter_torques(conv_sr, conv_C, conv_TR, c_coast, omega_e, omega_t):
     sr_r = omega_e / omega_t
     T = -c_coast * interp1(conv_sr, conv_C, sr_r) * omega_t * omega_t
     return T, T
+
+
+# ------------------------------------------------------------------ a car's own converter curve
+#: resolution of the dense table a car's curve is tabulated on for the kernel's linear lookup (SR step);
+#: the linear lookup then differs from the cubic by < 0.1 % of C (checked in tests/test_sim_fleet.py)
+CAR_TABLE_POINTS = 801
+
+
+def check_nodes(sr, K) -> None:
+    """A car's K-curve nodes: SR strictly increasing from 0 to 1, K > 0 rising (C = 1/K² falling), K = inf
+    (C = 0) only at SR 1. ValueError with one line otherwise."""
+    sr = np.asarray(sr, float)
+    K = np.asarray(K, float)
+    if sr.size < 3 or sr.size != K.size:
+        raise ValueError(f"conv_sr_nodes/conv_K_nodes: need >= 3 nodes of equal count, got {sr.size}/{K.size}")
+    if sr[0] != 0.0 or sr[-1] != 1.0 or np.any(np.diff(sr) <= 0):
+        raise ValueError("conv_sr_nodes must rise strictly from 0.0 to 1.0")
+    if not (np.all(np.isfinite(K[:-1])) and np.all(K[:-1] > 0) and (K[-1] > 0 or np.isinf(K[-1]))):
+        raise ValueError("conv_K_nodes must be > 0 (finite below SR 1, inf allowed at SR 1)")
+    if np.any(np.diff(K) <= 0):
+        raise ValueError("conv_K_nodes must rise with the speed ratio (the converter loosens towards coupling)")
+
+
+def pchip(x, y, xq):
+    """Monotone piecewise-cubic Hermite interpolation (Fritsch & Carlson 1980; the slopes of Fritsch &
+    Butland, harmonic means of the secants, zero at a local extremum; end slopes by the three-point
+    formula, limited). Monotone data give a monotone curve through every node."""
+    x = np.asarray(x, float)
+    y = np.asarray(y, float)
+    h = np.diff(x)
+    d = np.diff(y) / h
+    m = np.zeros_like(y)
+    w1 = 2.0 * h[1:] + h[:-1]
+    w2 = h[1:] + 2.0 * h[:-1]
+    same = d[:-1] * d[1:] > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        m[1:-1] = np.where(same, (w1 + w2) / (w1 / d[:-1] + w2 / d[1:]), 0.0)
+
+    def end(h0, h1, d0, d1):
+        s = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1)
+        if np.sign(s) != np.sign(d0):
+            return 0.0
+        if np.sign(d0) != np.sign(d1) and abs(s) > 3.0 * abs(d0):
+            return 3.0 * d0
+        return s
+
+    m[0] = end(h[0], h[1], d[0], d[1])
+    m[-1] = end(h[-1], h[-2], d[-1], d[-2])
+    xq = np.asarray(xq, float)
+    i = np.clip(np.searchsorted(x, xq, side="right") - 1, 0, x.size - 2)
+    t = (xq - x[i]) / h[i]
+    h00 = (1 + 2 * t) * (1 - t) ** 2
+    h10 = t * (1 - t) ** 2
+    h01 = t * t * (3 - 2 * t)
+    h11 = t * t * (t - 1)
+    return h00 * y[i] + h10 * h[i] * m[i] + h01 * y[i + 1] + h11 * h[i] * m[i + 1]
+
+
+def car_tables(sr_nodes, K_nodes, points: int = CAR_TABLE_POINTS):
+    """Drive tables of a car's own converter: C = 1/K² at its nodes, a monotone cubic between them
+    (not the calibration's piecewise-linear table on its nodes), tabulated on a dense SR grid for the
+    kernel's lookup; torque ratio as `converter_tables`. Returns (SR grid, C, TR)."""
+    check_nodes(sr_nodes, K_nodes)
+    K = np.asarray(K_nodes, float)
+    C_nodes = np.where(np.isinf(K), 0.0, 1.0 / (K * RPM) ** 2)
+    sr = np.linspace(0.0, 1.0, int(points))
+    C = np.maximum(pchip(sr_nodes, C_nodes, sr), 0.0)
+    TR = np.where(sr < 0.9, 2.0 - sr / 0.9, 1.0)
+    return sr, C, TR

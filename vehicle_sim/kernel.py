@@ -35,7 +35,7 @@ from .params import (P_ABS_DUMP, P_ABS_ON, P_ABS_RISE, P_ABS_SLIP, P_B_DRAG, P_B
                      P_C_COAST, P_CAP2, P_CAP_LU, P_D_TYRE, P_SIGMA_K, P_DRV_KB, P_DRV_KI, P_DRV_KP, P_DRV_MODE, P_F_MAX, P_F_MAX_LU,
                      P_FZ_DRIVEN, P_G, P_GOV_KI, P_GOV_KP, P_GOV_MAX, P_I_F, P_J_E, P_J_O, P_J_S1,
                      P_J_S2, P_J_T, P_J_W, P_K_BRAKE, P_K_IN, P_K_O, P_LU_EN, P_M_EFF, P_M_V, P_MU_D, P_MU_K,
-                     P_MU_MAX, P_MU_S, P_R_W, P_RHO_CDA, P_ROAD_MU, P_T_SYN, P_TAU_ACT, P_TAU_E,
+                     P_MU_E, P_MU_MAX, P_MU_S, P_OMEGA_MU, P_R_W, P_RHO_CDA, P_ROAD_MU, P_T_SYN, P_TAU_ACT, P_TAU_E,
                      P_TAU_INT, P_TCS_KI, P_TCS_KP, P_TCS_SLIP, P_T_E_MAX, P_TCU_EVERY, P_V_FLOOR, P_W_IDLE, P_W_MAX)
 from .tcu import tcu_step
 
@@ -169,7 +169,7 @@ def plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, con
     for j in range(3):
         if lk[j] == 0:
             T[j] = slipping_torque(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], RN[j], Fn[j], drag[j], slip[j],
-                                   dirn[j])
+                                   dirn[j], p[P_MU_E], p[P_OMEGA_MU])
     d_merge0 = 0.0
     d_merge1 = 0.0
     d_merge2 = 0.0
@@ -209,7 +209,7 @@ def plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, con
             else:
                 lk[j] = 0
                 T[j] = slipping_torque(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], RN[j], Fn[j], drag[j],
-                                       slip[j], dirn[j])
+                                       slip[j], dirn[j], p[P_MU_E], p[P_OMEGA_MU])
     # locked clutches reaching capacity break away; group acceleration
     n_before = lk[1] + lk[2]
     a_grp, nb = breakaway(p[P_J_T], T_t, J, F, sig, lk, T, cap_s, cap_k0, dirn)
@@ -284,8 +284,8 @@ def plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, con
     aux[A_PEDAL] = pedal
     aux[A_PBRAKE] = p_brake
     aux[A_GRADE] = grade
-    aux[A_CAP1] = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[1]) * RN1 * x[X_F1]
-    aux[A_CAP2] = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[2]) * RN2 * x[X_F2]
+    aux[A_CAP1] = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[1], p[P_MU_E], p[P_OMEGA_MU]) * RN1 * x[X_F1]
+    aux[A_CAP2] = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[2], p[P_MU_E], p[P_OMEGA_MU]) * RN2 * x[X_F2]
     if lk[1] == 1:
         aux[A_CAP1] = cap_s[1]
     if lk[2] == 1:
@@ -390,9 +390,9 @@ def plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, con
     x[X_GOV] = clip(gi, 0.0, p[P_GOV_MAX])
     # TCU torque-capacity commands → clamping forces with the clutch characteristic μ(ω_slip) at the
     # measured slip (a TCU's clutch model; μ_k at zero slip)
-    mu0 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[0])
-    mu1 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[1])
-    mu2 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[2])
+    mu0 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[0], p[P_MU_E], p[P_OMEGA_MU])
+    mu1 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[1], p[P_MU_E], p[P_OMEGA_MU])
+    mu2 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[2], p[P_MU_E], p[P_OMEGA_MU])
     Fc_lu = clip(u[U_CAP_LU] / (mu0 * RN0), 0.0, p[P_F_MAX_LU]) if RN0 > 0.0 else 0.0
     Fc1 = clip(u[U_CAP1] / (mu1 * RN1), 0.0, p[P_F_MAX])
     Fc2 = clip(u[U_CAP1 + 1] / (mu2 * RN2), 0.0, p[P_F_MAX])

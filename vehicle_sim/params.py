@@ -68,6 +68,9 @@ class VehicleParams:
                                          # +0.02 at 100 rad/s, a positive slope against shudder;
                                          # negative = a falling, shudder-prone law, floored at μ_k/2]
     mu_max: float = 0.36                 # saturation of the rising law [ASSUMP]
+    mu_e: float = 0.0                    # amplitude of a low-slip rise μ_e·(1 − exp(−|ω|/ω_μ)) on top of the
+                                         # linear law (0 = off, the default car; the fleet's clutch shapes)
+    omega_mu: float = 10.0               # slip scale ω_μ of that rise, rad/s
     F_max: float = 5000.0                # clamping force range 0…5 kN (20-50 bar on 0.001 m²) [MW-DCT]
     tau_act: float = 0.025               # clutch actuator (hydraulic) first-order lag, s [ASSUMP]
     b_drag: float = 0.01                 # open wet-clutch viscous drag, N·m·s/rad (1 N·m at 100 rad/s) [ASSUMP]
@@ -81,6 +84,9 @@ class VehicleParams:
     # ---- converter (tables in converter.py [ADV]) -------------------------------------------------
     conv_coast: float = 0.7              # coast capacity / drive capacity at the mirrored SR [ASSUMP]
     conv_capacity: float = 1.0           # scale of the capacity factor C = 1/K² (1 = ADVISOR; robustness studies)
+    conv_sr_nodes: tuple = ()            # a car's own converter K-curve: speed ratios 0 … 1 (empty = the
+    conv_K_nodes: tuple = ()             # ADVISOR tables) and K (rpm/√(N·m), inf at SR 1) there, interpolated
+                                         # by a monotone cubic in C = 1/K² (converter.py, `car_tables`)
     # ---- engine ---------------------------------------------------------------------------------
     T_e_max: float = 370.0               # maximum engine torque, N·m [MW-DCT]; map shape [MW-AT]
     n_idle: float = 800.0                # idle speed, rpm [MW-DCT]
@@ -164,6 +170,15 @@ class VehicleParams:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"parameter {name} must be a non-negative finite number, got {v!r}")
+        if not (math.isfinite(self.mu_e) and self.mu_e >= 0.0 and math.isfinite(self.omega_mu)
+                and self.omega_mu > 0.0):
+            raise ValueError(f"mu_e must be >= 0 and omega_mu > 0 (finite), got {self.mu_e!r}, {self.omega_mu!r}")
+        if self.conv_sr_nodes or self.conv_K_nodes:
+            from .converter import check_nodes  # local: the converter owns its tables
+
+            object.__setattr__(self, "conv_sr_nodes", tuple(float(v) for v in self.conv_sr_nodes))
+            object.__setattr__(self, "conv_K_nodes", tuple(float(v) for v in self.conv_K_nodes))
+            check_nodes(self.conv_sr_nodes, self.conv_K_nodes)
         if not math.isfinite(self.mu_d):
             raise ValueError(f"parameter mu_d must be finite, got {self.mu_d!r}")
         if not self.mu_k <= self.mu_s:
@@ -263,7 +278,8 @@ P_F_KISS, P_DELTA_B, P_T_SMALL, P_DT_MIN, P_INT_FRAC = range(56, 61)
 P_DRV_KP, P_DRV_KI, P_DRV_KB, P_DRV_MODE = range(61, 65)
 P_TCS_SLIP, P_TCS_KP, P_TCS_KI, P_T_E_MAX, P_SIGMA_K, P_D_TYRE, P_C_COAST, P_BLIP = range(65, 73)
 P_ABS_ON, P_ABS_SLIP, P_ABS_DUMP, P_ABS_RISE = range(73, 77)
-N_P = 77
+P_MU_E, P_OMEGA_MU = range(77, 79)
+N_P = 79
 
 
 @dataclass
@@ -341,6 +357,8 @@ def pack(params: VehicleParams, *, road_mu: float | None = None, mass: float | N
     p[P_MU_K] = params.mu_k
     p[P_MU_D] = params.mu_d
     p[P_MU_MAX] = params.mu_max
+    p[P_MU_E] = params.mu_e
+    p[P_OMEGA_MU] = params.omega_mu
     p[P_F_MAX] = params.F_max
     p[P_TAU_ACT] = params.tau_act
     p[P_B_DRAG] = params.b_drag
@@ -400,7 +418,10 @@ def pack(params: VehicleParams, *, road_mu: float | None = None, mass: float | N
     ratios = np.zeros(params.n_gears + 1)
     ratios[1:] = params.ratios
     eng_a, eng_w, eng_T = engine.engine_map(params)
-    conv_sr, conv_C, conv_TR = converter.converter_tables()
+    if params.conv_sr_nodes:
+        conv_sr, conv_C, conv_TR = converter.car_tables(params.conv_sr_nodes, params.conv_K_nodes)
+    else:
+        conv_sr, conv_C, conv_TR = converter.converter_tables()
     conv_C = conv_C * params.conv_capacity
     sched_a, sched_up, sched_dn = shift_schedule(params)
     return Packed(p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, conv_TR, sched_a, sched_up, sched_dn)

@@ -54,6 +54,8 @@ class Scenario:
     speed: tuple = ()                        # ((t, m/s), ...) → PI driver instead of throttle/brake
     max_gear: int = 0                        # 0 → all gears of the car
     lockup: bool | None = None               # override the params' lock-up option
+    twist0: float = 0.0                      # N·m: drive shafts wound up beyond the equilibrium preload at
+                                             # t = 0 (a drive or log that starts mid-oscillation)
     description: str = ""
     tags: tuple = field(default=())
 
@@ -81,6 +83,8 @@ class Scenario:
             raise ScenarioError(f"road_mu must be within 0.05…1.5, got {self.road_mu}")
         if self.v0 < 0.0 or self.v0 > 70.0:
             raise ScenarioError(f"v0 must be within 0…70 m/s, got {self.v0}")
+        if not (isinstance(self.twist0, (int, float)) and abs(self.twist0) <= 5000.0):
+            raise ScenarioError(f"twist0 must be within ±5000 N·m, got {self.twist0!r}")
         if int(self.gear0) < 1:
             raise ScenarioError("gear0 must be ≥ 1")
 

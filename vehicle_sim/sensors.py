@@ -159,6 +159,10 @@ class SensorProfile:
     ecu_torque_gain, ecu_torque_bias (N·m), ecu_torque_tau (s)
     accel_bias (m/s²), accel_tau (s, sensor-cluster low-pass), accel_pitch_gain (body pitch: fraction
                    of a_x added by the tilt of the sensor axis)
+    stamp_jitter   s, std of the half-normal delay between a frame's send time and the time stamp the
+                   receiving node gives it (gateway / USB-adapter buffering): input messages only, values
+                   unchanged, each message's stamps kept in order (a delayed frame holds back the next ones:
+                   bursts and gaps, as a buffered receiver sees them); 0 = stamps are the send times
     """
 
     name: str
@@ -179,6 +183,7 @@ class SensorProfile:
     accel_bias: float = 0.0
     accel_tau: float = 0.0
     accel_pitch_gain: float = 0.0
+    stamp_jitter: float = 0.0
 
     def __post_init__(self) -> None:
         for m, p in self.periods.items():
@@ -196,6 +201,8 @@ class SensorProfile:
             raise SensorModelError(f"ecu_torque_source must be 'model' or 'plant', got {self.ecu_torque_source!r}")
         if self.clock_ppm < 0 or self.ecu_torque_tau < 0 or self.accel_tau < 0:
             raise SensorModelError("clock_ppm, ecu_torque_tau and accel_tau must be >= 0")
+        if not (self.stamp_jitter >= 0 and math.isfinite(self.stamp_jitter)):
+            raise SensorModelError(f"stamp_jitter must be >= 0, got {self.stamp_jitter!r}")
         if self.r_w is not None and not self.r_w > 0:
             raise SensorModelError(f"r_w must be > 0, got {self.r_w!r}")
 
@@ -611,6 +618,14 @@ class _Model:
             ts = ts + delay
         return ts[ts <= t1]
 
+    def stamps(self, message: str, ts: np.ndarray) -> np.ndarray:
+        """Receive time stamps of the frames sent at ``ts`` (``stamp_jitter``; truth frames keep theirs)."""
+        sigma = float(self.p.stamp_jitter)
+        if sigma <= 0 or message not in INPUT_MESSAGES or not ts.size:
+            return ts
+        late = np.abs(_rng(self.seed, "stamp", message).standard_normal(ts.size)) * sigma
+        return np.maximum.accumulate(ts + late)
+
     # -------------------------------------------------------------- one signal
     def sample(self, message: str, sig: _SigDef, ts: np.ndarray) -> np.ndarray:
         try:
@@ -734,7 +749,11 @@ def bus_sample_arrays(result: SimResult, profile: str | SensorProfile = "product
     for m in _messages(prof, truth, messages):
         ts = model.send_times(m)
         sigs = {s.name: model.sample(m, s, ts) for s in _dbc_signals(m)}
-        out[m] = MessageSamples(m, ts, sigs)
+        stamps = model.stamps(m, ts)
+        keep = stamps <= float(result.t[-1])          # stamped after the record's end: not in the log
+        if not keep.all():
+            stamps, sigs = stamps[keep], {k: v[keep] for k, v in sigs.items()}
+        out[m] = MessageSamples(m, stamps, sigs)
     return BusArrays(out, prof.name, int(seed), prof)
 
 

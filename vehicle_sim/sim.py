@@ -143,7 +143,7 @@ def initial_state(pk: Packed, scenario: Scenario, n_gears: int, inputs: dict):
         # rolling away: the share that accelerates the car, no more than the tyres can carry
         T_o = min(max(T_t * i_tot, 0.0) * J_veh / J_tot,
                   p[P_ROAD_MU] * p[P_FZ_DRIVEN] * p[P_M_V] * p[P_G] * math.cos(grade0) * r_w)
-    x[X_PHIO] = T_o / p[P_K_O]
+    x[X_PHIO] = (T_o + scenario.twist0) / p[P_K_O]      # twist0: wound up beyond the equilibrium
     # tyre slip that carries the drive-shaft torque (inverse of driveline.tyre_force); at standstill
     # the tread deflection that holds the car on the grade
     F_z = p[P_FZ_DRIVEN] * p[P_M_V] * p[P_G] * math.cos(grade0)
