@@ -342,6 +342,8 @@ def main(argv=None) -> int:
                     help=f"the reduced fleet of the regression test (cars {REDUCED_SEEDS[0]}-{REDUCED_SEEDS[-1]})")
     ap.add_argument("--classes", default=",".join(fleet.CLASSES))
     ap.add_argument("--variants", default=",".join(VARIANTS))
+    ap.add_argument("--kalman-tuning", default="", metavar="TOML",
+                    help="a [kalman] tuning file for the kalman variant instead of the packaged one (before/after)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default="", help="write every run and the aggregates here")
     ap.add_argument("--write-baseline", action="store_true", help=f"write {BASELINE_PATH.name} (with --reduced)")
@@ -360,8 +362,19 @@ def main(argv=None) -> int:
     if bad:
         print(f"fleet: unknown class(es) {bad} (have: {', '.join(fleet.CLASSES)})", file=sys.stderr)
         return 2
+    jobs = jobs_for(seeds, classes, variants)
+    if a.kalman_tuning:
+        import tomllib
+
+        try:
+            tuning = tomllib.loads(Path(a.kalman_tuning).read_text())["kalman"]
+        except (OSError, KeyError, tomllib.TOMLDecodeError) as e:
+            print(f"fleet: cannot read a [kalman] table from {a.kalman_tuning}: {e}", file=sys.stderr)
+            return 2
+        for j in jobs:
+            j["kalman_tuning"] = tuning
     t0 = time.perf_counter()
-    rows = run_jobs(jobs_for(seeds, classes, variants), a.workers)
+    rows = run_jobs(jobs, a.workers)
     wall = time.perf_counter() - t0
     errs = [r for r in rows if r["error"]]
     for r in errs:

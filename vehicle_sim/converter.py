@@ -85,7 +85,8 @@ def converter_torques(conv_sr, conv_C, conv_TR, c_coast, omega_e, omega_t):
 
 # ------------------------------------------------------------------ a car's own converter curve
 #: resolution of the dense table a car's curve is tabulated on for the kernel's linear lookup (SR step);
-#: the linear lookup then differs from the cubic by < 0.1 % of C (checked in tests/test_sim_fleet.py)
+#: the linear lookup then differs from the cubic by < 0.03 % of C below SR 0.97 (measured over the test
+#: fleet; tests/test_sim_fleet.py holds < 0.2 %)
 CAR_TABLE_POINTS = 801
 
 
