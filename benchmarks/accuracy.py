@@ -60,14 +60,7 @@ def run_job(job: dict) -> list[dict]:
 
 
 def run_jobs(jobs: list[dict], workers: int) -> list[dict]:
-    if workers <= 1 or len(jobs) <= 1:
-        out = [run_job(j) for j in jobs]
-    else:
-        import multiprocessing as mp
-
-        with mp.get_context("fork").Pool(min(workers, 2)) as pool:
-            out = pool.map(run_job, jobs, chunksize=1)
-    return [r for rows in out for r in rows]
+    return [r for rows in harness.map_jobs(run_job, jobs, workers) for r in rows]
 
 
 def _nrmse(row, sig, win):

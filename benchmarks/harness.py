@@ -200,6 +200,16 @@ def short_suite_jobs(variants: Sequence[str], seed: int = 0) -> list[dict]:
             for s in _short_names()]
 
 
+def map_jobs(fn, jobs: Sequence, workers: int = 2) -> list:
+    """``[fn(j) for j in jobs]``, on up to 2 forked worker processes (the machine's cores) when asked."""
+    if workers <= 1 or len(jobs) <= 1:
+        return [fn(j) for j in jobs]
+    import multiprocessing as mp
+
+    with mp.get_context("fork").Pool(min(workers, 2)) as pool:
+        return pool.map(fn, jobs, chunksize=1)
+
+
 def _scale_fields(obj, names: Sequence[str], factor: float) -> dict:
     return {n: getattr(obj, n) * factor for n in names if hasattr(obj, n)}
 
