@@ -250,11 +250,16 @@ def format_table(agg: dict, classes, variants, window: str = "shift") -> str:
     return "\n".join(out)
 
 
-def worst_cases(rows: list[dict], n: int = 15) -> list[dict]:
-    """The confidently-wrong intervals ranked by error x duration (for the diagnosis list)."""
+def worst_cases(rows: list[dict], n: int = 15, variant: str | None = None, signals=GOAL_SIGNALS) -> list[dict]:
+    """The confidently-wrong intervals (of ``variant``, or all; of ``signals``) ranked by error/peak x
+    duration."""
     cases = []
     for r in rows:
+        if variant is not None and r["variant"] != variant:
+            continue
         for iv in r["confidently_wrong"]:
+            if iv["signal"] not in signals:
+                continue
             cases.append({"car": r["car"], "class": r["class"], "variant": r["variant"],
                           "stamp_jitter_ms": 1e3 * r["stamp_jitter_s"], "twist0": r["twist0"], **iv})
     cases.sort(key=lambda c: -(c["max_err"] / c["scale"]) * c["duration"])
@@ -340,6 +345,8 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default="", help="write every run and the aggregates here")
     ap.add_argument("--write-baseline", action="store_true", help=f"write {BASELINE_PATH.name} (with --reduced)")
+    ap.add_argument("--from-json", nargs="+", metavar="JSON", default=None,
+                    help="no runs: re-aggregate the rows of earlier --json outputs (e.g. variants run apart)")
     a = ap.parse_args(argv)
     try:
         seeds = list(REDUCED_SEEDS) if a.reduced else (parse_seeds(a.cars) if a.cars else list(fleet.TEST_SEEDS))
@@ -367,7 +374,13 @@ def main(argv=None) -> int:
         for j in jobs:
             j["kalman_tuning"] = tuning
     t0 = time.perf_counter()
-    rows = run_jobs(jobs, a.workers)
+    if a.from_json:
+        rows = [r for path in a.from_json for r in read_json(path)["rows"]]
+        seeds = sorted({r["car"] for r in rows})
+        variants = [v for v in VARIANTS if any(r["variant"] == v for r in rows)]
+        classes = [c for c in fleet.CLASSES if any(r["class"] == c for r in rows)]
+    else:
+        rows = run_jobs(jobs, a.workers)
     wall = time.perf_counter() - t0
     errs = [r for r in rows if r["error"]]
     for r in errs:
@@ -382,10 +395,15 @@ def main(argv=None) -> int:
     print(format_table(agg, classes, variants))
     print("\n## Goals of issue 11 item 5\n")
     print(format_goals(gs))
-    wc = worst_cases(rows)
-    if wc:
-        print("\n## Worst confidently-wrong intervals\n")
-        print(format_worst(wc))
+    wc = {v: worst_cases(rows, 40, v) for v in variants}
+    wc_load = {v: worst_cases(rows, 10, v, ("T_L",)) for v in variants}
+    for v, n in (("improved", 15), ("kalman", 6), ("paper", 4)):
+        if wc.get(v):
+            print(f"\n## Worst confidently-wrong intervals, {v}, T_c..T_o (error / peak x duration)\n")
+            print(format_worst(wc[v][:n]))
+    if wc_load.get("improved"):
+        print("\n## Worst confidently-wrong intervals, improved, T_L\n")
+        print(format_worst(wc_load["improved"][:5]))
     print(f"\nplant problems: {len(phys)} of {len(rows) // max(1, len(variants))} drives"
           + "".join(f"\n  car {k[0]} {k[1]}: {'; '.join(v)}" for k, v in sorted(phys.items())))
     cpu = sum(r["seconds_replay"] for r in rows) + sum(r["seconds_sim"] for r in rows) / max(1, len(variants))
@@ -395,7 +413,7 @@ def main(argv=None) -> int:
     if a.json:
         write_json({"command": cmd, "seeds": seeds, "tuning_seeds": list(fleet.TUNING_SEEDS), "classes": classes,
                     "variants": variants, "ranges": fleet.RANGES, "aggregate": agg, "goals": gs,
-                    "worst_confidently_wrong": wc, "cars": [fleet.describe(fleet.draw_car(s)) for s in seeds],
+                    "worst_confidently_wrong": wc, "worst_confidently_wrong_T_L": wc_load, "cars": [fleet.describe(fleet.draw_car(s)) for s in seeds],
                     "rows": rows, "wall_s": wall}, a.json)
         print(f"wrote {a.json}")
     if a.write_baseline:

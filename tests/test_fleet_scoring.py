@@ -94,3 +94,20 @@ def test_one_fleet_drive_through_the_bus_path(tmp_path):
     assert set(est) >= {"t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L"}
     assert set(truth) >= {"t", "phase", "T_c", "T_o"}
     assert fb.score(truth, est)["metrics"] == m
+
+
+def test_the_tuner_trains_on_tuning_cars_only(tmp_path):
+    from tools import tune_kalman
+    from vehicle_sim import fleet
+
+    with pytest.raises(SystemExit, match="TEST cars"):
+        tune_kalman.load_fleet_training([fleet.TEST_SEEDS[0]], tmp_path)
+    logs = tune_kalman.load_fleet_training([fleet.TUNING_SEEDS[0]], tmp_path)
+    assert len(logs) == len(fleet.CLASSES) and all(Path(p).stat().st_size > 0 for p in logs)
+    # the objective replays the logs through the service with the candidate tuning
+    tune_kalman._DATA = logs[:1]
+    try:
+        f = tune_kalman._objective(tune_kalman.load_tuning().as_dict())
+    finally:
+        tune_kalman._DATA = []
+    assert 0.0 < f < 1.0

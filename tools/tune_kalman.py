@@ -42,7 +42,7 @@ _DATA: list = []      # (truth, meas) of the training runs, or candump log paths
 _CAL = None
 
 
-def _run_metrics(item, cal, tuning_dict):
+def _run_metrics(item, tuning_dict):
     """evaluate() metrics of the kalman variant on one training item (a (truth, meas) pair or a log)."""
     if isinstance(item, (str, Path)):
         from estimator.evaluate import evaluate
@@ -50,15 +50,14 @@ def _run_metrics(item, cal, tuning_dict):
         est, truth = harness.replay_service(item, "kalman", tuning_dict)
         return evaluate(truth, est, lags=False)
     truth, meas = item
-    return harness.evaluate_run(truth, meas, cal, "kalman", lags=False)[1]
+    return harness.evaluate_run(truth, meas, harness.with_kalman_tuning(_CAL, tuning_dict), "kalman", lags=False)[1]
 
 
 def _objective(tuning_dict: dict) -> float:
-    cal = harness.with_kalman_tuning(_CAL, tuning_dict)
     vals = []
     for item in _DATA:
         try:
-            m = _run_metrics(item, cal, tuning_dict)
+            m = _run_metrics(item, tuning_dict)
             v = harness.mean_nrmse(m)
         except (FloatingPointError, ValueError, ArithmeticError, OverflowError):
             v = math.inf
