@@ -346,7 +346,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="", help="write every run and the aggregates here")
     ap.add_argument("--write-baseline", action="store_true", help=f"write {BASELINE_PATH.name} (with --reduced)")
     ap.add_argument("--from-json", nargs="+", metavar="JSON", default=None,
-                    help="no runs: re-aggregate the rows of earlier --json outputs (e.g. variants run apart)")
+                    help="no runs: re-aggregate the rows of earlier --json outputs (e.g. variants run apart); "
+                    "with --cars/--reduced only those cars' rows")
     a = ap.parse_args(argv)
     try:
         seeds = list(REDUCED_SEEDS) if a.reduced else (parse_seeds(a.cars) if a.cars else list(fleet.TEST_SEEDS))
@@ -376,6 +377,8 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     if a.from_json:
         rows = [r for path in a.from_json for r in read_json(path)["rows"]]
+        if a.reduced or a.cars:          # a part of the earlier runs (the runs are deterministic)
+            rows = [r for r in rows if r["car"] in set(seeds)]
         seeds = sorted({r["car"] for r in rows})
         variants = [v for v in VARIANTS if any(r["variant"] == v for r in rows)]
         classes = [c for c in fleet.CLASSES if any(r["class"] == c for r in rows)]
