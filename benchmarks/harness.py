@@ -334,9 +334,12 @@ def replay_service(log_path, variant: str, kalman_tuning: Mapping[str, float] | 
 
 
 #: "confidently wrong": flagged valid while |error| > CW_FRACTION x the signal's peak |truth| (the
-#: NRMSE scale) for longer than CW_MIN_DURATION (docs/accuracy.md, "The fleet")
+#: NRMSE scale), and > CW_FLOOR, for longer than CW_MIN_DURATION (docs/accuracy.md, "The fleet")
 CW_FRACTION = 0.25
 CW_MIN_DURATION = 0.050
+#: N·m: 10 steps of the estimate frames' 0.5 N·m resolution — an idle clutch whose peak is its 1 N·m
+#: drag would otherwise be "confidently wrong" by its quantisation
+CW_FLOOR = 5.0
 
 
 def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarray, np.ndarray]:
@@ -358,9 +361,9 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
 
 
 def confidently_wrong(truth: Mapping, est: Mapping, signal: str, fraction: float = CW_FRACTION,
-                      min_duration: float = CW_MIN_DURATION) -> list[dict]:
-    """Intervals in which ``signal`` is flagged valid while |estimate − truth| > ``fraction`` × peak
-    |truth| (over the whole drive): maximal runs of consecutive truth instants (10 ms SimTruth grid)
+                      min_duration: float = CW_MIN_DURATION, floor: float = CW_FLOOR) -> list[dict]:
+    """Intervals in which ``signal`` is flagged valid while |estimate − truth| > max(``fraction`` × peak
+    |truth| over the whole drive, ``floor``): maximal runs of consecutive truth instants (10 ms SimTruth grid)
     where that holds, counted when the run lasts longer than ``min_duration`` (duration = instants ×
     the grid step, so > 50 ms = at least 6 instants at 10 ms). Each: t0, t1, duration, the largest
     error and the truth and estimate there (N·m), the shift phase at t0."""
@@ -370,7 +373,7 @@ def confidently_wrong(truth: Mapping, est: Mapping, signal: str, fraction: float
     scale = max(float(np.max(np.abs(x[np.isfinite(x)]))) if np.isfinite(x).any() else 0.0, 1e-9)
     xe, valid = held_estimates(truth, est, signal)
     err = np.abs(xe - x)
-    bad = valid & (err > fraction * scale)
+    bad = valid & (err > max(fraction * scale, floor))
     out = []
     for a, b in _runs(bad):
         dur = (b - a) * dt

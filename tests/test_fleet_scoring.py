@@ -41,6 +41,10 @@ def test_confidently_wrong_counts_valid_errors_above_a_quarter_peak_longer_than_
     iv = cw[0]
     assert iv["t0"] == pytest.approx(0.20) and iv["duration"] == pytest.approx(0.06)
     assert iv["max_err"] == pytest.approx(30.0) and iv["scale"] == pytest.approx(100.0, rel=1e-3)
+    # an idle clutch (peak = its 1 N·m drag): errors below the 5 N·m floor are its quantisation, not counted
+    small = dict(tr, T_c=tr["T_c"] / 100.0)
+    assert harness.confidently_wrong(small, _est(small, np.full(n, 2.0), np.ones(n, bool)), "T_c") == []
+    assert len(harness.confidently_wrong(small, _est(small, np.full(n, 6.0), np.ones(n, bool)), "T_c")) == 1
     # a stale estimate held past its time counts too (zero-order hold as estimator.evaluate)
     est = {"t": np.array([0.0, 0.5]), "T_c": np.array([0.0, 1e4]), "valid": np.array([True, True])}
     cw = harness.confidently_wrong(tr, est, "T_c")
