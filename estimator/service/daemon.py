@@ -29,7 +29,8 @@ from typing import Callable
 import can
 
 from estimator.service.notify import Notifier, watchdog_interval
-from estimator.service.pipeline import STATE_NAMES, Pipeline
+from estimator.kernel.contract import STATE_NAMES
+from estimator.kernel.pipeline import Pipeline
 from estimator.service.ratelog import RateLimitedLog
 
 log = logging.getLogger("estimator.daemon")
@@ -40,7 +41,10 @@ STATUS_EVERY = 1.0      # s, sd_notify STATUS= and metrics snapshot
 BACKOFF = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0)
 
 
-class BusSetupError(RuntimeError):
+from estimator.errors import BusError  # noqa: E402
+
+
+class BusSetupError(BusError):
     """Cannot open the configured bus at start (unknown interface, bad channel): one line."""
 
 
@@ -50,6 +54,9 @@ def open_bus(bus_cfg, channel: str, can_filters=None, *, virtual_preserve: bool 
         kwargs["can_filters"] = can_filters
     if bus_cfg.fd:
         kwargs["fd"] = True
+    if getattr(bus_cfg, "data_bitrate", 0):
+        kwargs["data_bitrate"] = bus_cfg.data_bitrate
+    kwargs.update(getattr(bus_cfg, "kwargs", None) or {})     # --bus-kwargs / [bus.kwargs] / python-can's config
     if bus_cfg.interface == "virtual" and virtual_preserve:
         kwargs["preserve_timestamps"] = True
     if bus_cfg.bitrate and bus_cfg.interface not in ("socketcan", "virtual"):
@@ -278,7 +285,7 @@ class Daemon:
             log.error("reload failed, keeping the running configuration: %s", e)
             self.notifier.ready(self.pipeline.status_text())
             return
-        new._counters = dict(self.pipeline._counters)   # receivers see a continuous alive counter
+        new.alive_counters = self.pipeline.alive_counters   # receivers see a continuous alive counter
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new
@@ -370,7 +377,7 @@ class Daemon:
                 t = self._frame_time(msg, mono)
                 if t != msg.timestamp:
                     msg.timestamp = t
-                rejected = self.pipeline.stats["frames_rejected"]
+                rejected = self.pipeline.n_frames_rejected
                 out = self.pipeline.on_frame(msg)
                 if self.recorder is not None:
                     ft = self.pipeline.frame_time
@@ -380,7 +387,7 @@ class Daemon:
                     self.recorder.rx(msg, ft)
                     self._send(earlier, record=False)
                     out = out[len(earlier):]
-                if self.pipeline.stats["frames_rejected"] != rejected:
+                if self.pipeline.n_frames_rejected != rejected:
                     self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
                                       f"{self.pipeline.inputs.last_error}")
                 self._send(out)
