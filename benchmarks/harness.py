@@ -320,14 +320,14 @@ def replay_service(log_path, variant: str, kalman_tuning: Mapping[str, float] | 
     Returns (estimates, truth), both decoded from the bus frames (replay.EstimateCollector /
     TruthCollector): estimates t, step, valid, T_c, T_c1, T_c2, T_o, T_L; truth t, phase, T_c, T_c1,
     T_c2, T_o, T_L."""
-    from estimator.service.pipeline import Pipeline
+    from estimator.kernel.pipeline import Pipeline
     from estimator.service.replay import run_replay
     from estimator.service.setup import load_setup
 
     s = load_setup(None, {"estimator": {"variant": variant}})
     cal = s.calibration if kalman_tuning is None else with_kalman_tuning(s.calibration, kalman_tuning)
     p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
-    res = run_replay([str(log_path)], p, collect=True, engine="python")
+    res = run_replay([str(log_path)], p, collect=True)
     if res.truth is None:
         raise ValueError(f"{log_path}: no SimTruth frames to score against")
     return res.estimates, res.truth
