@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from vehicle_sim import sensors as S
+from vehicle_sim.bus_model import BusStream
 
 RPM = 60 / (2 * math.pi)
 
@@ -41,7 +42,7 @@ def test_plant_speeds_on_the_bus(run, bus):
     tr = np.interp(to.t - 0.007, run.t, run["omega_out"]) * RPM
     assert np.median(np.abs(to.signals["OutputShaftSpeed"] - tr)) < 1.5  # achieved 0.9 rpm
     ws = bus.messages["WheelSpeeds"]
-    driven = S._Model(run, S.PRODUCTION, 0, True).driven_wheels()
+    driven = BusStream.whole(run, S.PRODUCTION).driven_wheels()
     for i, w in enumerate(S.WHEELS):
         src = run["omega_w"] * r_w if w in driven else run["v"]
         tr = np.interp(ws.t - 0.015, run.t, src) * 3.6 * (1 + S.PRODUCTION.wheel_scale_error[i])

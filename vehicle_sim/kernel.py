@@ -411,26 +411,36 @@ def scratch():
 
 @njit
 def run(x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, conv_TR, sched_a, sched_up, sched_dn,
-        in_dt, in_pedal, in_brake, in_grade, in_gear, in_vref, dt, n_steps, save_every, out,
+        in_dt, k0, in_pedal, in_brake, in_grade, in_gear, in_vref, dt, step0, n_steps, save_every, out,
         aux, J, F, sig, T, cap_s, cap_k0, slip, lk, dirn):
-    """Integrate ``n_steps`` steps; every ``save_every`` steps write one row of ``out`` (N_OUT columns).
+    """Integrate steps ``step0`` … ``step0 + n_steps − 1`` (t = step·dt); every ``save_every``-th step
+    writes one row of ``out`` (N_OUT columns). The input arrays hold samples ``k0, k0 + 1, …`` of the
+    scenario's inputs on the ``in_dt`` grid, so a run continued from the state (x, z, u, scratch) of
+    the previous call is the same, step for step, as one call over the whole drive.
 
     ``aux`` … ``dirn`` are scratch arrays (see `scratch`); all arguments may be numpy arrays (numba) or
     Python lists (the pure-Python path: list indexing and float arithmetic are several times faster
-    than numpy scalars)."""
+    than numpy scalars). Speed-following driver (``p[P_DRV_MODE]`` = 1): where ``in_vref`` is NaN the
+    scenario's pedal and brake apply, and the driver's integrator follows them so that it takes over
+    without a jump in pedal or brake when a reference speed begins."""
     n_in = len(in_pedal)
     tcu_every = int(round(p[P_TCU_EVERY] / dt))
     if tcu_every < 1:
         tcu_every = 1
     drv_mode = int(p[P_DRV_MODE])
     row = 0
-    for step in range(n_steps):
+    for step in range(step0, step0 + n_steps):
         t = step * dt
-        k = int(t / in_dt + 1e-6)
+        k = int(t / in_dt + 1e-6) - k0
         if k >= n_in:
             k = n_in - 1
         grade = in_grade[k]
-        if drv_mode == 1:
+        if drv_mode == 1 and math.isnan(in_vref[k]):
+            # open-loop stretch of a speed-driven drive; bumpless: cmd = pedal (or −brake/k_b) at e = 0
+            pedal = in_pedal[k]
+            p_brake = in_brake[k]
+            x[X_DRV_I] = pedal - p_brake / p[P_DRV_KB]
+        elif drv_mode == 1:
             # speed-following driver: PI on the speed error → pedal (≥ 0) or brake (< 0)
             e = in_vref[k] - x[X_V]
             cmd = p[P_DRV_KP] * e + x[X_DRV_I]

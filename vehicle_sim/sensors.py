@@ -332,84 +332,155 @@ def quantise(x: np.ndarray, sig: _SigDef) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------- helpers
-def first_order_lag(x: np.ndarray, dt: float, tau: float, y0: float | None = None) -> np.ndarray:
+class Lag:
     """First-order lag ``tau·y' + y = x`` on a uniform grid (ZOH-exact: y[n] = a·y[n−1] + (1−a)·x[n],
-    a = exp(−dt/tau)), starting in steady state (y[−1] = x[0]) unless y0 is given.
+    a = exp(−dt/tau)), fed in consecutive pieces: ``lag(x1)``, ``lag(x2)``, … give the same numbers as
+    one call on the concatenation. Starts in steady state (y[−1] = the first sample) unless y0 is given.
 
-    Vectorised by blocks: within a block of B samples the zero-state response is a scaled cumulative
-    sum (a^−k stays below e^20), block-to-block carries run in a short Python loop (N/B iterations).
-    """
-    x = np.asarray(x, dtype=float)
-    n = x.size
-    if tau <= 0 or n == 0:
-        return x.copy()
-    a = math.exp(-dt / tau)
-    y_prev = float(x[0]) if y0 is None else float(y0)
-    if a == 0.0:
-        return x.copy()
-    B = int(max(1, min(8192, math.floor(20.0 * tau / dt))))
-    nb = -(-n // B)
-    xp = np.zeros(nb * B)
-    xp[:n] = x
-    xb = xp.reshape(nb, B)
-    k = np.arange(B)
-    a_neg = a ** (-k.astype(float))          # a^-k, <= e^20
-    a_pos = a ** (k.astype(float))           # a^k
-    z = (1.0 - a) * a_pos[None, :] * np.cumsum(xb * a_neg[None, :], axis=1)   # zero-state, per block
-    carry_gain = a_pos * a                    # a^(k+1)
-    aB = a ** B
-    prev = np.empty(nb)
-    for j in range(nb):
-        prev[j] = y_prev
-        y_prev = z[j, -1] + aB * y_prev
-    y = z + carry_gain[None, :] * prev[:, None]
-    return y.reshape(-1)[:n]
+    Vectorised by blocks of B samples counted from the first sample: within a block the zero-state
+    response is a scaled cumulative sum (a^−k stays below e^20); block-to-block carries run in a short
+    Python loop (N/B iterations). A piece that ends inside a block keeps that block's running sum."""
+
+    def __init__(self, dt: float, tau: float, y0: float | None = None):
+        self.off = tau <= 0 or math.exp(-dt / tau) == 0.0
+        self._prev = None if y0 is None else float(y0)     # the lag's output before the current block
+        self._k, self._S = 0, 0.0                           # position in the current block, its running sum
+        if self.off:
+            return
+        a = self._a = math.exp(-dt / tau)
+        B = self._B = int(max(1, min(8192, math.floor(20.0 * tau / dt))))
+        k = np.arange(B).astype(float)
+        self._a_neg = a ** (-k)                  # a^-k, <= e^20
+        self._a_pos = a ** k                     # a^k
+        self._gain = (1.0 - a) * self._a_pos     # zero-state response factor
+        self._carry = self._a_pos * a            # a^(k+1)
+        self._aB = a ** B
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if self.off or x.size == 0:
+            return x.copy()
+        if self._prev is None:
+            self._prev = float(x[0])
+        head = min(x.size, self._B - self._k) if self._k else 0
+        parts = [self._finish_block(x[:head])] if head else []
+        rest = x[head:]
+        if rest.size:
+            parts.append(self._blocks(rest))
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def _finish_block(self, x: np.ndarray) -> np.ndarray:
+        """Samples that continue the block begun by the previous piece."""
+        k0, k1 = self._k, self._k + x.size
+        S = np.cumsum(np.concatenate(([self._S], x * self._a_neg[k0:k1])))[1:]
+        z = self._gain[k0:k1] * S
+        y = z + self._carry[k0:k1] * self._prev
+        self._advance(k1, S[-1], z[-1])
+        return y
+
+    def _blocks(self, x: np.ndarray) -> np.ndarray:
+        """Samples from a block start on: whole blocks and a last, possibly partial one."""
+        B, n = self._B, x.size
+        nb = -(-n // B)
+        xp = np.zeros(nb * B)
+        xp[:n] = x
+        S = np.cumsum(xp.reshape(nb, B) * self._a_neg[None, :], axis=1)
+        z = self._gain[None, :] * S
+        prev = np.empty(nb)
+        y_prev = self._prev
+        for j in range(nb):
+            prev[j] = y_prev
+            y_prev = z[j, -1] + self._aB * y_prev
+        y = (z + self._carry[None, :] * prev[:, None]).reshape(-1)[:n]
+        tail = n - (nb - 1) * B                  # samples in the last block
+        self._prev = prev[-1]
+        self._k = 0
+        self._advance(tail, S[-1, tail - 1], z[-1, tail - 1])
+        return y
+
+    def _advance(self, k: int, S: float, z_last: float) -> None:
+        if k == self._B:                          # block complete: carry into the next one
+            self._prev = z_last + self._aB * self._prev
+            self._k, self._S = 0, 0.0
+        else:
+            self._k, self._S = k, float(S)
 
 
-def _cumtrapz(y: np.ndarray, t: np.ndarray) -> np.ndarray:
-    out = np.empty_like(y, dtype=float)
-    out[0] = 0.0
-    np.cumsum(0.5 * (y[1:] + y[:-1]) * np.diff(t), out=out[1:])
-    return out
+def first_order_lag(x: np.ndarray, dt: float, tau: float, y0: float | None = None) -> np.ndarray:
+    """`Lag` over one array: ``tau·y' + y = x``, steady state at the start unless y0 is given."""
+    return Lag(dt, tau, y0)(x)
 
 
-def tooth_speed(t_grid: np.ndarray, omega_abs: np.ndarray, t_s: np.ndarray, sensor: ToothSensor,
-                rng: np.random.Generator | None = None) -> np.ndarray:
-    """Speed (rad/s, >= 0) a tooth-wheel sensor reports at instants `t_s`, from |omega| on `t_grid`.
+class ToothRing:
+    """The fixed pattern of one tooth wheel and its sensor: edge k at angle ``k·p + e[k mod N]``
+    (p = 2π/N, e the ring's pitch errors), timer jitter per edge, the angle θ0 at the record start.
+    `rng` None = no pitch error, jitter or angle offset (θ0 = p/2)."""
 
-    The shaft angle theta(t) = ∫|omega| dt + theta_0 (theta_0 seeded in [0, pitch)); edge k sits at angle
-    ``A_k = k·p + e[k mod N]`` (p = 2π/N, e the ring's fixed pitch-error pattern); its time stamp is
-    ``theta^−1(A_k)`` plus timer jitter (a fixed pseudo-random value per edge, so an edge keeps its time
-    stamp in every window that sees it). `rng` None = no pitch error, jitter or angle offset.
-    """
-    N = int(sensor.teeth)
-    p = 2.0 * math.pi / N
-    t_grid = np.asarray(t_grid, dtype=float)
+    def __init__(self, sensor: ToothSensor, rng: np.random.Generator | None = None):
+        self.sensor = sensor
+        self.N = N = int(sensor.teeth)
+        self.p = p = 2.0 * math.pi / N
+        if rng is not None:
+            self.theta0 = float(rng.uniform(0.0, p))
+            e = rng.standard_normal(N) * sensor.pitch_error * p
+            e -= e.mean()
+            self.e = np.clip(e, -0.4 * p, 0.4 * p)
+            self.jit = rng.standard_normal(4099) * sensor.edge_jitter
+        else:
+            self.theta0, self.e, self.jit = 0.5 * p, np.zeros(N), np.zeros(1)
+
+    def angle(self, k):
+        return k * self.p + self.e[np.mod(k, self.N)]
+
+
+class ToothAngle:
+    """θ(t) = ∫|ω| dt + θ0 on the plant grid (trapezoidal), continued piece by piece with the same
+    numbers as over the whole record. The sensor ran before the record started: the first piece gets
+    a history at its first speed, one window + max_age long, so the first samples are not artefacts
+    of the record start."""
+
+    def __init__(self, ring: ToothRing):
+        self.ring = ring
+        self._last = None            # (t, |ω|, running integral) of the last sample so far
+
+    def extend(self, t: np.ndarray, w_abs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(t, θ) of the new samples (the first piece: with the history point in front)."""
+        t = np.asarray(t, dtype=float)
+        w = np.abs(np.asarray(w_abs, dtype=float))
+        if self._last is None:
+            s = self.ring.sensor
+            t_new = np.concatenate(([t[0] - (s.window + s.max_age)], t))
+            w_new = np.concatenate(([w[0]], w))
+            S = np.empty(t_new.size)
+            S[0] = 0.0
+            np.cumsum(0.5 * (w_new[1:] + w_new[:-1]) * np.diff(t_new), out=S[1:])
+        else:
+            t_l, w_l, S_l = self._last
+            tt, ww = np.concatenate(([t_l], t)), np.concatenate(([w_l], w))
+            S = np.cumsum(np.concatenate(([S_l], 0.5 * (ww[1:] + ww[:-1]) * np.diff(tt))))[1:]
+            t_new = t
+            w_new = w
+        self._last = (float(t_new[-1]), float(w_new[-1]), float(S[-1]))
+        return t_new, S + self.ring.theta0
+
+
+def tooth_read(ring: ToothRing, t_grid: np.ndarray, theta: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Speed (rad/s, >= 0) the sensor reports at instants `t_s` from the shaft angle θ on `t_grid`
+    (a stretch of `ToothAngle`'s output that reaches back one window + max_age before `t_s`).
+
+    The ECU counts the edges of the last ``window`` and divides the nominal angle between the first and
+    last of them by the time between them (edge time = θ⁻¹(edge angle) + the edge's fixed timer jitter,
+    so an edge keeps its time stamp in every window that sees it); with fewer than two edges in the
+    window the last two edges, if not older than ``max_age``; else 0."""
+    sensor, p, N = ring.sensor, ring.p, ring.N
     t_s = np.asarray(t_s, dtype=float)
     if t_s.size == 0:
         return np.zeros(0)
-    if rng is not None:
-        theta0 = float(rng.uniform(0.0, p))
-        e = rng.standard_normal(N) * sensor.pitch_error * p
-        e -= e.mean()
-        e = np.clip(e, -0.4 * p, 0.4 * p)
-        jit_table = rng.standard_normal(4099) * sensor.edge_jitter
-    else:
-        theta0, e, jit_table = 0.5 * p, np.zeros(N), np.zeros(1)
-    # the sensor ran before the record started: prepend a history at the first speed, long enough
-    # for one full window + max_age, so the first samples are not artefacts of the record start
-    w_abs = np.abs(np.asarray(omega_abs, dtype=float))
-    hist = sensor.window + sensor.max_age
-    t_grid = np.concatenate(([t_grid[0] - hist], t_grid))
-    w_abs = np.concatenate(([w_abs[0]], w_abs))
-    theta = _cumtrapz(w_abs, t_grid) + theta0
-
-    def angle(k):
-        return k * p + e[np.mod(k, N)]
+    angle, jit = ring.angle, ring.jit
 
     def edge_time(k):
         tt = np.interp(angle(k), theta, t_grid)
-        return tt + jit_table[np.mod(k, jit_table.size)]
+        return tt + jit[np.mod(k, jit.size)]
 
     def last_edge_at_or_before(th):
         k = np.floor(th / p).astype(np.int64) + 1
@@ -427,7 +498,7 @@ def tooth_speed(t_grid: np.ndarray, omega_abs: np.ndarray, t_s: np.ndarray, sens
     th_w = np.interp(t_s - sensor.window, t_grid, theta)
     k_hi = last_edge_at_or_before(th_s)
     k_lo = first_edge_at_or_after(th_w)
-    valid_hi = angle(k_hi) >= theta[0]          # an edge that happened inside the record
+    valid_hi = angle(k_hi) >= ring.theta0       # an edge that happened inside the record
     n = k_hi - k_lo                               # pitches between first and last counted edge
     if sensor.method == "count":
         counted = np.maximum(n + 1, 0)
@@ -442,10 +513,21 @@ def tooth_speed(t_grid: np.ndarray, omega_abs: np.ndarray, t_s: np.ndarray, sens
         w_fb = p / (t_hi - t_prev)
         # no new edge for longer than the last period: the shaft is at most this fast (ABS practice)
         w_fb = np.minimum(w_fb, np.where(t_s > t_hi, p / np.maximum(t_s - t_hi, 1e-12), np.inf))
-    ok_fb = valid_hi & (angle(k_hi - 1) >= theta[0]) & (t_prev >= t_s - sensor.max_age) & (t_hi > t_prev)
+    ok_fb = valid_hi & (angle(k_hi - 1) >= ring.theta0) & (t_prev >= t_s - sensor.max_age) & (t_hi > t_prev)
     use_win = (n >= 1) & (t_hi > t_lo)
     w = np.where(use_win, w_win, np.where(ok_fb, w_fb, 0.0))
     return np.where(np.isfinite(w), w, 0.0)
+
+
+def tooth_speed(t_grid: np.ndarray, omega_abs: np.ndarray, t_s: np.ndarray, sensor: ToothSensor,
+                rng: np.random.Generator | None = None) -> np.ndarray:
+    """Speed (rad/s, >= 0) a tooth-wheel sensor reports at instants `t_s`, from |omega| on `t_grid`
+    (`ToothRing` seeded by `rng`, `ToothAngle` over the whole grid, `tooth_read`)."""
+    if np.asarray(t_s).size == 0:
+        return np.zeros(0)
+    ring = ToothRing(sensor, rng)
+    tg, theta = ToothAngle(ring).extend(t_grid, omega_abs)
+    return tooth_read(ring, tg, theta, t_s)
 
 
 def _stable_id(*parts: str) -> list[int]:
@@ -456,9 +538,11 @@ def _rng(seed: int, *parts: str) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence([int(seed)] + _stable_id(*parts)))
 
 
-def _param(result: SimResult, key: str, default=None):
-    """A plant parameter from ``meta["params"]`` (a dict, one nested level, or a params object)."""
-    params = result.meta.get("params", {})
+def _param(result: SimResult | Mapping, key: str, default=None):
+    """A plant parameter from ``meta["params"]`` (a dict, one nested level, or a params object) of a
+    SimResult or of its meta."""
+    meta = result.meta if isinstance(result, SimResult) else result
+    params = meta.get("params", {})
     if not isinstance(params, Mapping) and hasattr(params, key):
         return getattr(params, key)
     if isinstance(params, Mapping):
@@ -467,15 +551,15 @@ def _param(result: SimResult, key: str, default=None):
         for v in params.values():
             if isinstance(v, Mapping) and key in v:
                 return v[key]
-    if key in result.meta:
-        return result.meta[key]
+    if key in meta:
+        return meta[key]
     return default
 
 
 # ---------------------------------------------------------------------------------------------- model
 # DBC signal -> (kind, source, factor to DBC units). kinds: speed (rad/s, tooth-capable), analog,
 # discrete (zero-order hold), truth / truth_discrete (no latency, no noise). Sources starting with "@"
-# are derived on the plant grid by _Model.grid().
+# are derived on the plant grid by bus_model.BusStream._derive().
 _SIGNAL_MAP: dict[str, tuple[str, str, float]] = {
     "EngineSpeed": ("speed", "omega_e", RAD_S_TO_RPM),
     "EngineTorqueActual": ("analog", "@T_e_ecu", 1.0),
@@ -497,169 +581,6 @@ _SIGNAL_MAP: dict[str, tuple[str, str, float]] = {
     "TrueTurbineTorque": ("truth", "T_t", 1.0),
     "TrueLoadTorque": ("truth", "T_L", 1.0),
 }
-
-
-class _Model:
-    """Per-call context: the result, profile, seed and cached grid quantities."""
-
-    def __init__(self, result: SimResult, profile: SensorProfile, seed: int, noise: bool):
-        if not isinstance(result, SimResult):
-            raise SensorModelError(f"expected a SimResult, got {type(result).__name__}")
-        if len(result) < 2:
-            raise SensorModelError("SimResult needs at least two samples")
-        if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-            raise SensorModelError(f"seed must be a non-negative integer, got {seed!r}")
-        self.r = result
-        self.p = profile
-        self.seed = int(seed)
-        self.noise = bool(noise)
-        self.t = result.t
-        self.dt = float(np.median(np.diff(result.t)))
-        self._cache: dict[str, np.ndarray] = {}
-
-    def need(self, name: str) -> np.ndarray:
-        if name not in self.r:
-            raise SensorModelError(f"SimResult has no {name!r} (needed by the sensor model)")
-        arr = np.asarray(self.r[name])
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
-            bad = int(np.count_nonzero(~np.isfinite(arr)))
-            raise SensorModelError(f"SimResult signal {name!r} has {bad} non-finite samples")
-        return arr
-
-    def r_w(self) -> float:
-        r_w = self.p.r_w if self.p.r_w is not None else _param(self.r, "r_w")
-        if r_w is None:
-            raise SensorModelError("tyre radius unknown: SimResult.meta['params'] has no 'r_w' and the "
-                                   "profile sets none (SensorProfile(r_w=...))")
-        return float(r_w)
-
-    def grid(self, name: str) -> np.ndarray:
-        if not name.startswith("@"):
-            return self.need(name)
-        if name in self._cache:
-            return self._cache[name]
-        key = name[1:]
-        if key == "T_e_ecu":
-            if self.p.ecu_torque_source == "plant":
-                out = self.need("T_e_ecu").astype(float)
-            else:
-                lag = first_order_lag(self.need("T_e"), self.dt, self.p.ecu_torque_tau)
-                out = self.p.ecu_torque_gain * lag + self.p.ecu_torque_bias
-        elif key == "a_meas":
-            if "a_x" in self.r:
-                a_x = self.need("a_x").astype(float)
-            else:
-                a_x = np.gradient(self.need("v").astype(float), self.t)
-            grade = self.need("grade").astype(float) if "grade" in self.r else 0.0
-            g = float(_param(self.r, "g", G_DEFAULT))
-            f = a_x * (1.0 + self.p.accel_pitch_gain) + g * np.sin(grade) + self.p.accel_bias
-            out = first_order_lag(f, self.dt, self.p.accel_tau)
-        elif key == "T_c":
-            out = self.need("T_c").astype(float) if "T_c" in self.r else \
-                self.need("T_c1").astype(float) + self.need("T_c2").astype(float)
-        elif key.startswith("omega_wheel_"):
-            w = key[-2:]
-            if w in self.driven_wheels():
-                out = self.need("omega_w").astype(float)
-            else:
-                out = self.need("v").astype(float) / self.r_w()
-        else:  # pragma: no cover - internal table error
-            raise SensorModelError(f"unknown derived source {name}")
-        self._cache[name] = out
-        return out
-
-    def driven_wheels(self) -> tuple[str, ...]:
-        axle = self.p.driven_axle
-        if axle == "auto":
-            if _param(self.r, "awd", False):
-                axle = "all"
-            else:
-                axle = str(_param(self.r, "driven_axle", "front"))
-                if axle not in _AXLES[1:]:
-                    raise SensorModelError(f"SimResult params driven_axle {axle!r} is not one of front/rear/all")
-        return {"front": WHEELS[:2], "rear": WHEELS[2:], "all": WHEELS}[axle]
-
-    def factor(self, signal: str, factor: float) -> float:
-        if signal.startswith("WheelSpeed"):
-            i = WHEELS.index(signal[-2:])
-            return self.r_w() * (1.0 + self.p.wheel_scale_error[i]) * M_S_TO_KMH
-        if signal == "BrakePressure" and self.p_brake_unit() == "bar":
-            return 1.0
-        return factor
-
-    def p_brake_unit(self) -> str:
-        """Unit of the plant's ``p_brake``: ``meta["units"]["p_brake"]`` ("Pa" | "bar") when declared;
-        otherwise by magnitude — a braking pressure in Pa is >= 1e4 (0.1 bar), in bar <= 250, so a record
-        whose maximum is below 1000 is in bar (vehicle_sim's kernel works in bar)."""
-        unit = self.r.meta.get("units", {}).get("p_brake") if isinstance(self.r.meta.get("units"), Mapping) \
-            else None
-        if unit is None:
-            p = self.need("p_brake")
-            unit = "bar" if (p.size and float(np.max(np.abs(p))) < 1000.0) else "Pa"
-        if unit not in ("Pa", "bar"):
-            raise SensorModelError(f"meta units p_brake must be 'Pa' or 'bar', got {unit!r}")
-        return unit
-
-    # -------------------------------------------------------------- send times
-    def send_times(self, message: str) -> np.ndarray:
-        P = float(self.p.periods[message])
-        rng = _rng(self.seed, "schedule", message)
-        phase = self.p.phase.get(message)
-        if phase is None:
-            phase = float(rng.uniform(0.0, P))
-        drift = float(rng.uniform(-1.0, 1.0)) * self.p.clock_ppm * 1e-6
-        t0, t1 = float(self.t[0]), float(self.t[-1])
-        Pd = P * (1.0 + drift)
-        n = int(math.floor((t1 - t0 - phase) / Pd + 1e-9)) + 1 if t1 - t0 >= phase else 0
-        ts = t0 + phase + np.arange(max(n, 0)) * Pd
-        sigma = float(self.p.jitter.get(message, 0.0))
-        if sigma > 0 and ts.size:
-            delay = np.minimum(np.abs(rng.standard_normal(ts.size)) * sigma, 0.45 * P)
-            ts = ts + delay
-        return ts[ts <= t1]
-
-    def stamps(self, message: str, ts: np.ndarray) -> np.ndarray:
-        """Receive time stamps of the frames sent at ``ts`` (``stamp_jitter``; truth frames keep theirs)."""
-        sigma = float(self.p.stamp_jitter)
-        if sigma <= 0 or message not in INPUT_MESSAGES or not ts.size:
-            return ts
-        late = np.abs(_rng(self.seed, "stamp", message).standard_normal(ts.size)) * sigma
-        return np.maximum.accumulate(ts + late)
-
-    # -------------------------------------------------------------- one signal
-    def sample(self, message: str, sig: _SigDef, ts: np.ndarray) -> np.ndarray:
-        try:
-            kind, source, factor = _SIGNAL_MAP[sig.name]
-        except KeyError:
-            raise SensorModelError(f"the sensor model has no source for DBC signal {sig.name!r}") from None
-        truth = kind.startswith("truth")
-        lat = 0.0 if truth else float(self.p.latency.get(sig.name, 0.0))
-        tq = ts - lat
-        y = self.grid(source)
-        if kind in ("discrete", "truth_discrete"):
-            idx = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, self.t.size - 1)
-            return quantise(np.rint(np.asarray(y, dtype=float)[idx]), sig)
-        y = np.asarray(y, dtype=float)
-        factor = self.factor(sig.name, factor)
-        if kind == "speed":
-            sensor = self.p.speed_sensors.get(sig.name)
-            if sensor is not None:
-                if not self.noise:  # same ring angle, no random errors
-                    sensor = dataclasses.replace(sensor, pitch_error=0.0, edge_jitter=0.0)
-                x = tooth_speed(self.t, np.abs(y), tq, sensor, _rng(self.seed, "tooth", sig.name))
-                if sig.signed_speed:
-                    x = x * np.where(np.interp(tq, self.t, y) < 0.0, -1.0, 1.0)
-            else:
-                x = np.interp(tq, self.t, y)
-                if not sig.signed_speed:
-                    x = np.abs(x)
-        else:
-            x = np.interp(tq, self.t, y)
-        x = x * factor
-        sd = 0.0 if (truth or not self.noise) else float(self.p.noise.get(sig.name, 0.0))
-        if sd > 0:
-            x = x + _rng(self.seed, "noise", sig.name).standard_normal(x.size) * sd
-        return quantise(x, sig)
 
 
 # ---------------------------------------------------------------------------------------------- output
@@ -742,19 +663,11 @@ def _messages(profile: SensorProfile, truth: bool, messages: Sequence[str] | Non
 def bus_sample_arrays(result: SimResult, profile: str | SensorProfile = "production", seed: int = 0,
                       truth: bool = True, noise: bool = True,
                       messages: Sequence[str] | None = None) -> BusArrays:
-    """Columnar bus samples: per message the send times and quantised physical signal arrays."""
-    prof = get_profile(profile)
-    model = _Model(result, prof, seed, noise)
-    out: dict[str, MessageSamples] = {}
-    for m in _messages(prof, truth, messages):
-        ts = model.send_times(m)
-        sigs = {s.name: model.sample(m, s, ts) for s in _dbc_signals(m)}
-        stamps = model.stamps(m, ts)
-        keep = stamps <= float(result.t[-1])          # stamped after the record's end: not in the log
-        if not keep.all():
-            stamps, sigs = stamps[keep], {k: v[keep] for k, v in sigs.items()}
-        out[m] = MessageSamples(m, stamps, sigs)
-    return BusArrays(out, prof.name, int(seed), prof)
+    """Columnar bus samples: per message the send times and quantised physical signal arrays (the
+    model of `bus_model.BusStream`, fed the whole record)."""
+    from .bus_model import BusStream
+
+    return BusStream.whole(result, profile, seed, truth, noise, messages).feed(result, final=True)
 
 
 # ---------------------------------------------------------------------------------------------- diagnostics
@@ -776,8 +689,11 @@ def truth_reference(result: SimResult, signal: str, t_query=None,
                          wheel_scale_error=(0.0, 0.0, 0.0, 0.0))
     if signal not in REFERENCE_SIGNALS:
         raise SensorModelError(f"no ideal reference for {signal!r} (have: {', '.join(REFERENCE_SIGNALS)})")
-    model = _Model(result, ideal, 0, False)
+    from .bus_model import BusStream
+
     kind, source, factor = _SIGNAL_MAP[signal]
+    model = BusStream.whole(result, ideal, 0, noise=False, sources=[source])
+    model.extend(result)
     y = np.asarray(model.grid(source), dtype=float) * model.factor(signal, factor)
     if kind == "speed" and signal != "OutputShaftSpeed":
         y = np.abs(y)

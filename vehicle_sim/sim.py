@@ -2,11 +2,17 @@
 
 The imperative part is only here: build the initial state (a consistent operating point), sample the
 scenario's inputs, run the kernel (kernel.py; numba-compiled when available) and name the columns.
+
+`PlantRun(scenario, ...).chunks(seconds)` runs the same drive piece by piece — one SimResult per
+piece, the kernel continuing from its state — so an hour's drive needs the memory of one piece; the
+pieces put together are the same numbers as `simulate()` (which is the same machinery in one piece).
+`progress(t_done, t_total)` is called between pieces (never from the kernel).
 """
 from __future__ import annotations
 
 import math
 from dataclasses import asdict
+from typing import Iterator
 
 import numpy as np
 
@@ -22,7 +28,7 @@ from .params import (P_C_COAST, P_C_KAPPA, P_C_RR, P_FZ_DRIVEN, P_G, P_GOV_MAX, 
 from .results import SimResult
 from .scenarios import Scenario
 
-__all__ = ["simulate", "SimError", "DT_MAX"]
+__all__ = ["simulate", "PlantRun", "SimError", "DT_MAX"]
 
 DT_MAX = 2.5e-4     # s; measured: 0.25 ms runs (power residual 5e-6), 0.5 ms diverges
 
@@ -103,7 +109,7 @@ def initial_state(pk: Packed, scenario: Scenario, n_gears: int, inputs: dict):
     v0 = float(scenario.v0)
     grade0 = float(inputs["grade"][0])
     pedal0 = float(inputs["pedal"][0])
-    if scenario.speed:
+    if scenario.speed and not math.isnan(float(inputs["v_ref"][0])):   # the speed driver from t = 0
         pedal0 = _steady_alpha(pk, g, v0, grade0)
         x[X_DRV_I] = pedal0
     i_f = p[P_I_F]
@@ -168,49 +174,115 @@ def initial_state(pk: Packed, scenario: Scenario, n_gears: int, inputs: dict):
     return x, z, u
 
 
-def simulate(scenario: Scenario | str, params: VehicleParams | None = None, dt: float = 1e-4,
-             save_dt: float = 1e-3) -> SimResult:
-    """Run ``scenario`` on the plant; results at ``save_dt`` as a SimResult (names: docs/conventions.md)."""
-    from . import scenarios as _sc
+class PlantRun:
+    """One drive on the plant, run in pieces: `chunks(seconds)` yields consecutive SimResults.
 
-    if isinstance(scenario, str):
-        scenario = _sc.get(scenario)
-    params = default_params() if params is None else params
-    if scenario.lockup is not None:
-        params = params.with_(lockup=bool(scenario.lockup))
-    if scenario.max_gear:
-        params = params.with_(max_gear=min(int(scenario.max_gear), params.n_gears))
-    if not (1e-6 <= dt <= DT_MAX):
-        # explicit stepping of the stiffest mode (input shaft 2 on its path, ≈ 3300 rad/s) and the
-        # low-speed tyre: stable to ≈ 0.3 ms, diverges at 0.5 ms
-        raise SimError(f"dt must be within 1e-6…{DT_MAX:g} s (stability of the stiff input-shaft modes), "
-                       f"got {dt}")
-    save_every = int(round(save_dt / dt))
-    if save_every < 1 or abs(save_every * dt - save_dt) > 1e-9 * max(1.0, save_dt):
-        raise SimError(f"save_dt ({save_dt}) must be a whole multiple of dt ({dt})")
-    if scenario.gear0 > params.n_gears:
-        raise SimError(f"gear0 {scenario.gear0} > the car's {params.n_gears} gears")
-    n0 = scenario.v0 / params.r_w * params.ratios[scenario.gear0 - 1] * params.i_f / RPM
-    if n0 > params.n_max:
-        raise SimError(f"gear0 {scenario.gear0} at v0 = {scenario.v0:g} m/s turns the engine at {n0:.0f} rpm, "
-                       f"above the {params.n_max:.0f} rpm limiter")
-    pk = pack(params, road_mu=scenario.road_mu, mass=scenario.mass, drv_mode=1 if scenario.speed else 0)
-    n_steps = int(round(scenario.duration / dt))
-    in_dt = 1e-3
-    t_in = np.arange(int(math.ceil(scenario.duration / in_dt)) + 1) * in_dt
-    inputs = scenario.sample(t_in)
-    x, z, u = initial_state(pk, scenario, params.n_gears, inputs)
-    n_rows = (n_steps + save_every - 1) // save_every
-    out = np.zeros((n_rows, kernel.N_OUT))
-    args = [x, z, u, pk.p, pk.ratios, pk.eng_a, pk.eng_w, pk.eng_T, pk.conv_sr, pk.conv_C, pk.conv_TR,
-            pk.sched_a, pk.sched_up, pk.sched_dn, in_dt, inputs["pedal"], inputs["brake"], inputs["grade"],
-            inputs["gear_cmd"], inputs["v_ref"], dt, n_steps, save_every, out, *kernel.scratch()]
-    if not HAVE_NUMBA:  # same source as plain Python: lists of Python floats/ints are much faster
-        args = [a.tolist() if isinstance(a, np.ndarray) and a is not out else a for a in args]
-    rows = kernel.run(*args)
-    x, z = np.asarray(args[0], dtype=float), np.asarray(args[1], dtype=np.int64)
-    out = out[:rows]
-    t = np.arange(rows) * save_dt
+    Attributes known before the run: ``n_rows`` (samples of the whole drive), ``t_end`` (time of the
+    last sample), ``save_dt``, ``scenario``, ``params``."""
+
+    IN_DT = 1e-3        # s, grid of the sampled scenario inputs
+
+    def __init__(self, scenario: Scenario | str, params: VehicleParams | None = None, dt: float = 1e-4,
+                 save_dt: float = 1e-3):
+        from . import scenarios as _sc
+
+        if isinstance(scenario, str):
+            scenario = _sc.get(scenario)
+        params = default_params() if params is None else params
+        if scenario.lockup is not None:
+            params = params.with_(lockup=bool(scenario.lockup))
+        if scenario.max_gear:
+            params = params.with_(max_gear=min(int(scenario.max_gear), params.n_gears))
+        if not (1e-6 <= dt <= DT_MAX):
+            # explicit stepping of the stiffest mode (input shaft 2 on its path, ≈ 3300 rad/s) and the
+            # low-speed tyre: stable to ≈ 0.3 ms, diverges at 0.5 ms
+            raise SimError(f"dt must be within 1e-6…{DT_MAX:g} s (stability of the stiff input-shaft modes), "
+                           f"got {dt}")
+        save_every = int(round(save_dt / dt))
+        if save_every < 1 or abs(save_every * dt - save_dt) > 1e-9 * max(1.0, save_dt):
+            raise SimError(f"save_dt ({save_dt}) must be a whole multiple of dt ({dt})")
+        if scenario.gear0 > params.n_gears:
+            raise SimError(f"gear0 {scenario.gear0} > the car's {params.n_gears} gears")
+        n0 = scenario.v0 / params.r_w * params.ratios[scenario.gear0 - 1] * params.i_f / RPM
+        if n0 > params.n_max:
+            raise SimError(f"gear0 {scenario.gear0} at v0 = {scenario.v0:g} m/s turns the engine at {n0:.0f} rpm, "
+                           f"above the {params.n_max:.0f} rpm limiter")
+        self.scenario, self.params, self.dt, self.save_dt = scenario, params, dt, save_dt
+        self.save_every = save_every
+        self.pk = pk = pack(params, road_mu=scenario.road_mu, mass=scenario.mass,
+                            drv_mode=1 if scenario.speed else 0)
+        self.n_steps = int(round(scenario.duration / dt))
+        self.n_in = int(math.ceil(scenario.duration / self.IN_DT)) + 1
+        self.n_rows = (self.n_steps + save_every - 1) // save_every
+        self.t_end = (self.n_rows - 1) * save_dt
+        x, z, u = initial_state(pk, scenario, params.n_gears, self._inputs(0, 1))
+        self._state = [x, z, u, pk.p, pk.ratios, pk.eng_a, pk.eng_w, pk.eng_T, pk.conv_sr, pk.conv_C,
+                       pk.conv_TR, pk.sched_a, pk.sched_up, pk.sched_dn]
+        self._scratch = list(kernel.scratch())
+        if not HAVE_NUMBA:  # same source as plain Python: lists of Python floats/ints are much faster
+            self._state = [a.tolist() for a in self._state]
+            self._scratch = [a.tolist() for a in self._scratch]
+        self._step = 0
+
+    def _inputs(self, k0: int, k1: int) -> dict[str, np.ndarray]:
+        """The scenario's inputs at samples k0 … k1 − 1 of the input grid (the same values as sampled
+        over the whole drive: every sample depends only on its own time)."""
+        return self.scenario.sample(np.arange(k0, k1) * self.IN_DT)
+
+    def _k(self, step: int) -> int:
+        return int(step * self.dt / self.IN_DT + 1e-6)          # the kernel's input index of a step
+
+    @property
+    def meta(self) -> dict:
+        params = self.params
+        return {
+            "scenario": self.scenario.name,
+            "scenario_params": self.scenario.to_dict(),
+            "params": asdict(params),
+            "calibration": params.calibration_values(),
+            "dt": self.dt,
+            "save_dt": self.save_dt,
+            "numba": HAVE_NUMBA,
+            "units": {"p_brake": "Pa", "grade": "rad", "a_x": "m/s2", "v": "m/s", "x_pos": "m",
+                      "F_n1": "N", "F_n2": "N", "energy": "J (W_e, D_*, E_stored)"},
+        }
+
+    def chunks(self, seconds: float | None = None, progress=None) -> Iterator[SimResult]:
+        """The drive as consecutive SimResults of ``seconds`` each (None: one piece); each piece's meta
+        carries the plant state at its end (``final_state``). ``progress(t_done, t_total)`` after each."""
+        every = self.save_every
+        per = self.n_steps if seconds is None else max(every, int(round(seconds / self.save_dt)) * every)
+        meta = self.meta
+        while self._step < self.n_steps:
+            s0 = self._step
+            n = min(per, self.n_steps - s0)
+            res = self._run(s0, n, meta)
+            self._step = s0 + n
+            if progress is not None:
+                progress(min(self._step * self.dt, self.scenario.duration), self.scenario.duration)
+            yield res
+
+    def _run(self, s0: int, n: int, meta: dict) -> SimResult:
+        every = self.save_every
+        k0 = self._k(s0)
+        k1 = min(self._k(s0 + n - 1) + 1, self.n_in)
+        inputs = self._inputs(k0, k1)
+        cols = [inputs[k] for k in ("pedal", "brake", "grade", "gear_cmd", "v_ref")]
+        if not HAVE_NUMBA:
+            cols = [c.tolist() for c in cols]
+        row0 = (s0 + every - 1) // every
+        rows_n = (s0 + n + every - 1) // every - row0
+        out = np.zeros((rows_n, kernel.N_OUT))
+        st = self._state
+        rows = kernel.run(*st, self.IN_DT, k0, *cols, self.dt, s0, n, every, out, *self._scratch)
+        out = out[:rows]
+        x, z = np.asarray(st[0], dtype=float), np.asarray(st[1], dtype=np.int64)
+        return _result(out, np.arange(row0, row0 + rows) * self.save_dt, self.params,
+                       {**meta, "final_state": {"x": x.tolist(), "z": z.tolist()}})
+
+
+def _result(out: np.ndarray, t: np.ndarray, params: VehicleParams, meta: dict) -> SimResult:
+    """Name the kernel's output columns and add the derived signals (each sample from its own row)."""
     sig = {name: out[:, k].copy() for k, name in enumerate(kernel.OUT_NAMES)}
     for name in ("lock_lu", "lock_c1", "lock_c2", "gear_s1", "gear_s2", "gear_actual", "gear_target",
                  "phase", "n_lock_transitions", "n_shifts", "syn_s1", "syn_s2", "tcu_stage"):
@@ -221,16 +293,24 @@ def simulate(scenario: Scenario | str, params: VehicleParams | None = None, dt: 
     sig["slip_c1"] = sig["omega_t"] - sig["omega_s1"]
     sig["slip_c2"] = sig["omega_t"] - sig["omega_s2"]
     sig["slip_tyre"] = (params.r_w * sig["omega_w"] - sig["v"]) / np.maximum(np.abs(sig["v"]), params.v_floor)
-    meta = {
-        "scenario": scenario.name,
-        "scenario_params": scenario.to_dict(),
-        "params": asdict(params),
-        "calibration": params.calibration_values(),
-        "dt": dt,
-        "save_dt": save_dt,
-        "numba": HAVE_NUMBA,
-        "units": {"p_brake": "Pa", "grade": "rad", "a_x": "m/s2", "v": "m/s", "x_pos": "m",
-                  "F_n1": "N", "F_n2": "N", "energy": "J (W_e, D_*, E_stored)"},
-        "final_state": {"x": x.tolist(), "z": z.tolist()},
-    }
     return SimResult(t, sig, meta)
+
+
+def concat(pieces: list[SimResult]) -> SimResult:
+    """Consecutive SimResults as one (the meta of the last: it holds the final state)."""
+    if len(pieces) == 1:
+        return pieces[0]
+    names = pieces[0].names
+    return SimResult(np.concatenate([r.t for r in pieces]),
+                     {n: np.concatenate([r.signals[n] for r in pieces]) for n in names}, pieces[-1].meta)
+
+
+def simulate(scenario: Scenario | str, params: VehicleParams | None = None, dt: float = 1e-4,
+             save_dt: float = 1e-3, progress=None, chunk: float | None = None) -> SimResult:
+    """Run ``scenario`` on the plant; results at ``save_dt`` as a SimResult (names: docs/conventions.md).
+
+    ``progress(t_done, t_total)`` (s of drive) is called between pieces of ``chunk`` s (default 10 s
+    when a progress callback is given, else one piece); the result is the same either way."""
+    if progress is not None and chunk is None:
+        chunk = 10.0
+    return concat(list(PlantRun(scenario, params, dt, save_dt).chunks(chunk, progress)))
