@@ -88,18 +88,18 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     from estimator.service.daemon import Daemon
     from estimator.service.replay import EstimateCollector
     from estimator.service.setup import load_setup
-    from vehicle_sim import scenarios, sensors, simulate
+    from vehicle_sim import drives, sensors, simulate
     from vehicle_sim.cli import iter_messages
 
     t_start = time.perf_counter()
     name = scenario or DEFAULT_SCENARIO
-    if name not in scenarios.names():
+    if name not in drives.names():
         raise ValueError(f"unknown scenario {name!r} (vehicle-sim --list-scenarios)")
     if duration is None and scenario is None:
         duration = DEFAULT_DURATION
     if duration is not None and not 0 < duration <= 3600:
         raise ValueError(f"--duration must be in (0, 3600] s, got {duration:g}")
-    sc = scenarios.get(name, **({"duration": duration} if duration else {}))
+    sc = drives.drive(name, duration or None, seed)     # longer than its own: repeated with variation
     result = simulate(sc)
     arrays = sensors.bus_sample_arrays(result, profile, seed, truth=True)
     codec = Codec()

@@ -26,7 +26,7 @@ from .sensors import (_SIGNAL_MAP, G_DEFAULT, INPUT_MESSAGES, M_S_TO_KMH, WHEELS
                       MessageSamples, SensorModelError, SensorProfile, ToothAngle, ToothRing, _dbc_signals,
                       _messages, _param, _rng, get_profile, quantise, tooth_read)
 
-__all__ = ["BusStream", "grid_step"]
+__all__ = ["BusStream", "grid_step", "drive_pieces"]
 
 
 def grid_step(n: int, step: float, block: int = 1 << 20) -> float:
@@ -323,3 +323,19 @@ class BusStream:
         if sd > 0:
             x = x + self._noise_rng[(message, sig.name)].standard_normal(x.size) * sd
         return quantise(x, sig)
+
+
+def drive_pieces(scenario, profile: str | SensorProfile = "production", seed: int = 0, truth: bool = True,
+                 seconds: float = 10.0, progress=None, params=None):
+    """Plant and sensor model of one drive, piece by piece: yields (SimResult piece, BusArrays of the
+    frames stamped up to its end). The frames put together are `bus_sample_arrays(simulate(scenario))`;
+    memory is one piece's. ``progress(t_done, t_total)`` after each piece (sim.PlantRun.chunks)."""
+    from .sim import PlantRun
+
+    run = PlantRun(scenario, params)
+    stream = BusStream(run.meta, profile, seed, truth, t0=0.0, t_end=run.t_end,
+                       dt=grid_step(run.n_rows, run.save_dt))
+    rows = 0
+    for piece in run.chunks(seconds, progress):
+        rows += len(piece)
+        yield piece, stream.feed(piece, final=rows >= run.n_rows)

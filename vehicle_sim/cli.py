@@ -16,6 +16,7 @@ error (one output per run). Exit codes: 0 ok, 2 bad arguments / unknown scenario
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
@@ -31,8 +32,10 @@ class SimCliError(Exception):
         self.code = code
 
 
-def encoded_frames(arrays, codec, channel: str = "vcan0"):
-    """(t, arbitration_id, bytes) in send order for a sensors.BusArrays, every message's counter from 0.
+def encoded_frames(arrays, codec, channel: str = "vcan0", counters: dict | None = None):
+    """(t, arbitration_id, bytes) in send order for a sensors.BusArrays, every message's counter from 0
+    — or, with ``counters`` (message -> frames sent before), continuing from there (updated in place):
+    the frames of consecutive pieces of one drive.
 
     Returns numpy arrays (t float64, ids int64, data uint8 (n, 8)) and the per-row lengths."""
     names = list(arrays.messages)
@@ -41,8 +44,11 @@ def encoded_frames(arrays, codec, channel: str = "vcan0"):
         m = arrays.messages[n]
         spec = codec.message(n)
         cols = {k: m.signals[k] for k in spec.payload_signals}
-        counters = np.arange(len(m), dtype=np.int64) & 15
-        b = codec.encode_many(n, cols, counters)
+        c0 = counters.get(n, 0) if counters is not None else 0
+        alive = (np.arange(len(m), dtype=np.int64) + c0) & 15
+        if counters is not None:
+            counters[n] = c0 + len(m)
+        b = codec.encode_many(n, cols, alive)
         pad = np.zeros((len(m), 8), dtype=np.uint8)
         pad[:, :spec.length] = b[:, :8]
         enc.append(pad)
@@ -55,85 +61,156 @@ def encoded_frames(arrays, codec, channel: str = "vcan0"):
     return t, np.asarray(ids, dtype=np.int64)[mi], data[flat], np.asarray(lens)[mi]
 
 
-def iter_messages(arrays, codec, channel: str = "vcan0"):
+def iter_messages(arrays, codec, channel: str = "vcan0", counters: dict | None = None):
+    return _messages(encoded_frames(arrays, codec, channel, counters), channel)
+
+
+def _messages(frames, channel: str):
     import can
 
-    t, ids, data, lens = encoded_frames(arrays, codec, channel)
+    t, ids, data, lens = frames
     for ti, i, d, n in zip(t.tolist(), ids.tolist(), data, lens.tolist()):
         yield can.Message(timestamp=ti, arbitration_id=i, data=bytes(d[:n]), is_extended_id=i > 0x7FF,
                           channel=channel)
 
 
+class LogWriter:
+    """A log written frame block by frame block: candump ``-L`` text for .log (or no extension), else
+    python-can's writer for the extension (asc, blf, trc, csv, mf4)."""
+
+    def __init__(self, path, channel: str = "vcan0"):
+        self.path, self.channel, self.n = Path(path), channel, 0
+        self._f = self._w = None
+        if self.path.suffix.lower() in (".log", ""):
+            self._f = open(self.path, "w", buffering=1 << 20)
+            return
+        import can
+
+        try:
+            self._w = can.Logger(str(self.path))
+        except ImportError as e:        # e.g. .mf4 without asammdf (python-can raises a bare NotImplemented)
+            raise ValueError(f"{e} (for .mf4: pip install asammdf)") from None
+        except NotImplementedError as e:
+            raise ValueError(f"{str(e).splitlines()[0] if str(e) else 'format not supported'} "
+                             "(for .mf4: pip install asammdf)") from None
+        mdf, t0 = getattr(self._w, "_mdf", None), getattr(self._w, "_start_time", None)
+        if mdf is not None and t0 is not None:
+            # python-can's MF4Writer stores its start time as naive local time: readers in another time
+            # zone would shift every frame; the same instant in UTC is unambiguous
+            from datetime import datetime, timezone
+
+            mdf.header.start_time = datetime.fromtimestamp(t0, timezone.utc)
+
+    def write(self, frames) -> None:
+        """One block of `encoded_frames` output, in send order."""
+        t, ids, data, lens = frames
+        if self._f is not None:
+            ch = self.channel
+            hexrows = [r.tobytes().hex().upper() for r in data]
+            self._f.writelines(f"({ti:.6f}) {ch} {i:03X}#{h[:2 * n]}\n" if i <= 0x7FF else
+                               f"({ti:.6f}) {ch} {i:08X}#{h[:2 * n]}\n"
+                               for ti, i, h, n in zip(t.tolist(), ids.tolist(), hexrows, lens.tolist()))
+        else:
+            for m in _messages(frames, self.channel):
+                self._w.on_message_received(m)
+        self.n += len(t)
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.close()
+        elif self._w is not None:
+            self._w.stop()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
 def write_log(arrays, codec, path, channel: str = "vcan0") -> int:
     """Write every frame to `path` (candump for .log, else python-can's writer). Returns frame count."""
-    p = Path(path)
-    if p.suffix.lower() in (".log", ""):
-        t, ids, data, lens = encoded_frames(arrays, codec, channel)
-        hexrows = [r.tobytes().hex().upper() for r in data]
-        with open(p, "w", buffering=1 << 20) as f:
-            f.writelines(f"({ti:.6f}) {channel} {i:03X}#{h[:2 * n]}\n" if i <= 0x7FF else
-                         f"({ti:.6f}) {channel} {i:08X}#{h[:2 * n]}\n"
-                         for ti, i, h, n in zip(t.tolist(), ids.tolist(), hexrows, lens.tolist()))
-        return len(t)
-    import can
-
-    try:
-        w = can.Logger(str(p))
-    except ImportError as e:        # e.g. .mf4 without asammdf (python-can raises a bare NotImplemented)
-        raise ValueError(f"{e} (for .mf4: pip install asammdf)") from None
-    except NotImplementedError as e:
-        raise ValueError(f"{str(e).splitlines()[0] if str(e) else 'format not supported'} "
-                         "(for .mf4: pip install asammdf)") from None
-    mdf, t0 = getattr(w, "_mdf", None), getattr(w, "_start_time", None)
-    if mdf is not None and t0 is not None:
-        # python-can's MF4Writer stores its start time as naive local time: readers in another time zone
-        # would shift every frame; the same instant in UTC is unambiguous
-        from datetime import datetime, timezone
-
-        mdf.header.start_time = datetime.fromtimestamp(t0, timezone.utc)
-    n = 0
-    try:
-        for m in iter_messages(arrays, codec, channel):
-            w.on_message_received(m)
-            n += 1
-    finally:
-        w.stop()
-    return n
+    with LogWriter(path, channel) as w:
+        w.write(encoded_frames(arrays, codec, channel))
+    return w.n
 
 
 def send_on_bus(arrays, codec, bus, speed: float = 1.0, stop=None) -> int:
     """Send every frame on `bus`, paced at `speed` x real time (0 = as fast as possible)."""
-    import can
+    sender = BusSender(bus, speed, stop)
+    sender.send(encoded_frames(arrays, codec))
+    return sender.n
 
-    n = 0
-    t0 = time.monotonic()
-    for m in iter_messages(arrays, codec, getattr(bus, "channel_info", "vcan0")):
-        if stop is not None and stop.is_set():
-            break
-        if speed > 0:
-            delay = t0 + m.timestamp / speed - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-        try:
-            bus.send(m, timeout=0.1)
-            n += 1
-        except can.CanError as e:
-            print(f"vehicle-sim: warning: send failed: {e}", file=sys.stderr)
-    return n
+
+class BusSender:
+    """Frames sent block by block on `bus`, paced at `speed` x real time from the first block (0 = as
+    fast as possible). A failed send is counted; warnings at most one a second, with the count."""
+
+    def __init__(self, bus, speed: float = 1.0, stop=None):
+        self.bus, self.speed, self.stop = bus, speed, stop
+        self.channel = getattr(bus, "channel_info", "vcan0")
+        self.n = self.failed = 0
+        self._t0: float | None = None               # the first send: t = 0 of the drive
+        self._warned = -math.inf
+
+    def send(self, frames) -> bool:
+        """Send one block of `encoded_frames` output; False once `stop` is set."""
+        import can
+
+        if self._t0 is None:
+            self._t0 = time.monotonic()
+        speed, t0 = self.speed, self._t0
+        for m in _messages(frames, self.channel):
+            if self.stop is not None and self.stop.is_set():
+                return False
+            if speed > 0:
+                delay = t0 + m.timestamp / speed - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            try:
+                self.bus.send(m, timeout=0.1)
+                self.n += 1
+            except can.CanError as e:
+                self.failed += 1
+                if time.monotonic() - self._warned >= 1.0:
+                    self._warned = time.monotonic()
+                    print(f"vehicle-sim: warning: send failed ({self.failed} so far): {e}", file=sys.stderr)
+        return True
+
+
+def scenario_of(name: str, duration: float | None, seed: int = 0):
+    """The drive of `--scenario NAME [--duration S]` (drives.drive: longer than the scenario's own
+    duration it is the scenario repeated with variation), one-line SimCliError when it cannot be."""
+    from vehicle_sim import drives
+
+    if name not in drives.names():
+        raise SimCliError(f"unknown scenario {name!r} (vehicle-sim --list-scenarios)")
+    try:
+        return drives.drive(name, duration, seed)
+    except (TypeError, ValueError) as e:
+        raise SimCliError(f"scenario {name}: {e}") from None
 
 
 def simulate_arrays(scenario: str, profile: str, seed: int, duration: float | None, truth: bool):
-    from vehicle_sim import scenarios, sensors, simulate
+    """The whole drive in memory: (BusArrays, SimResult) — for short drives and tests; the CLI streams."""
+    from vehicle_sim import sensors, simulate
 
-    if scenario not in scenarios.names():
-        raise SimCliError(f"unknown scenario {scenario!r} (vehicle-sim --list-scenarios)")
-    kw = {"duration": duration} if duration is not None else {}
-    try:
-        sc = scenarios.get(scenario, **kw)
-    except (TypeError, ValueError) as e:
-        raise SimCliError(f"scenario {scenario}: {e}") from None
-    result = simulate(sc)
+    result = simulate(scenario_of(scenario, duration, seed))
     return sensors.bus_sample_arrays(result, profile, seed, truth=truth), result
+
+
+def list_scenarios(out=None) -> None:
+    """Name, own duration and one line of description of each scenario `--scenario` takes."""
+    from vehicle_sim import drives
+
+    out = sys.stdout if out is None else out
+    rows = drives.catalogue()
+    w = max(len(n) for n, _, _ in rows)
+    for n, d, text in rows:
+        print(f"{n:<{w}}  {d:>5g} s  {text}", file=out)
+    print(f"\n--duration S longer than a scenario's own: the scenario, then varied repeats of it with "
+          f"stretches of ordinary driving (same --seed, same drive)", file=out)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -142,8 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--list-scenarios", action="store_true")
     ap.add_argument("--scenario")
     ap.add_argument("--profile", choices=("production", "paper"), default="production")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--duration", type=float, metavar="S")
+    ap.add_argument("--seed", type=int, default=0, help="sensor noise and the variation of a long drive")
+    ap.add_argument("--duration", type=float, metavar="S",
+                    help="drive length; longer than the scenario's own: it repeated with variation "
+                         "(--list-scenarios)")
     ap.add_argument("--no-truth", action="store_true", help="leave the SimTruth* frames out")
     ap.add_argument("--log", metavar="FILE", help="write a log (candump .log, or asc/blf/trc/csv/mf4)")
     import can.cli
@@ -156,6 +235,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--realtime", action="store_true", help="pace in real time (the default on a bus)")
     ap.add_argument("--speed", type=float, default=None, metavar="X",
                     help="pace at X times real time on a bus (0 = as fast as possible)")
+    ap.add_argument("-q", "--quiet", action="store_true",
+                    help="no progress bar and no summary line (errors are still printed)")
     return ap
 
 
@@ -166,16 +247,30 @@ def main(argv=None) -> int:
     except SimCliError as e:
         print(f"vehicle-sim: error: {e}", file=sys.stderr)
         return e.code
+    except _Interrupted as e:
+        print(f"vehicle-sim: {e}", file=sys.stderr)
+        return e.code
     except KeyboardInterrupt:
-        return 130
+        return EXIT_SIGINT
+
+
+EXIT_SIGINT, EXIT_SIGTERM = 130, 143        # 128 + signal number, as shells report a killed process
+PIECE_S = 10.0                              # s of drive simulated, sampled and written at a time
+
+
+class _Interrupted(Exception):
+    def __init__(self, message: str, code: int):
+        super().__init__(message)
+        self.code = code
+
+
+class _Term(BaseException):
+    """SIGTERM, raised where the main thread is (handled like Ctrl-C)."""
 
 
 def _main(a) -> int:
     if a.list_scenarios:
-        from vehicle_sim import scenarios
-
-        for n in scenarios.names():
-            print(n)
+        list_scenarios()
         return EXIT_OK
     if not a.scenario:
         raise SimCliError("give --list-scenarios or --scenario NAME with --log FILE or --interface IF")
@@ -184,51 +279,110 @@ def _main(a) -> int:
                                 ("--bus-kwargs", "bus_kwargs")) if getattr(a, d, None) not in (None, False)]
     if a.log and bus_flags:
         raise SimCliError(f"--log writes a file, {'/'.join(bus_flags)} is for a bus: give one of them")
-    if a.duration is not None and not 0 < a.duration <= 36000:
-        raise SimCliError(f"--duration must be in (0, 36000] s, got {a.duration:g}")
+    if a.duration is not None and not 0 < a.duration <= 7200:
+        raise SimCliError(f"--duration must be in (0, 7200] s, got {a.duration:g}")
     speed = 1.0 if a.speed is None else a.speed
     if speed < 0:
         raise SimCliError("--speed must be >= 0")
+    sc = scenario_of(a.scenario, a.duration, a.seed)
+    from estimator.service.outputs import OutputError, OutputPlan
+
+    plan = OutputPlan()
+    log = None
     if a.log:
-        p = Path(a.log)
-        if not p.parent.is_dir():
-            raise SimCliError(f"cannot write log {a.log}: no such directory {p.parent}", EXIT_IO)
+        if not Path(a.log).parent.is_dir():
+            raise SimCliError(f"cannot write log {a.log}: no such directory {Path(a.log).parent}", EXIT_IO)
+        try:
+            log = plan.file(a.log, "log")
+        except OutputError as e:
+            raise SimCliError(str(e), EXIT_USAGE if e.usage else EXIT_IO) from None
     from dbc.codec import Codec
 
     codec = Codec()
-    bus = None if a.log else open_bus(a)          # before the simulation: a bad bus fails fast
+    bus = None if log else open_bus(a)          # before the simulation: a bad bus fails fast
+    channel = getattr(a, "channel", None) or "vcan0"
     t0 = time.perf_counter()
+    done = [0.0]
+    import signal
+
+    def on_term(signum, frame):
+        raise _Term()
+
     try:
-        with _stage(f"vehicle-sim: simulating {a.scenario}"):
-            arrays, result = simulate_arrays(a.scenario, a.profile, a.seed, a.duration, not a.no_truth)
-        channel = getattr(a, "channel", None) or "vcan0"
-        if a.log:
-            try:
-                with _stage(f"vehicle-sim: writing {a.log}"):
-                    n = write_log(arrays, codec, a.log, channel)
-            except (OSError, ValueError) as e:
-                raise SimCliError(f"cannot write log {a.log}: {e}", EXIT_IO) from None
-            dur = float(result.t[-1]) if len(result.t) else 0.0
-            print(f"vehicle-sim: {a.scenario}: {n} frames over {dur:.2f} s -> {a.log} "
-                  f"({time.perf_counter() - t0:.2f} s)", file=sys.stderr)
-            return EXIT_OK
-        n = send_on_bus(arrays, codec, bus, speed)
+        old_term = signal.signal(signal.SIGTERM, on_term)
+    except ValueError:          # not the main thread (tests calling main() from a thread)
+        old_term = None
+    try:
+        with _bar(f"vehicle-sim {sc.name}", sc.duration, a.quiet) as bar:
+            if log:
+                with plan.writing(log) as tmp:
+                    try:
+                        w = LogWriter(tmp, channel)
+                    except (OSError, ValueError) as e:
+                        raise SimCliError(f"cannot write log {a.log}: {e}", EXIT_IO) from None
+                    with w:
+                        n = _stream(sc, a, codec, w.write, bar, done)
+            else:
+                sender = BusSender(bus, speed)
+                _stream(sc, a, codec, sender.send, bar, done)
+                n = sender.n
+    except (KeyboardInterrupt, _Term) as e:
+        what = "SIGTERM" if isinstance(e, _Term) else "SIGINT"
+        kept = (f"; what was done is kept in {', '.join(map(str, plan.partials))}" if plan.partials
+                else "" if bus is not None else "; no log written")
+        raise _Interrupted(f"interrupted ({what}) at {done[0]:.1f} of {sc.duration:g} s of drive{kept}",
+                           EXIT_SIGTERM if what == "SIGTERM" else EXIT_SIGINT) from None
+    except OSError as e:
+        if plan.partials:
+            raise SimCliError(f"cannot write log {a.log}: {e}; what was done is kept in "
+                              f"{', '.join(map(str, plan.partials))}", EXIT_IO) from None
+        raise SimCliError(f"cannot write log {a.log}: {e}", EXIT_IO) from None
     finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
         if bus is not None:
             bus.shutdown()
-    print(f"vehicle-sim: {a.scenario}: sent {n} frames on {bus.channel_info}", file=sys.stderr)
+    if not a.quiet:
+        if log:
+            print(f"vehicle-sim: {sc.name}: {n} frames over {done[0]:.2f} s -> {a.log} "
+                  f"({time.perf_counter() - t0:.2f} s)", file=sys.stderr)
+        else:
+            print(f"vehicle-sim: {sc.name}: sent {n} frames on {bus.channel_info}", file=sys.stderr)
     return EXIT_OK
 
 
-def _stage(text: str):
-    """A spinner with the elapsed time on a terminal (estimator.progress; nothing without rich/a TTY)."""
-    try:
-        from estimator.progress import bar
-    except ImportError:     # pragma: no cover - the plant installed without the estimator
-        from contextlib import nullcontext
+def _stream(sc, a, codec, put, bar, done) -> int:
+    """Simulate, sample and encode the drive piece by piece, handing each block of frames to `put`
+    (memory: one piece). `done[0]`: s of drive handed over so far. Returns the frame count."""
+    from vehicle_sim.bus_model import drive_pieces
+    from vehicle_sim.sensors import SensorModelError
+    from vehicle_sim.sim import SimError
 
-        return nullcontext()
-    return bar(text)
+    counters: dict[str, int] = {}
+    n = 0
+    try:
+        for piece, arrays in drive_pieces(sc, a.profile, a.seed, truth=not a.no_truth, seconds=PIECE_S):
+            frames = encoded_frames(arrays, codec, counters=counters)
+            if put(frames) is False:
+                break
+            n += len(frames[0])
+            done[0] = float(piece.t[-1])
+            bar.update(done[0])
+    except (SimError, SensorModelError) as e:
+        raise SimCliError(f"scenario {sc.name}: {e}") from None
+    return n
+
+
+def _bar(description: str, total: float, quiet: bool):
+    """A progress bar (s of drive, rate, ETA) on a terminal (estimator.progress: nothing without a TTY,
+    under systemd, without rich, or with --quiet)."""
+    from contextlib import nullcontext
+
+    try:
+        from estimator.progress import NullBar, bar
+    except ImportError:     # pragma: no cover - the plant installed without the estimator
+        return nullcontext(type("NullBar", (), {"update": lambda self, *a: None})())
+    return nullcontext(NullBar()) if quiet else bar(description, total=total, unit="s of drive")
 
 
 def open_bus(a):
