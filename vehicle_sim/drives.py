@@ -70,24 +70,30 @@ def drive(name: str, duration: float | None = None, seed: int = 0) -> Scenario:
     b = _Builder(rng)
     v0, gear0 = 0.0, 1
     if name == RANDOM:
-        kinds = {"city": 0.35, "extra": 0.25, "motorway": 0.15, "manoeuvre": 0.25}
+        kinds = {"city": 0.35, "extra": 0.25, "motorway": 0.2, "manoeuvre": 0.2}
         pool = _MANOEUVRES
         b.dwell(2.0)
     elif name.startswith("steady-"):
         return _steady_long(_sc.get(name), D, rng)
     elif name == "city-cycle":
-        kinds = {"city": 0.6, "extra": 0.25, "motorway": 0.15}
+        kinds = {"city": 0.65, "extra": 0.2, "motorway": 0.15}
         pool = ()
         b.trace(_sc.get(name).speed)
     else:
-        kinds = {"manoeuvre": 0.75, "city": 0.15, "extra": 0.1}
+        kinds = {"manoeuvre": 0.45, "city": 0.35, "extra": 0.2}
         pool = (name,)
         b.manoeuvre(base, first=True)
         v0, gear0 = base.v0, base.gear0
     counts: dict[str, int] = {}
+    spent = dict.fromkeys(kinds, 0.0)
+    keys, share = list(kinds), np.array(list(kinds.values())) / sum(kinds.values())
     while b.t < D:
-        kind = str(rng.choice(list(kinds), p=np.array(list(kinds.values())) / sum(kinds.values())))
+        if rng.random() < 0.7:      # mostly the kind furthest below its share of the time so far
+            kind = keys[int(np.argmax(share * (b.t + 60.0) - np.array([spent[k] for k in keys])))]
+        else:
+            kind = str(rng.choice(keys, p=share))
         counts[kind] = counts.get(kind, 0) + 1
+        t_leg = b.t
         if kind != "manoeuvre":     # a manoeuvre brings its own grade
             b.grade_to(float(rng.uniform(-0.02, 0.02) if kind == "city" else rng.uniform(-0.03, 0.045)))
         if kind == "city":
@@ -98,6 +104,7 @@ def drive(name: str, duration: float | None = None, seed: int = 0) -> Scenario:
             b.motorway()
         else:
             b.manoeuvre(_sc.get(str(rng.choice(pool))))
+        spent[kind] += b.t - t_leg
     first = _sc.get(name) if name != RANDOM else None
     legs = ", ".join(f"{n} {k}" for k, n in sorted(counts.items()))
     what = (f"{name} ({first.duration:g} s) then repeated with variation" if first is not None
