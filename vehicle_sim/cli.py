@@ -1,17 +1,22 @@
 """`vehicle-sim`: run a scenario and put its frames on a CAN bus or into a log.
 
-    vehicle-sim --list-scenarios
-    vehicle-sim --scenario NAME [--profile production|paper] [--seed N] [--duration S] --log FILE [--no-truth]
+    vehicle-sim --list-scenarios                      # name, own duration, one line each
+    vehicle-sim --scenario NAME [--profile production|paper] [--seed N] [--duration S] [-q] --log FILE [--no-truth]
     vehicle-sim --scenario NAME -i IF -c CH [-b B] [--fd] [--bus-kwargs K=V ...] [--realtime | --speed X]
 
-Frames are encoded with the one codec (`dbc.codec.Codec`): alive counters run per message from 0 and
-every CRC is right. Logs: timestamps = simulation time from 0, written as fast as possible; `.log`
-(or no extension) = candump `-L` format, other extensions go to python-can's writer for that format
-(asc, blf, trc, csv, mf4). On a bus the frames are paced in real time (`--speed X`: X times real time,
-0 = as fast as possible). Bus flags are python-can's own (`can.cli.add_bus_arguments`); without -i/-c
-python-can's configuration (CAN_INTERFACE, ~/.canrc, ...) names the bus; `--log` with a bus flag is an
-error (one output per run). Exit codes: 0 ok, 2 bad arguments / unknown scenario, 3 log not writable,
-4 bus cannot be opened.
+`--duration` beyond the scenario's own: the scenario repeated with variation (drives.drive; `--seed`
+picks the variation too). The drive is simulated, sampled, encoded and written (or sent) in pieces of
+`PIECE_S` s of drive (memory: one piece), with a progress bar on a terminal (estimator.progress; none
+with --quiet, through a pipe or under systemd). Frames are encoded with the one codec
+(`dbc.codec.Codec`): alive counters run per message from 0 and every CRC is right. Logs: timestamps =
+simulation time from 0, written as fast as possible; `.log` (or no extension) = candump `-L` format,
+other extensions go to python-can's writer for that format (asc, blf, trc, csv, mf4); written beside
+the name and renamed when complete (estimator.service.outputs), kept as FILE.partial when interrupted.
+On a bus the frames are paced in real time (`--speed X`: X times real time, 0 = as fast as possible).
+Bus flags are python-can's own (`can.cli.add_bus_arguments`); without -i/-c python-can's configuration
+(CAN_INTERFACE, ~/.canrc, ...) names the bus; `--log` with a bus flag is an error (one output per run).
+Exit codes: 0 ok, 2 bad arguments / unknown scenario, 3 log not writable, 4 bus cannot be opened,
+130 / 143 interrupted (SIGINT / SIGTERM).
 """
 from __future__ import annotations
 
