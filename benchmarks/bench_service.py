@@ -1,26 +1,29 @@
-"""Service speed, measured side by side in one run (issue 4 "Checks"):
+"""Service speed as a user meets it, printed side by side in one run (issue 10, "Goals").
 
-1. latency, event mode: a sim node sends a plant run paced in real time on a python-can virtual bus,
-   the real daemon (`every_input`) receives and broadcasts; latency = wall time at the hand-off of
-   the estimate to `bus.send` minus the input frame's receive timestamp (the estimate is stamped
-   with it). Median / p99 / max.
-2. CPU per input frame and per observer step: process time of a replay over the frames, and of the
-   core alone fed the same measurements; plus instructions from valgrind --tool=callgrind
-   (deterministic) on a short log: (full replay - reading the log) / frames, core-only / steps.
-3. replay throughput per variant (frames/s, x real time) of a production-rate drive (the city-cycle
-   scenario repeated to --minutes of log; --hour = 60) vs a naive loop over the same log:
-   python-can's LogReader + cantools `decode_message` per frame (no checks, no observers).
+1. replay as the CLI runs it: `estimator replay LOG --out OUT` as a process (wall and CPU of the child,
+   start-up included), the first run and the median of the warm ones, for a 10-minute and (--hour) a
+   1-hour production-rate drive, each variant; next to the naive loop as a process in the same run
+   (python-can's LogReader + cantools decode_message per frame: no checks, no observers); the plain-Python
+   kernel (CTE_PURE_PYTHON=1: what an install without a C compiler runs); optionally (--former REV) the
+   former reference engine of an older commit, run from a git worktree.
+2. in-process: the pipeline's CPU per input frame (scalar front end: can.Message in, can.Message out, as
+   the daemon calls it) and the replay's (batch front end).
+3. live: the real daemon in a thread on python-can's virtual bus, inputs paced at real time (~400
+   frames/s), every_input mode: the daemon thread's CPU per frame and % of one core (time.thread_time in
+   the thread), the sender thread's own share apart, and recv() -> send() latency (median / p99).
 
-    .venv/bin/python benchmarks/bench_service.py [--minutes 5 | --hour] [--no-callgrind | --callgrind-all]
-                                                 [--latency-s 5] [--variants paper,improved,kalman]
+    .venv/bin/python benchmarks/bench_service.py [--hour] [--variants improved,paper,kalman]
+        [--warm 3] [--former REV] [--live-s 20] [--skip-process] [--skip-live]
 
-Goals: latency p99 <= 0.5 ms; improved replay of an hour >= 500x real time; >= 5x the naive loop.
+Goals (issue 10): replay process wall vs naive: 1-hour >= 8x, 10-minute >= 3x (first run included); plain
+Python no slower than the former reference; pipeline CPU <= 20 us per input frame; daemon <= 5 % of a core
+at 400 frames/s; recv -> send p99 <= 0.5 ms.
 """
 from __future__ import annotations
 
 import argparse
-import re
-import shutil
+import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -37,9 +40,22 @@ import can  # noqa: E402
 from dbc.codec import Codec  # noqa: E402
 
 VARIANTS = ("paper", "improved", "kalman")
+CACHE = ROOT / ".cache" / "bench"
+NAIVE = r"""
+import sys, can, cantools
+db = cantools.database.load_file(sys.argv[2])
+n = 0
+for m in can.LogReader(sys.argv[1]):
+    try:
+        db.decode_message(m.arbitration_id, m.data)
+    except KeyError:
+        pass
+    n += 1
+print(n)
+"""
 
 
-# ----------------------------------------------------------------------------------------- helpers
+# ------------------------------------------------------------------------------------------ logs
 def make_log(path: Path, minutes: float, scenario: str = "city-cycle", profile: str = "production") -> float:
     """A production-rate drive: `scenario` repeated (different sensor seeds) to `minutes` of log."""
     from vehicle_sim import scenarios, sensors, simulate
@@ -67,330 +83,234 @@ def make_log(path: Path, minutes: float, scenario: str = "city-cycle", profile: 
     return reps * dur
 
 
-def replay_once(log: Path, variant: str, out: Path | None = None, engine: str = "python"):
-    from estimator.service.pipeline import Pipeline
-    from estimator.service.replay import run_replay
-    from estimator.service.setup import load_setup
+def cached_log(minutes: float) -> tuple[Path, float]:
+    CACHE.mkdir(parents=True, exist_ok=True)
+    p = CACHE / f"drive-{minutes:g}min.log"
+    meta = p.with_suffix(".seconds")
+    if not p.exists() or not meta.exists():
+        t0 = time.perf_counter()
+        secs = make_log(p, minutes)
+        meta.write_text(f"{secs}\n")
+        print(f"   (made {p.name}: {secs:.0f} s of driving in {time.perf_counter() - t0:.0f} s)")
+    return p, float(meta.read_text())
 
-    s = load_setup(None, {"estimator": {"variant": variant}})
-    p = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec)
-    t0, c0 = time.perf_counter(), time.process_time()
-    res = run_replay([log], p, out_path=out, collect=False, engine=engine)
-    return res, time.perf_counter() - t0, time.process_time() - c0, p
+
+def n_frames(path: Path) -> int:
+    with open(path, "rb") as f:
+        return sum(buf.count(b"\n") for buf in iter(lambda: f.read(1 << 22), b""))
 
 
-def naive_loop(log: Path):
-    import cantools
-
-    db = cantools.database.load_file(str(ROOT / "dbc" / "clutch_torque.dbc"))
-    n = 0
+# ----------------------------------------------------------------------------------- processes
+def timed(cmd, env=None, cwd=ROOT) -> tuple[float, float, str]:
+    """(wall s, child CPU s, stderr) of one process."""
+    r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
-    for m in can.LogReader(str(log)):
-        try:
-            db.decode_message(m.arbitration_id, m.data)
-        except KeyError:
-            pass
-        n += 1
-    return n, time.perf_counter() - t0
+    p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)
+    wall = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if p.returncode != 0:
+        raise RuntimeError(f"{' '.join(map(str, cmd))} exited {p.returncode}: {p.stderr[-500:]}")
+    return wall, (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime), p.stderr
 
 
-def feed_of(log: Path, variant: str) -> list:
-    """(t, [(measurement, value)]) of every accepted input frame (the input stage's output)."""
-    from estimator.service.io import open_log
-    from estimator.service.pipeline import Pipeline
+def first_and_warm(cmd, warm: int, env=None, cwd=ROOT) -> dict:
+    runs = [timed(cmd, env, cwd) for _ in range(1 + warm)]
+    walls = [w for w, _, _ in runs]
+    cpus = [c for _, c, _ in runs]
+    return {"first": walls[0], "warm": statistics.median(walls[1:]) if warm else walls[0],
+            "cpu": statistics.median(cpus[1:]) if warm else cpus[0], "stderr": runs[-1][2]}
+
+
+def estimator_cmd(log: Path, out: Path, variant: str) -> list[str]:
+    return [sys.executable, "-m", "estimator", "replay", str(log), "--out", str(out), "--variant", variant,
+            "--log-level", "error"]
+
+
+def former_worktree(rev: str) -> Path:
+    """A worktree of the former commit (its reference engine), beside the cache."""
+    wt = CACHE / f"former-{rev}"
+    if not wt.exists():
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "-f", "--detach", str(wt), rev], check=True,
+                       capture_output=True)
+    return wt
+
+
+def process_section(minutes_list, variants, warm: int, former: str | None) -> list[dict]:
+    rows = []
+    print("\n== 1. replay as the CLI runs it (process wall, start-up included; first run | median of warm) ==")
+    print(f"   load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    from dbc import _compiled
+
+    print(f"   kernel: {_compiled.status()}")
+    with tempfile.TemporaryDirectory() as td:
+        out = Path(td) / "out.log"
+        for minutes in minutes_list:
+            log, secs = cached_log(minutes)
+            nf = n_frames(log)
+            naive = first_and_warm([sys.executable, "-c", NAIVE, str(log), str(ROOT / "dbc" / "clutch_torque.dbc")],
+                                   warm)
+            print(f"\n   {minutes:g}-minute log: {nf} frames, {secs:.0f} s of driving")
+            print(f"   {'what':<34} {'first s':>8} {'warm s':>8} {'CPU s':>7} {'x real':>7} {'x naive':>8}")
+
+            def row(name, r):
+                ratio = naive["warm"] / r["warm"]
+                print(f"   {name:<34} {r['first']:8.2f} {r['warm']:8.2f} {r['cpu']:7.2f} {secs / r['warm']:7.0f} "
+                      f"{ratio:8.2f}  (first run {naive['first'] / r['first']:.2f}x)")
+                rows.append({"log_min": minutes, "what": name, **{k: v for k, v in r.items() if k != "stderr"},
+                             "x_real": secs / r["warm"], "x_naive_warm": ratio,
+                             "x_naive_first": naive["first"] / r["first"], "frames": nf})
+
+            row("naive python-can + cantools loop", naive)
+            for v in variants:
+                if v == "kalman" and minutes > 10:
+                    print(f"   {'estimator replay, kalman':<34} (skipped on the long log: numpy per step)")
+                    continue
+                row(f"estimator replay, {v}", first_and_warm(estimator_cmd(log, out, v), warm))
+            plain_env = dict(os.environ, CTE_PURE_PYTHON="1")
+            row("  same, plain Python kernel (improved)", first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1),
+                                                                   env=plain_env))
+            if former:
+                wt = former_worktree(former)
+                env = dict(os.environ, PYTHONPATH=str(wt))
+                cmd = estimator_cmd(log, out, "improved") + ["--engine", "python"]
+                row(f"  former reference ({former}), improved", first_and_warm(cmd, min(warm, 1), env=env, cwd=wt))
+    return rows
+
+
+# ----------------------------------------------------------------------------------- in-process
+def frames_of(seconds: float):
+    from vehicle_sim import scenarios, sensors, simulate
+    from vehicle_sim.cli import iter_messages
+
+    res = simulate(scenarios.get("city-cycle", duration=seconds))
+    arr = sensors.bus_sample_arrays(res, "production", seed=1, truth=False)
+    return list(iter_messages(arr, Codec()))
+
+
+def in_process_section(variants, seconds: float = 30.0) -> None:
+    from estimator.kernel.pipeline import Pipeline
     from estimator.service.setup import load_setup
 
-    s = load_setup(None, {"estimator": {"variant": variant}})
-    stage = Pipeline(s.config, s.calibration, s.codec, out_codec=s.out_codec).inputs
-    feed = []
-    for m in open_log(log):
-        if stage.is_input(m.arbitration_id):
-            meas = stage.on_frame(m.arbitration_id, bytes(m.data), m.timestamp)
-            if meas:
-                feed.append((m.timestamp, meas))
-    return feed
+    print(f"\n== 2. in-process: pipeline CPU per input frame ({seconds:g} s of city-cycle, scalar front end:"
+          " can.Message in, frames out, a tick every 10 ms) ==")
+    frames = frames_of(seconds)
+    for v in variants:
+        s = load_setup(None, {"estimator": {"variant": v}})
+        p = Pipeline.from_setup(s)
+        c0 = time.process_time()
+        next_tick = frames[0].timestamp + 0.01
+        for m in frames:
+            p.on_frame(m)
+            if m.timestamp >= next_tick:
+                p.on_tick(m.timestamp)
+                next_tick += 0.01
+        p.finish()
+        cpu = time.process_time() - c0
+        print(f"   {v:<9} {cpu / len(frames) * 1e6:7.1f} us CPU per input frame "
+              f"({len(frames)} frames, {p.n_frames_tx} out)")
 
 
-def core_only(log: Path | None, variant: str, feed: list | None = None):
-    """The core alone (update + advance per input frame) over the measurements of the log."""
-    from estimator.calibration import load_calibration
-    from estimator.core import EstimatorCore
-
-    if feed is None:
-        feed = feed_of(log, variant)
-    core = EstimatorCore(load_calibration(), variant=variant, dt=1e-3)
-    c0 = time.process_time()
-    steps = 0
-    for t, meas in feed:
-        for name, v in meas:
-            if v is not None:
-                core.update(name, t, v)
-        steps += len(core.advance(t))
-    return steps, len(feed), time.process_time() - c0
-
-
-def short_log(log: Path, td: Path, seconds: float = 5.0) -> Path:
-    """The first `seconds` of a candump log (warm-up runs)."""
-    out = td / "warmup.log"
-    with open(log) as f, open(out, "w") as g:
-        t0 = None
-        for line in f:
-            t = float(line[1:line.index(")")])
-            t0 = t if t0 is None else t0
-            if t - t0 > seconds:
-                break
-            g.write(line)
-    return out
-
-
-# ----------------------------------------------------------------------------------------- latency
-def latency(seconds: float, variant: str):
+# ----------------------------------------------------------------------------------------- live
+def live_section(seconds: float, variant: str = "improved") -> None:
     from vehicle_sim import scenarios, sensors, simulate
     from vehicle_sim.cli import send_on_bus
 
     from estimator.service.daemon import Daemon
     from estimator.service.setup import load_setup
 
-    res = simulate(scenarios.get("upshift-1-2", duration=seconds))
+    print(f"\n== 3. live: the daemon in a thread on python-can's virtual bus, {seconds:g} s of inputs paced at "
+          "real time ==")
+    res = simulate(scenarios.get("city-cycle", duration=seconds))
     arr = sensors.bus_sample_arrays(res, "production", 0, truth=False)
-    s = load_setup(None, {"bus": {"interface": "virtual", "channel": "bench-lat"},
-                          "estimator": {"variant": variant}, "tx": {"mode": "every_input"}})
+    ch = f"bench-live-{os.getpid()}"
     lat: list[float] = []
-    proc: list[float] = []
     last_rx = [0.0]
+    cpu = {}
+
+    bus_cpu = [0.0]
 
     class TimedBus:
-        def __init__(self, ch, filters):
-            self.bus = can.Bus(interface="virtual", channel=ch, can_filters=filters)
+        """python-can's virtual bus, with the CPU its recv/send take in the daemon's thread counted apart
+        (on SocketCAN these are a syscall each; the virtual bus deep-copies every frame it sends)."""
+
+        def __init__(self, channel, filters):
+            self.bus = can.Bus(interface="virtual", channel=channel, can_filters=filters)
 
         def recv(self, timeout=None):
+            c0 = time.thread_time()
             m = self.bus.recv(timeout)
             last_rx[0] = time.perf_counter()
+            bus_cpu[0] += time.thread_time() - c0
             return m
 
         def send(self, msg, timeout=None):
-            now = time.time()
             if msg.arbitration_id == 0x300:
-                lat.append(now - msg.timestamp)    # stamp = the input frame's receive timestamp
-                proc.append(time.perf_counter() - last_rx[0])   # recv() returned -> hand-off
+                lat.append(time.perf_counter() - last_rx[0])
+            c0 = time.thread_time()
             self.bus.send(msg, timeout)
+            bus_cpu[0] += time.thread_time() - c0
+
+        def set_filters(self, f):
+            self.bus.set_filters(f)
 
         def shutdown(self):
             self.bus.shutdown()
 
-    d = Daemon(s.config, s.calibration, s.codec, install_signals=False, bus_factory=TimedBus)
-    th = threading.Thread(target=d.run, daemon=True)
-    th.start()
-    d.ready.wait(10)
-    sim = can.Bus(interface="virtual", channel="bench-lat")
-    send_on_bus(arr, Codec(), sim, speed=1.0)
-    time.sleep(0.2)
-    d.request_stop()
-    th.join(2)
-    sim.shutdown()
-    # the µs rounding of the stamp moves each value by <= 0.5 µs
-    lat.sort()
-    proc.sort()
-    return lat, proc
+    for mode in ("period", "every_input"):
+        lat.clear()
+        bus_cpu[0] = 0.0
+        s = load_setup(None, {"bus": {"interface": "virtual", "channel": ch}, "estimator": {"variant": variant},
+                              "tx": {"mode": mode}})
+        d = Daemon(s.config, s.calibration, s.codec, install_signals=False, bus_factory=TimedBus)
 
+        def run_daemon():
+            c0 = time.thread_time()
+            d.run()
+            cpu["daemon"] = time.thread_time() - c0
 
-# ---------------------------------------------------------------------------------------- callgrind
-TARGETS = ("replay", "core")
-
-
-def callgrind_target(which: str, log: str, variant: str) -> None:
-    """What runs under valgrind: the whole replay, or the core alone fed the log's measurements."""
-    if which == "replay":
-        replay_once(Path(log), variant)
-    elif which == "compiled":  # numba's on-disk cache was filled by the warm-up run outside valgrind
-        replay_once(Path(log), variant, engine="compiled")
-    else:                      # the feed was prepared outside valgrind: only the core is measured
-        import pickle
-
-        with open(log + ".feed.pkl", "rb") as f:
-            core_only(None, variant, pickle.load(f))
-
-
-# numba's cache is per CPU model and valgrind reports another one (haswell here): the compiled target is
-# built for a generic x86-64 (same code natively and under valgrind), compiled natively first
-_GENERIC = {"NUMBA_CPU_NAME": "generic"}
-
-
-def _target_env(which: str) -> dict:
-    import os
-
-    return dict(os.environ, **_GENERIC) if which == "compiled" else dict(os.environ)
-
-
-def _instructions(vg: str, which: str, log: Path, variant: str, td: str) -> int | None:
-    if which == "compiled":      # warm numba's cache for the generic CPU, natively, outside valgrind
-        subprocess.run([sys.executable, __file__, "--callgrind-target", which, "--log", str(log), "--variant",
-                        variant], capture_output=True, text=True, timeout=3600, env=_target_env(which))
-    r = subprocess.run([vg, "--tool=callgrind", f"--callgrind-out-file={td}/cg.{which}.{log.stem}",
-                        sys.executable, __file__, "--callgrind-target", which, "--log", str(log),
-                        "--variant", variant], capture_output=True, text=True, timeout=3600,
-                       env=_target_env(which))
-    m = re.search(r"Collected : (\d+)", r.stderr)
-    if not m:
-        print(f"callgrind {which} failed: {r.stderr[-400:]}", file=sys.stderr)
-        return None
-    return int(m.group(1))
-
-
-def callgrind(short: Path, long: Path, variant: str) -> dict[str, int] | None:
-    """Instructions of each target on two log lengths; the difference cancels start-up and one-time
-    costs (imports, DBC/calibration load, observer construction)."""
-    vg = shutil.which("valgrind")
-    if not vg:
-        return None
-    import pickle
-
-    for log in (short, long):
-        with open(str(log) + ".feed.pkl", "wb") as f:
-            pickle.dump(feed_of(log, variant), f)
-    out = {}
-    targets = TARGETS
-    from estimator.compiled._jit import HAVE_NUMBA
-
-    if variant == "improved" and HAVE_NUMBA:
-        targets = TARGETS + ("compiled",)
-    with tempfile.TemporaryDirectory() as td:
-        for which in targets:
-            for log in (short, long):
-                n = _instructions(vg, which, log, variant, td)
-                if n is None:
-                    return None
-                out[f"{which}.{log.stem}"] = n
-    return out
-
-
-def pct(xs, q):
-    return xs[min(len(xs) - 1, int(q * len(xs)))]
+        th = threading.Thread(target=run_daemon, daemon=True)
+        th.start()
+        d.ready.wait(10)
+        sim = can.Bus(interface="virtual", channel=ch)
+        t0 = time.perf_counter()
+        c0 = time.thread_time()
+        n = send_on_bus(arr, Codec(), sim, speed=1.0)
+        cpu["sender"] = time.thread_time() - c0
+        wall = time.perf_counter() - t0
+        time.sleep(0.2)
+        d.request_stop()
+        th.join(5)
+        sim.shutdown()
+        rx = d.pipeline.n_frames_rx
+        lat.sort()
+        med = statistics.median(lat) * 1e3 if lat else float("nan")
+        p99 = lat[int(0.99 * (len(lat) - 1))] * 1e3 if lat else float("nan")
+        own = cpu["daemon"] - bus_cpu[0]
+        print(f"   {mode:<12} {rx} of {n} frames read over {wall:.1f} s ({n / wall:.0f} frames/s): daemon thread "
+              f"{cpu['daemon'] / rx * 1e6:.0f} us CPU per frame = {cpu['daemon'] / wall * 100:.1f} % of a core, of "
+              f"which the virtual bus's recv/send {bus_cpu[0] / wall * 100:.1f} % -> the daemon's own "
+              f"{own / rx * 1e6:.0f} us per frame = {own / wall * 100:.1f} % (goal <= 5 %); the sender thread "
+              f"{cpu['sender'] / wall * 100:.1f} %; recv -> send median {med:.3f} ms, p99 {p99:.3f} ms "
+              f"({len(lat)} estimates)")
 
 
 def main() -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--minutes", type=float, default=5.0)
-    ap.add_argument("--hour", action="store_true")
-    ap.add_argument("--latency-s", type=float, default=5.0)
-    ap.add_argument("--no-callgrind", action="store_true")
-    ap.add_argument("--callgrind-all", action="store_true", help="callgrind every variant (slow)")
+    ap.add_argument("--hour", action="store_true", help="also the 1-hour log")
     ap.add_argument("--variants", default=",".join(VARIANTS))
-    ap.add_argument("--callgrind-target", choices=TARGETS + ("compiled",))
-    ap.add_argument("--log")
-    ap.add_argument("--variant", default="improved")
+    ap.add_argument("--warm", type=int, default=3, help="warm runs after the first (median taken)")
+    ap.add_argument("--former", metavar="REV", help="also time the former reference engine of this commit")
+    ap.add_argument("--live-s", type=float, default=20.0)
+    ap.add_argument("--skip-process", action="store_true")
+    ap.add_argument("--skip-live", action="store_true")
     a = ap.parse_args()
-    if a.callgrind_target:
-        callgrind_target(a.callgrind_target, a.log, a.variant)
-        return 0
-    from estimator.observers.base import UnknownVariant, observer_class
-
-    variants = []
-    for v in a.variants.split(","):
-        try:
-            observer_class(v)
-            variants.append(v)
-        except UnknownVariant:
-            print(f"(variant {v} not available: skipped)")
-    minutes = 60.0 if a.hour else a.minutes
-    with tempfile.TemporaryDirectory() as td:
-        log = Path(td) / "drive.log"
-        t0 = time.perf_counter()
-        dur = make_log(log, minutes)
-        n_lines = sum(1 for _ in open(log))
-        print(f"log: {dur:.0f} s of production-rate driving, {n_lines} frames "
-              f"({n_lines / dur:.0f} frames/s), made in {time.perf_counter() - t0:.1f} s")
-
-        # 1. latency
-        lat_v = "improved" if "improved" in variants else variants[0]
-        print(f"\n1. latency input frame rx -> estimate hand-off to bus.send (event mode, {lat_v}, "
-              "virtual bus, sim + daemon threads in one process)")
-        for label, sw in (("default GIL switch interval 5 ms", None), ("sys.setswitchinterval(1e-4)", 1e-4)):
-            old_sw = sys.getswitchinterval()
-            if sw:
-                sys.setswitchinterval(sw)
-            lat, proc = latency(a.latency_s, lat_v)
-            sys.setswitchinterval(old_sw)
-            if lat:
-                print(f"   {label:<34} rx stamp -> hand-off: median {statistics.median(lat) * 1e3:.3f} ms, "
-                      f"p99 {pct(lat, 0.99) * 1e3:.3f} ms, max {lat[-1] * 1e3:.2f} ms | recv() return -> "
-                      f"hand-off: median {statistics.median(proc) * 1e3:.3f} ms, p99 {pct(proc, 0.99) * 1e3:.3f}"
-                      f" ms ({len(lat)} estimates)")
-        print("   goal: p99 <= 0.5 ms")
-
-        # 3 (+2 CPU). throughput
-        c0 = time.process_time()
-        n_naive, t_naive = naive_loop(log)
-        c_naive = time.process_time() - c0
-        print(f"\n3. replay throughput over the same {dur:.0f} s log (wall clock; CPU columns = process time, "
-              "which a shared machine's load does not inflate)")
-        print(f"   {'path':<34} {'frames/s':>10} {'x real time':>12} {'vs naive':>9} {'CPU us/frame':>13} "
-              f"{'CPU x real time':>16} {'CPU vs naive':>13}")
-        print(f"   {'naive: LogReader + cantools':<34} {n_naive / t_naive:>10.0f} {dur / t_naive:>12.0f} "
-              f"{1.0:>9.2f} {c_naive / n_naive * 1e6:>13.1f} {dur / c_naive:>16.0f} {1.0:>13.2f}")
-        cpu_rows = []
-        runs = [(v, "python") for v in variants]
-        if "improved" in variants:
-            from estimator.compiled._jit import HAVE_NUMBA
-
-            if HAVE_NUMBA:
-                # compile (or load numba's on-disk cache) outside the timed run: a one-time cost per install
-                t_c = time.perf_counter()
-                replay_once(short_log(log, Path(td)), "improved", out=Path(td) / "warm-out.log", engine="compiled")
-                print(f"   (compiled engine: first use / cache load {time.perf_counter() - t_c:.1f} s, not in the "
-                      "timed runs)")
-                runs.append(("improved", "compiled"))
-            else:
-                print("   (numba not installed: no compiled-engine row)")
-        outs = {}
-        for v, engine in runs:
-            out = Path(td) / f"out-{v}-{engine}.log"
-            res, wall, cpu, p = replay_once(log, v, out=out, engine=engine)
-            outs[(v, engine)] = out
-            fps = res.frames_in / wall
-            label = f"replay --variant {v} --engine {engine}"
-            print(f"   {label:<34} {fps:>10.0f} {dur / wall:>12.0f} "
-                  f"{fps / (n_naive / t_naive):>9.2f} {cpu / res.frames_in * 1e6:>13.1f} {dur / cpu:>16.0f} "
-                  f"{c_naive / cpu:>13.2f}")
-            if engine == "python":
-                cpu_rows.append((v, cpu / res.frames_in, p.stats["steps"], cpu))
-        if ("improved", "compiled") in outs and ("improved", "python") in outs:
-            same = outs[("improved", "compiled")].read_bytes() == outs[("improved", "python")].read_bytes()
-            print(f"   compiled vs python output log (improved): {'identical bytes' if same else 'DIFFERENT'}")
-        print("   goals: improved >= 500x real time (hour log), >= 5x the naive loop")
-
-        print("\n2. CPU time (process_time)")
-        for v, per_frame, _steps, _cpu in cpu_rows:
-            st, nf, core_cpu = core_only(log, v)
-            print(f"   {v:<9} per input frame {per_frame * 1e6:7.1f} us (whole replay) | core alone: "
-                  f"{core_cpu / max(st, 1) * 1e6:6.2f} us per observer step ({st} steps), "
-                  f"{core_cpu / max(nf, 1) * 1e6:6.1f} us per input frame")
-        if not a.no_callgrind:
-            lines = open(log).readlines()
-            per_s = int(n_lines / dur)
-            short, long = Path(td) / "short.log", Path(td) / "long.log"
-            short.write_text("".join(lines[:2 * per_s]))           # 2 s and 4 s of log under valgrind
-            long.write_text("".join(lines[:4 * per_s]))
-            for v in (variants if a.callgrind_all else [lat_v]):
-                cg = callgrind(short, long, v)
-                if cg is None:
-                    print("   (valgrind not available)")
-                    break
-                r_s, *_ = replay_once(short, v)
-                r_l, *_ = replay_once(long, v)
-                st_s, nf_s, _ = core_only(short, v)
-                st_l, nf_l, _ = core_only(long, v)
-                d_frames = r_l.frames_in - r_s.frames_in
-                per_frame = (cg["replay.long"] - cg["replay.short"]) / d_frames
-                per_step = (cg["core.long"] - cg["core.short"]) / max(st_l - st_s, 1)
-                print(f"   callgrind {v:<9} whole replay {per_frame:>8.0f} instr per input frame | core alone "
-                      f"(update+advance) {per_step:>7.0f} instr per observer step  (4 s - 2 s log: "
-                      f"{d_frames} frames, {st_l - st_s} steps; deterministic)")
-                if "compiled.long" in cg:
-                    per_c = (cg["compiled.long"] - cg["compiled.short"]) / d_frames
-                    print(f"   callgrind {v:<9} compiled replay {per_c:>8.0f} instr per input frame "
-                          f"({per_frame / per_c:.1f}x fewer than the reference path; numba code for a generic "
-                          "x86-64, NUMBA_CPU_NAME=generic)")
+    variants = [v for v in a.variants.split(",") if v]
+    if not a.skip_process:
+        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former)
+    in_process_section(variants)
+    if not a.skip_live:
+        live_section(a.live_s)
+    print(f"\n   load average at the end: {os.getloadavg()[0]:.1f}")
     return 0
 
 
