@@ -11,6 +11,7 @@ cdef class MessageCheck:
     cdef public MessageLayout layout
     cdef public str name
     cdef public int length, stuck_after, last_counter, same_count, counter_mode, counter_mod, max_delta, lost
+    cdef public long long e2e
     cdef public double timeout, last_t
     cdef public bint has_last, timed_out, check_crc
     cdef public list parts, ranged, bad

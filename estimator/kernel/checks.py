@@ -71,6 +71,7 @@ class MessageCheck:
         self.last_counter = -1
         self.same_count = 0
         self.lost = 0                   # frames the receiver itself lost since the last one (note_lost)
+        self.e2e = 0                    # its E2E errors (dlc .. counter_sequence: the kinds 4..9)
         self.counter_mode = NO_COUNTER
         self.check_crc = e2e and lay.has_e2e
         self.parts = []
@@ -186,6 +187,7 @@ class MessageCheck:
                     return K_COUNTER_SEQUENCE
                 kind = K_COUNTER_SKIPPED
                 self.counts[K_COUNTER_SKIPPED] += 1
+                self.e2e += 1
                 self.counts[K_FRAMES_LOST] += delta - 1
         self.last_counter = c
         self.same_count = 1
@@ -193,6 +195,8 @@ class MessageCheck:
 
     def _reject(self, kind: int) -> int:
         self.counts[kind] += 1
+        if K_DLC <= kind <= K_COUNTER_SEQUENCE:     # (contract: the E2E kinds are 4..9)
+            self.e2e += 1
         return kind
 
     def _silent_before(self, t: float) -> bool:

@@ -27,6 +27,8 @@ A_X = 14             # longitudinal acceleration
 N_MEAS = 15
 MAX_SAMPLES = 64     # samples one input frame can give (measurements + invalid marks)
 QUEUE_CAPACITY = 16384   # samples the core holds between two advances
+MAX_NODES = 64       # speed-ratio nodes of a converter map (calibration)
+MAX_GEARS = 16       # forward gears of a transmission (calibration)
 MEASUREMENT_NAMES = ("omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "v_w_fl", "v_w_fr", "v_w_rl",
                      "v_w_rr", "T_e_ecu", "pedal", "gear_actual", "gear_target", "p_brake", "a_x")
 MEASUREMENT_INDEX = {n: i for i, n in enumerate(MEASUREMENT_NAMES)}
@@ -48,7 +50,7 @@ K_TIMEOUT = 12
 N_KINDS = 13
 KIND_NAMES = ("ok", "ignored", "remote", "error_frame", "dlc", "crc", "counter_repeated", "counter_skipped",
               "counter_stuck", "counter_sequence", "frames_lost", "range", "timeout")
-#: kinds in the status frame's E2EErrorCount
+#: kinds in the status frame's E2EErrorCount (K_DLC .. K_COUNTER_SEQUENCE, contiguous: checks.py relies on it)
 E2E_KINDS = ("dlc", "crc", "counter_repeated", "counter_skipped", "counter_stuck", "counter_sequence")
 
 # ---- EstimatorStatus.EstimatorState

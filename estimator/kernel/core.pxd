@@ -3,12 +3,16 @@ from libc.math cimport floor, ceil
 from estimator.kernel._contract cimport *
 from estimator.kernel.observers.base cimport Measurements, Observer
 
+cdef double INF
+
 cdef class EstimatorCore:
     cdef public object cal
     cdef public str variant
     cdef public double dt, timeout, settle_time
     cdef public Observer observer
     cdef public tuple required
+    cdef int req[N_MEAS]
+    cdef int n_required
     cdef public long long samples, late, nonfinite, dropped
     cdef double q_t[QUEUE_CAPACITY]
     cdef int q_i[QUEUE_CAPACITY]
@@ -26,7 +30,7 @@ cdef class EstimatorCore:
     @cython.locals(k=cython.longlong, n=int, j=int)
     cdef void _make_room(self)
     cpdef void invalidate(self, int i)
-    @cython.locals(m=Measurements, lo=double, i=int)
+    @cython.locals(m=Measurements, lo=double, i=int, j=int)
     cdef double _fresh_until(self)
     @cython.locals(t0=double, dt=double, k=cython.longlong)
     cdef long long _k_last_at_or_before(self, double x)

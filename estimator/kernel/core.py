@@ -37,6 +37,8 @@ if not cython.compiled:                # compiled: C enum members / libc (_contr
 from estimator.kernel.contract import MEASUREMENT_INDEX, MEASUREMENT_NAMES
 from estimator.kernel.observers.base import Measurements, observer_class
 
+INF = math.inf
+
 
 class Estimate(NamedTuple):
     step: int
@@ -67,6 +69,11 @@ class EstimatorCore:
         self.settle_time = float(max(self.observer.settle_time,
                                      cal.validity.settle_time if settle_time is None else settle_time))
         self.required = tuple(self.observer.required) or (0,)
+        self.n_required = len(self.required)
+        if not cython.compiled:
+            self.req = [0] * N_MEAS
+        for j in range(self.n_required):
+            self.req[j] = self.required[j]
         self.samples = self.late = self.nonfinite = self.dropped = 0
         if not cython.compiled:
             self.q_t = [0.0] * QUEUE_CAPACITY
@@ -162,10 +169,11 @@ class EstimatorCore:
     def _fresh_until(self) -> float:
         """Latest step time at which all required inputs are still fresh (-inf if one is invalid)."""
         m = self.meas
-        lo = math.inf
-        for i in self.required:
+        lo = INF
+        for j in range(self.n_required):
+            i = self.req[j]
             if not m.valid[i]:
-                return -math.inf
+                return -INF
             if m.stamp[i] < lo:
                 lo = m.stamp[i]
         return lo + self.timeout
@@ -173,7 +181,7 @@ class EstimatorCore:
     def _k_last_at_or_before(self, x: float) -> int:
         """Largest k with t0 + k*dt <= x (exact in floating point)."""
         t0, dt = self.t0, self.dt
-        if x == math.inf:
+        if x == INF:
             return 1 << 62
         k = cython.cast(cython.longlong, floor((x - t0) / dt))
         while t0 + (k + 1) * dt <= x:

@@ -39,3 +39,5 @@ cdef class InputStage:
     cdef int take(self, InputMessage m, const unsigned char* data, int n, double t)
     @cython.locals(mask=int, k=int, m=InputMessage, e=MapEntry, timed=bint)
     cpdef int poll_timeouts(self, double now)
+    @cython.locals(n=cython.longlong, m=InputMessage)
+    cpdef long long e2e_total(self)

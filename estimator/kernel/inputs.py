@@ -35,7 +35,7 @@ MASK_BITS = {"EngineData": 0, "TransmissionSpeeds": 1, "TransmissionOutput": 2, 
 # without these the observers cannot run (paper: engine, turbine, output-shaft and wheel speeds)
 REQUIRED = frozenset({"omega_e", "omega_t", "omega_out", "v_w_fl", "v_w_fr", "v_w_rl", "v_w_rr"})
 INTEGER_MEASUREMENTS = frozenset({"gear_actual", "gear_target"})
-_E2E = tuple(KIND_NAMES.index(k) for k in E2E_KINDS)
+assert tuple(KIND_NAMES.index(k) for k in E2E_KINDS) == tuple(range(4, 10))   # checks.MessageCheck.e2e
 
 
 class MapEntry:
@@ -234,10 +234,13 @@ class InputStage:
     # ------------------------------------------------------------------------------------ counts
     @property
     def e2e_errors(self) -> int:
+        return self.e2e_total()
+
+    def e2e_total(self) -> int:
+        """dlc + crc + counter_* over all input messages (the status frame's E2EErrorCount)."""
         n = 0
         for m in self.messages:
-            for k in _E2E:
-                n += m.check.count(k)
+            n += m.check.e2e
         return n
 
     def counts(self) -> dict[str, int]:

@@ -7,7 +7,9 @@ from estimator.kernel.inputs cimport InputMessage, InputStage
 from estimator.kernel.outputs cimport OutputFrames
 
 cdef class Pipeline:
-    cdef public object config, calibration, codec, out_codec, frame_time, held, tap_ids, _timer
+    cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer
+    cdef public double frame_t
+    cdef public bint has_frame
     cdef public str variant
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask
     cdef public InputStage inputs
@@ -21,7 +23,7 @@ cdef class Pipeline:
     cdef public double dt
     cdef public long long n_frames_rx, n_frames_input, n_frames_rejected, n_frames_ignored, n_frames_own
     cdef public long long n_late_frames, n_frames_tx, n_estimates, n_steps, n_resumes, n_resets
-    cdef public long long n_time_outliers, n_time_jumps, rx_dropped
+    cdef public long long n_time_outliers, n_time_jumps, rx_dropped, n_valid_estimates
     cdef public list tapped
     cdef public EstimatorCore core
 

@@ -105,6 +105,7 @@ class Pipeline:
         self.step_time_ns = 0      # time spent in core.advance, if the shell gave a timer (metrics)
         for name in STAT_NAMES:
             setattr(self, "n_" + name, 0)
+        self.n_valid_estimates = 0     # estimates sent valid (of n_estimates)
         self.rx_dropped = 0        # set by the shell: input frames its receive path lost (RxDropCount)
         self.tap_ids = frozenset()
         self.tapped = []
@@ -122,7 +123,8 @@ class Pipeline:
         self.has_sent = False
         self.sent_step = 0
         self.e2e_at_status = 0     # E2EErrorCount at the previous status frame
-        self.frame_time = None
+        self.frame_t = 0.0         # the stamp the last frame was taken at (frame_time)
+        self.has_frame = False
         self.held = None           # a frame beyond the horizon, until the next: (t_us, id, flags, data)
         self.has_end = False
         self.t_end_us = 0          # latest stamp seen within the horizon (incl. our own frames)
@@ -238,6 +240,11 @@ class Pipeline:
                 f"timeouts=0x{self.timeout_mask:02X}")
 
     @property
+    def frame_time(self) -> float | None:
+        """The (µs-quantised, non-decreasing) stamp the last frame was taken at: what a recording stores."""
+        return self.frame_t if self.has_frame else None
+
+    @property
     def end_time(self) -> float | None:
         """Latest stamp (s) of a frame within the horizon of the time base (None before the first input)."""
         if not self.has_last:
@@ -292,7 +299,8 @@ class Pipeline:
         the next frame decides: back near the time base -> the held one was an outlier (dropped, counted);
         near the held one -> the time base restarts there (counted): the old one is finished as the live
         daemon would have (its grid up to silence), then both frames are taken on the new one."""
-        self.frame_time = t_us / 1e6
+        self.frame_t = t_us / 1e6
+        self.has_frame = True
         held = self.held
         if held is not None:
             h_us = held[0]
@@ -327,7 +335,8 @@ class Pipeline:
                 self._run_grid(t_us)
             self.last_us = t_us
         t = t_us / 1e6
-        self.frame_time = t
+        self.frame_t = t
+        self.has_frame = True
         if had_last and (not self.has_end or t_us > self.t_end_us):
             self.t_end_us = t_us
             self.has_end = True
@@ -424,7 +433,7 @@ class Pipeline:
             self.state = STATE_INIT
         elif not self._valid():
             self.state = STATE_FAULT
-        elif self.timeout_mask or self.inputs.e2e_errors != self.e2e_at_status:
+        elif self.timeout_mask or self.inputs.e2e_total() != self.e2e_at_status:
             self.state = STATE_DEGRADED
         else:
             self.state = STATE_OK
@@ -444,6 +453,7 @@ class Pipeline:
         T_c, T_c1, T_c2, T_o, T_L = c.T_c, c.T_c1, c.T_c2, c.T_o, c.T_L
         finite = isfinite(T_c) and isfinite(T_c1) and isfinite(T_c2) and isfinite(T_o) and isfinite(T_L)
         valid = 1 if finite and self._valid() else 0
+        self.n_valid_estimates += valid
         if not finite:          # never put NaN/inf on the bus: zeros, marked invalid
             T_c = T_c if isfinite(T_c) else 0.0
             T_c1 = T_c1 if isfinite(T_c1) else 0.0
@@ -455,7 +465,7 @@ class Pipeline:
         self.n_frames_tx += 2
 
     def _status_frame(self, t_us: int) -> None:
-        e2e = self.inputs.e2e_errors
+        e2e = self.inputs.e2e_total()
         self.e2e_at_status = e2e
         self.out.status_frame(t_us, self.state, self.variant_code, self.timeout_mask & 0xFF,
                               e2e if e2e < 65535 else 65535, self.dbc_hash, self.cal_hash, self.rx_dropped)

@@ -135,7 +135,7 @@ class ImprovedObserver(Observer):
         self.kappa_lim_c = im.kappa_limit_coast
         # coast-branch scale learnt per speed-ratio node (the map's error there is one of shape, not a
         # single scale): the calibration's SR nodes >= 1, continued at its last spacing up to SR 2
-        sr_c = [s for s in self.tc.sr if s >= 1.0] or [1.0]
+        sr_c = [s for s in self.tc.nodes() if s >= 1.0] or [1.0]
         step = (sr_c[-1] - sr_c[-2]) if len(sr_c) > 1 else 0.1
         while sr_c[-1] < 2.0:
             sr_c.append(sr_c[-1] + step)

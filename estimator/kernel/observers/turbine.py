@@ -7,6 +7,14 @@ the turbine drives the pump. C is interpolated linearly (it stays finite at SR =
 """
 from __future__ import annotations
 
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
+    from estimator.kernel.contract import MAX_NODES
+
 RPM_PER_RAD_S = 60.0 / (2.0 * 3.141592653589793)
 
 
@@ -15,10 +23,15 @@ class ConverterMap:
 
     def __init__(self, cal, scale: float = 1.0, omega_min: float = 5.0):
         tc = cal.torque_converter
-        self.sr = [float(x) for x in tc.speed_ratio]
-        self.tr = [float(x) for x in tc.torque_ratio]
-        self.cap = [float(x) for x in tc.capacity]
-        self.n = len(self.sr)
+        self.n = len(tc.speed_ratio)
+        if self.n > MAX_NODES:
+            raise ValueError(f"converter map: {self.n} speed-ratio nodes, at most {MAX_NODES}")
+        if not cython.compiled:
+            self.sr, self.tr, self.cap = [0.0] * MAX_NODES, [0.0] * MAX_NODES, [0.0] * MAX_NODES
+        for i in range(self.n):
+            self.sr[i] = float(tc.speed_ratio[i])
+            self.tr[i] = float(tc.torque_ratio[i])
+            self.cap[i] = float(tc.capacity[i])
         self.scale = scale          # multiplicative capacity correction
         self.omega_min = omega_min  # rad/s: below this engine speed the map gives no torque
         # results of the last point() / turbine()
@@ -36,7 +49,11 @@ class ConverterMap:
                 hi = mid
         return lo
 
-    def interp(self, table: list, s: float) -> float:
+    def nodes(self) -> list[float]:
+        """The speed-ratio nodes (Python callers)."""
+        return [self.sr[i] for i in range(self.n)]
+
+    def interp(self, table, s: float) -> float:
         """Linear interpolation of `table` over the speed-ratio nodes, clamped at both ends."""
         sr = self.sr
         if s <= sr[0]:
