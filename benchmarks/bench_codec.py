@@ -25,7 +25,8 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 
 from dbc.codec import Codec  # noqa: E402
 from estimator.service.io import CandumpWriter, open_log  # noqa: E402
-from estimator.service.rxcheck import RxChecker  # noqa: E402
+from estimator.kernel.inputs import InputStage  # noqa: E402
+from estimator.service.signal_map import load_signal_map  # noqa: E402
 
 INPUTS = ("EngineData", "TransmissionSpeeds", "TransmissionOutput", "WheelSpeeds", "ChassisData")
 
@@ -102,11 +103,12 @@ def main(argv=None):
 
     rx_frames = list(zip(ids, frames))
 
-    def ours_rx():
-        rx = RxChecker(codec, INPUTS)
-        chk = rx.check_raw
+    smap = load_signal_map()
+
+    def ours_rx():  # the kernel's input stage: DLC/CRC/counter/range checks + the signal map to SI
+        on_frame = InputStage(codec, smap).on_frame
         for k, (i, d) in enumerate(rx_frames):
-            chk(k * 0.002, i, d)
+            on_frame(i, d, k * 0.002)
 
     def naive_rx():  # what a straightforward loop does: cantools decode + cantools CRC check
         from cantools.autosar.end_to_end import check_profile2_crc
@@ -116,7 +118,7 @@ def main(argv=None):
             check_profile2_crc(d, dids[m][d[1] & 15])
             db.decode_message(i, d, decode_choices=False)
 
-    row("rxcheck (DLC/CRC/counter/range)", n, ours_rx, naive_rx, "cantools CRC + decode")
+    row("input stage (checks + map)", n, ours_rx, naive_rx, "cantools CRC + decode")
 
     # candump reading: write the frames as a log, read with ours and python-can's reader
     with tempfile.TemporaryDirectory() as td:
@@ -135,23 +137,17 @@ def main(argv=None):
 
         row("candump log -> can.Message", n, ours_read, pycan_read, "python-can reader")
 
-        from estimator.service.signal_map import load_signal_map
-        smap = load_signal_map().compile(codec)
-
         def ours_input():  # the whole bus-layer input path of a replay: read, check, map to SI
-            rx = RxChecker(codec, smap.messages)
-            chk, apply = rx.check_raw, smap.apply
+            on_frame = InputStage(codec, smap).on_frame
             for m in open_log(path):
-                r = chk(m.timestamp, m.arbitration_id, m.data)
-                if r.ok:
-                    apply(r.message, r.signals)
+                on_frame(m.arbitration_id, m.data, m.timestamp)
 
         def naive_input():  # python-can reader + cantools decode, no checks
             dec = db.decode_message
             for m in can.CanutilsLogReader(path):
                 dec(m.arbitration_id, m.data)
 
-        t_in = row("input path: read+rxcheck+map", n, ours_input, naive_input, "python-can + cantools")
+        t_in = row("input path: read+checks+map", n, ours_input, naive_input, "python-can + cantools")
         print(f"{'':<34} bus layer alone: {n / 400 / t_in:,.0f}x real time at 400 frames/s "
               f"({t_in / n * 1e6:.1f} us per input frame)")
 

@@ -25,7 +25,8 @@ import numpy as np
 DEFAULT_SCENARIO = "city-cycle"
 DEFAULT_DURATION = 30.0     # s of it: launch, 1->2->...->5 upshifts, downshifts; keeps the demo short
 CHANNEL = "clutch-demo"
-MAX_AHEAD = 500
+MAX_AHEAD = 500            # input frames in flight at most (sender waits for the daemon beyond)
+STALL_S = 5.0              # the daemon read nothing for this long while frames wait for it: give up
 
 
 def truth_arrays(result, step: int = 1) -> dict[str, np.ndarray]:
@@ -37,6 +38,25 @@ def truth_arrays(result, step: int = 1) -> dict[str, np.ndarray]:
         if n in result:
             out[n] = np.asarray(result[n], dtype=float)[::step]
     return out
+
+
+class DemoStalled(RuntimeError):
+    """The in-process daemon stopped taking frames: the demo ends with a one-line error, never waits."""
+
+
+def _wait_for(daemon, th, behind, what: str) -> None:
+    """Wait while `behind()` (frames the daemon has not taken yet), as long as the daemon thread lives
+    and makes progress; no progress for STALL_S -> DemoStalled naming the counts."""
+    pipe = daemon.pipeline
+    last, t_last = pipe.n_frames_rx, time.monotonic()
+    while behind() and th.is_alive():
+        n = pipe.n_frames_rx
+        if n != last:
+            last, t_last = n, time.monotonic()
+        elif time.monotonic() - t_last > STALL_S:
+            raise DemoStalled(f"demo: the daemon took no frame for {STALL_S:g} s {what} (received "
+                              f"{n}; {daemon.status_text()})")
+        time.sleep(0.001)
 
 
 class _Listener:
@@ -66,9 +86,9 @@ def _figures(truth, est, frames, setup, out: Path, title: str) -> list[Path]:
     """The figures of estimator/plot.py: one file each + overview.png; the bus's speeds decoded from
     the frames the sim node sent (through the signal map, as the daemon read them)."""
     from estimator import plot
-    from estimator.service.io.frames import FrameArrays
 
-    measured = plot.measured_from_frames(FrameArrays.from_messages(frames), setup.codec, setup.signal_map,
+    rows = [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in frames]
+    measured = plot.measured_from_frames(plot.FrameArrays(rows), setup.codec, setup.signal_map,
                                          setup.calibration)
     data = plot.PlotData(est, truth, measured, title)
     paths = plot.write_figures(data, out)
@@ -119,7 +139,15 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
     input_ids.update(daemon.pipeline.inputs.input_ids)
     collector = EstimateCollector(codec, daemon.pipeline.tx_ids)
     listener = _Listener(CHANNEL, collector)
-    th = threading.Thread(target=daemon.run, name="demo-daemon", daemon=True)
+    failed: list[BaseException] = []
+
+    def run_daemon():
+        try:
+            daemon.run()
+        except BaseException as e:  # noqa: BLE001 - reported below as the demo's one-line error
+            failed.append(e)
+
+    th = threading.Thread(target=run_daemon, name="demo-daemon", daemon=True)
     th.start()
     if not daemon.ready.wait(10):
         raise RuntimeError("demo: the daemon did not open the virtual bus")
@@ -134,16 +162,12 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
                 delay = t0 + m.timestamp / speed - time.perf_counter()
                 if delay > 0:
                     time.sleep(delay)
-            else:   # as fast as the daemon keeps up: at most MAX_AHEAD input frames in flight
-                while sent_inputs - pipe.n_frames_rx > MAX_AHEAD and th.is_alive():
-                    time.sleep(0.001)
+            elif sent_inputs - pipe.n_frames_rx > MAX_AHEAD:   # as fast as the daemon keeps up
+                _wait_for(daemon, th, lambda: sent_inputs - pipe.n_frames_rx > MAX_AHEAD,
+                          f"with {sent_inputs} of {n_inputs} input frames sent")
             sim_bus.send(m)
             sent_inputs += m.arbitration_id in input_ids
-        last, t_last = -1, time.monotonic()
-        while pipe.n_frames_rx < n_inputs and th.is_alive() and time.monotonic() - t_last < 2.0:
-            if pipe.n_frames_rx != last:
-                last, t_last = pipe.n_frames_rx, time.monotonic()
-            time.sleep(0.01)
+        _wait_for(daemon, th, lambda: pipe.n_frames_rx < n_inputs, f"after all {n_inputs} input frames were sent")
         time.sleep(0.1)        # the last estimate frames reach the listener
     finally:
         daemon.request_stop()
@@ -151,6 +175,8 @@ def run_demo(scenario: str | None = None, duration: float | None = None, profile
         listener.close()
         sim_bus.shutdown()
     wall = time.perf_counter() - t0
+    if failed:
+        raise DemoStalled(f"demo: the daemon failed: {type(failed[0]).__name__}: {failed[0]}")
     est = collector.arrays()
     # truth at 2 ms (the plant saves 1 ms): 5 truth instants per 10 ms estimate, half the scoring time
     truth = truth_arrays(result, step=max(1, round(0.002 / result.save_dt)))

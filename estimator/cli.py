@@ -413,7 +413,7 @@ def _explain_signal_map(a, over) -> None:
 
 
 def cmd_demo(a) -> int:
-    from clutch_demo import run_demo   # the only place estimator/ reaches the plant
+    from clutch_demo import DemoStalled, run_demo   # the only place estimator/ reaches the plant
 
     _setup_logging(a.log_level or "warning")
     try:
@@ -421,6 +421,8 @@ def cmd_demo(a) -> int:
                  variant=a.variant, out_dir=_resolve_out_dir(a, "demo"), plots=not a.no_plots, speed=a.speed)
     except ValueError as e:
         raise CliError(str(e), EXIT_CONFIG) from None
+    except DemoStalled as e:
+        raise CliError(str(e), EXIT_INTERNAL) from None
     return EXIT_OK
 
 

@@ -5,8 +5,7 @@
     ├── ConfigError                 2  service config (estimator.config)
     │   ├── SetupError              2  config + DBC + signal map + calibration (estimator.service.setup)
     │   ├── CalibrationError        2  calibration file (estimator.calibration)
-    │   ├── SignalMapError          2  signal map file (estimator.service.signal_map)
-    │   └── EngineError             2  a replay engine that cannot run (estimator.service.replay)
+    │   └── SignalMapError          2  signal map file (estimator.service.signal_map)
     ├── LogError                    3  unreadable input log / unwritable output (estimator.service.io)
     └── BusError                    4  the CAN bus cannot be opened (estimator.service.daemon)
 
@@ -57,10 +56,6 @@ class CalibrationError(ConfigError):
 
 class SignalMapError(ConfigError):
     """An unreadable or malformed signal map (one-line message)."""
-
-
-class EngineError(ConfigError):
-    """`--engine compiled` asked for where the compiled engine cannot run (one line: why)."""
 
 
 class LogError(EstimatorError):
