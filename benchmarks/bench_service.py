@@ -102,7 +102,10 @@ def n_frames(path: Path) -> int:
 
 # ----------------------------------------------------------------------------------- processes
 def timed(cmd, env=None, cwd=ROOT) -> tuple[float, float, str]:
-    """(wall s, child CPU s, stderr) of one process."""
+    """(wall s, child CPU s, stderr) of one process, in a user's environment: bytecode caches written and
+    read (PYTHONDONTWRITEBYTECODE dropped: with it every start-up recompiles the package, +0.1-0.2 s)."""
+    env = dict(os.environ if env is None else env)
+    env.pop("PYTHONDONTWRITEBYTECODE", None)
     r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     p = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True)

@@ -18,7 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 
 from estimator.errors import (EXIT_BUS, EXIT_CONFIG, EXIT_INTERNAL, EXIT_LOG, EXIT_OK,  # noqa: F401
                               EstimatorError)
@@ -44,6 +43,17 @@ def _version() -> str:
         return version("clutch-torque-estimator")
     except PackageNotFoundError:   # pragma: no cover - a source tree without an install
         return "unknown"
+
+
+class _VersionAction(argparse.Action):
+    """--version, looked up only when asked for (importlib.metadata costs ~0.1 s of every start-up)."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"{parser.prog} {_version()}")
+        parser.exit()
 
 
 def _setup_logging(level: str) -> None:
@@ -108,16 +118,19 @@ def _resolve_out_dir(a, cmd: str) -> str:
     return a.out_dir or a.out_dir_default
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(command: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with `command` (the one being run) the python-can bus arguments are only
+    added where that command takes them (importing python-can costs ~0.3 s of a replay's start-up)."""
     ap = argparse.ArgumentParser(prog="estimator", description="Clutch/output-shaft torque estimator "
                                  "for CAN buses (UIO + SMO after Han, Choi & Oh).")
-    ap.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
+    ap.add_argument("--version", action=_VersionAction, help="show the version and exit")
     _global(ap, top=True)
     sub = ap.add_subparsers(dest="cmd", metavar="COMMAND")
     sub.required = True
 
     r = sub.add_parser("run", help="the daemon: estimate live on a CAN bus")
-    _bus(r)
+    if command in (None, "run"):
+        _bus(r)
     r.add_argument("--tx-channel", help="separate channel to transmit on")
     r.add_argument("--listen-only", action="store_true", help="never transmit")
     r.add_argument("--record", metavar="FILE", help="record inputs + estimates to this candump log")
@@ -125,7 +138,8 @@ def build_parser() -> argparse.ArgumentParser:
     _common(r)
 
     m = sub.add_parser("monitor", help="live terminal view of the estimates on a bus (or a log played back)")
-    _bus(m)
+    if command in (None, "monitor"):
+        _bus(m)
     m.add_argument("--log", nargs="+", metavar="LOG", help="play these logs instead of listening to a bus")
     m.add_argument("--speed", type=float, default=1.0, metavar="X",
                    help="--log: X times real time (default 1; 0 = as fast as possible)")
@@ -303,7 +317,9 @@ def cmd_replay(a) -> int:
     t0 = time.perf_counter()
     try:
         with _interruptible(plan, "replay"), plan.writing(out) as tmp, _replay_progress(a.logs, pipe):
-            res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel)
+            # estimates decoded back only where an output needs them (CSV, report): memory stays flat
+            res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
+                             collect=bool(a.csv or a.report))
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
@@ -325,8 +341,8 @@ def cmd_replay(a) -> int:
             (f", {st['time_jumps']} time discontinuities" if st["time_jumps"] else "")
         print(f"estimator replay: {res.frames_in} frames ({res.inputs} inputs, {st['frames_rejected']} "
               f"rejected, {st['late_frames']} late{jumps}) over {covered:.3f} s of log -> "
-              f"{res.frames_out} frames out, {len(res.estimates['t'])} estimates "
-              f"({np.mean(res.estimates['valid']) * 100 if len(res.estimates['t']) else 0:.1f} % valid); "
+              f"{res.frames_out} frames out, {pipe.n_estimates} estimates "
+              f"({100 * pipe.n_valid_estimates / max(1, pipe.n_estimates):.1f} % valid); "
               f"{wall:.2f} s wall = {speed:.0f}x real time", file=sys.stderr)
         errs = pipe.inputs.error_counts()
         if errs:
@@ -524,8 +540,15 @@ COMMANDS = {"run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "plot"
             "check-config": cmd_check_config, "report": cmd_report}
 
 
+def _command_of(argv: list[str]) -> str | None:
+    """The subcommand about to run when the first word that is no option names one, else None (all)."""
+    word = next((w for w in argv if not w.startswith("-")), None)
+    return word if word in COMMANDS and word not in ("run", "monitor") else None
+
+
 def main(argv=None) -> int:
-    ap = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    ap = build_parser(_command_of(argv))
     a = ap.parse_args(argv)
     try:
         return COMMANDS[a.cmd](a)

@@ -215,7 +215,8 @@ def test_a_broken_gz_log_is_exit_3(tmp_path, capsys, damage):
 def test_sigterm_keeps_a_partial_output_and_the_old_file(tmp_path):
     """SIGTERM mid-replay: exit 143, the work done so far in OUT.partial, an existing OUT untouched."""
     frames = []
-    for r in range(40):                       # 160 s of log: several seconds of reference replay
+    for r in range(160):                      # 640 s of log: the first 1 MiB of output is flushed well
+                                              # before the end (plain Python: tens of seconds in all)
         frames += [_stamp(m, m.timestamp + r * 4.0) for m in FRAMES]
     log = _write(tmp_path / "long.log", frames)
     out = tmp_path / "est.log"

@@ -25,12 +25,15 @@ import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 
 from estimator.errors import LogError  # noqa: F401 - one tree (estimator/errors.py); replay's callers catch it
 from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
 from estimator.kernel.pipeline import Pipeline
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
 
 log = logging.getLogger("estimator.replay")
 
@@ -94,6 +97,8 @@ class EstimateCollector:
         self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         a = np.array(self.rows, dtype=float).reshape(-1, len(EST_FIELDS))
         out = {k: a[:, i] for i, k in enumerate(EST_FIELDS)}
         out["valid"] = out["valid"].astype(bool)
@@ -129,6 +134,8 @@ class TruthCollector:
         return len(self.data[TRUTH_CLUTCH]) > 1 and len(self.data[TRUTH_DRIVELINE]) > 1
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         c, d = self.data[TRUTH_CLUTCH], self.data[TRUTH_DRIVELINE]
         t = np.array([x[0] for x in c])
         td = np.array([x[0] for x in d])

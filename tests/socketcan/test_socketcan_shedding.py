@@ -6,7 +6,9 @@ Under TCG the guest is slow enough to fall behind production traffic (docs/vm.md
 - with the production default (bus.max_lag = 0.25 s) the daemon sheds its backlog (newest frame of each
   input kept) and its socket never overflows;
 - with shedding off and a small receive queue (net.core.rmem_default/rmem_max lowered while the daemon
-  opens its socket) the kernel drops frames at the full queue, and the daemon counts them exactly.
+  opens its socket) the kernel drops frames at the full queue, and the daemon counts them exactly. Since
+  the compiled kernel the TCG guest's daemon keeps up with the log, so this test stalls it (SIGSTOP for
+  STALL_S of the playback, then SIGCONT: a CPU taken by something else) to make the queue overflow.
 Natively the daemon keeps up: then nothing is lost and the same accounting holds with zeros.
 """
 
@@ -14,6 +16,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -29,6 +33,7 @@ IN_VM = os.environ.get("CTE_VM_GUEST") == "1"
 DRAIN_TIMEOUT = 180.0 if IN_VM else 20.0
 SMALL_RMEM = 16384         # bytes: the kernel doubles it -> a 32 KiB queue, ~40 CAN frames (768 B each)
 RMEM = ("/proc/sys/net/core/rmem_default", "/proc/sys/net/core/rmem_max")
+STALL_S = 1.5              # the daemon stopped this long while ~400 frames/s arrive: >> the ~40-frame queue
 
 
 def _final(stderr: str) -> dict[str, str]:
@@ -36,9 +41,11 @@ def _final(stderr: str) -> dict[str, str]:
     return parse_status_text(line.split("stopped: ", 1)[-1])
 
 
-def play_and_account(tmp: Path, drive_log: Path, config: Path, *, rmem: int | None = None) -> dict:
-    """Daemon up -> canplayer plays the log -> wait until every frame is read or counted -> stop.
-    Returns the counts (daemon's final line, the last status frame on the bus) and CPU."""
+def play_and_account(tmp: Path, drive_log: Path, config: Path, *, rmem: int | None = None,
+                     stall_s: float = 0.0) -> dict:
+    """Daemon up -> canplayer plays the log (the daemon stopped for its first `stall_s` seconds) -> wait
+    until every frame is read or counted -> stop. Returns the counts (daemon's final line, the last status
+    frame on the bus) and CPU."""
     tmp.mkdir(parents=True, exist_ok=True)
     played = sum(1 for f in read_candump(drive_log) if f.can_id in INPUT_IDS)
     log_iface = next(f for f in open(drive_log) if f.startswith("(")).split()[1]
@@ -58,7 +65,17 @@ def play_and_account(tmp: Path, drive_log: Path, config: Path, *, rmem: int | No
         nums: dict = {"played": played}
         try:
             c0, t0 = proc_cpu_seconds(d.proc.pid), time.monotonic()
-            run_tool("canplayer", "-I", str(drive_log), f"{IFACE}={log_iface}", timeout=120)
+            resume = None
+            if stall_s:
+                os.kill(d.proc.pid, signal.SIGSTOP)
+                resume = threading.Timer(stall_s, os.kill, (d.proc.pid, signal.SIGCONT))
+                resume.start()
+            try:
+                run_tool("canplayer", "-I", str(drive_log), f"{IFACE}={log_iface}", timeout=120)
+            finally:
+                if resume is not None:
+                    resume.join()
+                    os.kill(d.proc.pid, signal.SIGCONT)
             nums["play_s"] = round(time.monotonic() - t0, 2)
             c_play = proc_cpu_seconds(d.proc.pid)
             nums["cpu_play_pct"] = round(100 * (c_play - c0) / nums["play_s"], 1)
@@ -121,11 +138,11 @@ def test_production_rate_with_load_shedding(tmp_path, drive_log, shed_config):
 def test_socket_overflow_without_shedding_is_counted_exactly(tmp_path, drive_log, service_config):
     if os.geteuid() != 0:
         pytest.skip("lowering net.core.rmem_* needs root (run in the VM harness)")
-    n = play_and_account(tmp_path / "overflow", drive_log, service_config, rmem=SMALL_RMEM)
-    print("\nsocketcan overflow (shedding off, 32 KiB queue):", json.dumps(n))
+    n = play_and_account(tmp_path / "overflow", drive_log, service_config, rmem=SMALL_RMEM, stall_s=STALL_S)
+    print("\nsocketcan overflow (shedding off, 32 KiB queue, daemon stopped 1.5 s):", json.dumps(n))
     problems = check_accounting(n)
-    if IN_VM and not n.get("overflow"):
-        problems.append("the emulated daemon never overflowed its 32 KiB queue: the test proved nothing")
-    if n.get("overflow"):
+    if not n.get("overflow"):
+        problems.append("the stopped daemon never overflowed its 32 KiB queue: the test proved nothing")
+    else:
         assert n.get("shed") == 0 and any("receive queue full" in w for w in n["warnings"]), n["warnings"]
     assert not problems, "\n".join(problems) + f"\n{json.dumps(n)}"

@@ -29,4 +29,8 @@ cdef class CandumpScan:
 @cython.locals(k=cython.Py_ssize_t)
 cdef bint _same(bytes buf, Py_ssize_t a, Py_ssize_t b, bytes name)
 
+@cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, digits=bytearray, hx=bytes, p=cython.Py_ssize_t,
+               n=cython.Py_ssize_t, t=cython.longlong, neg=bint, sec=cython.longlong, frac=cython.longlong,
+               nd=cython.Py_ssize_t, k=cython.Py_ssize_t, a=cython.longlong, b=int, data=bytes,
+               t_us=cython.longlong, aid=cython.longlong, ext=bint)
 cpdef str format_frames(list frames, str channel)

@@ -200,11 +200,90 @@ def _same(buf: bytes, a: int, b: int, name: bytes) -> bool:
     return True
 
 
-def format_frames(frames: list, channel: str) -> str:
-    """candump -L lines of output frames (t_us, arbitration_id, is_extended, data), as CandumpWriter writes
-    them for the same can.Message (stamps whole µs)."""
+_HEX_DIGITS = b"0123456789ABCDEF"
+
+
+def format_frames_text(frames: list, channel: str) -> str:
+    """format_frames with Python's string formatting (what plain Python runs; the compiled one's reference)."""
     parts = []
     for t_us, aid, ext, data in frames:
         ident = f"{aid:08X}" if ext else f"{aid & 0x7FF:03X}"
         parts.append(f"({t_us // 1000000}.{t_us % 1000000:06d}) {channel} {ident}#{data.hex().upper()}\n")
     return "".join(parts)
+
+
+def format_frames(frames: list, channel: str) -> str:
+    """candump -L lines of output frames (t_us, arbitration_id, is_extended, data), as CandumpWriter writes
+    them for the same can.Message (stamps whole µs): ``(SEC.USEC) CHANNEL ID#DATA``, the ID in 3 (or 8, when
+    extended) upper-case hex digits, the data in upper-case hex. Written byte by byte into one buffer (no
+    string per field: compiled, ~0.1 µs a frame). Plain Python takes the f-string twin (4x faster there),
+    held equal to this one by tests/test_candump_format.py."""
+    if not cython.compiled:
+        return format_frames_text(frames, channel)
+    ch = channel.encode("ascii", "replace")
+    nch = len(ch)
+    out = bytearray(len(frames) * (48 + nch))
+    digits = bytearray(24)
+    hx = _HEX_DIGITS
+    p = 0
+    for t_us, aid, ext, data in frames:
+        n = len(data)
+        if p + 48 + nch + 2 * n > len(out):
+            out.extend(bytes(len(out) + 48 + nch + 2 * n))
+        t = t_us
+        neg = t < 0
+        if neg:
+            t = -t
+        sec = t // 1000000
+        frac = t - sec * 1000000
+        if neg and frac:               # floor division of a negative stamp, as Python's // and %
+            sec += 1
+            frac = 1000000 - frac
+        out[p] = 40                    # (
+        p += 1
+        if neg:
+            out[p] = 45                # -
+            p += 1
+        nd = 0
+        while True:
+            digits[nd] = 48 + sec % 10
+            nd += 1
+            sec //= 10
+            if sec == 0:
+                break
+        while nd:
+            nd -= 1
+            out[p] = digits[nd]
+            p += 1
+        out[p] = 46                    # .
+        k = 5
+        while k >= 0:
+            out[p + 1 + k] = 48 + frac % 10
+            frac //= 10
+            k -= 1
+        out[p + 7] = 41                # )
+        out[p + 8] = 32
+        p += 9
+        for k in range(nch):
+            out[p + k] = ch[k]
+        p += nch
+        out[p] = 32
+        p += 1
+        a = aid if ext else aid & 0x7FF
+        nd = 8 if ext else 3
+        k = nd - 1
+        while k >= 0:
+            out[p + k] = hx[a & 15]
+            a >>= 4
+            k -= 1
+        p += nd
+        out[p] = 35                    # #
+        p += 1
+        for k in range(n):
+            b = data[k]
+            out[p] = hx[b >> 4]
+            out[p + 1] = hx[b & 15]
+            p += 2
+        out[p] = 10
+        p += 1
+    return out[:p].decode("ascii")

@@ -1,0 +1,36 @@
+"""The compiled candump formatter writes the bytes of Python's string formatting (CandumpWriter's lines)."""
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from dbc import _compiled
+from estimator.service.io.candump_scan import format_frames, format_frames_text
+
+
+def _frames(n: int, seed: int) -> list:
+    r = random.Random(seed)
+    out = []
+    for _ in range(n):
+        ext = r.random() < 0.3
+        t = r.choice([0, 1, 999_999, 1_000_000, -1, -1_000_000, -1_500_001, 1_797_140_510_123_456,
+                      r.randrange(-10**13, 10**13)])
+        aid = r.randrange(1 << 29) if ext else r.randrange(1 << 12)     # > 0x7FF: masked to 11 bits
+        out.append((t, aid, ext, bytes(r.randrange(256) for _ in range(r.randrange(9)))))
+    return out
+
+
+@pytest.mark.skipif(not _compiled.compiled(), reason=f"kernel not compiled: {_compiled.status()}")
+@pytest.mark.parametrize("channel", ["can0", "vcan12", ""])
+def test_compiled_formatter_equals_string_formatting(channel):
+    frames = _frames(5000, seed=len(channel))
+    assert format_frames(frames, channel) == format_frames_text(frames, channel)
+
+
+def test_formatter_lines():
+    frames = [(1_797_140_510_000_001, 0x3A0, False, bytes.fromhex("00ff10")),
+              (5, 0x18FF00AB, True, b""), (-1_500_001, 0x7FF, False, b"\x01")]
+    assert format_frames(frames, "can0").splitlines() == [
+        "(1797140510.000001) can0 3A0#00FF10", "(0.000005) can0 18FF00AB#", "(-2.499999) can0 7FF#01"]
+    assert format_frames([], "can0") == ""
