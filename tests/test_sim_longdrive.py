@@ -278,3 +278,15 @@ def test_memory_does_not_grow_with_the_drive(tmp_path):
     long_ = _peak_rss_mb(base + ["300"])
     assert long_ - short < 15.0, (short, long_)             # achieved: see the commit's numbers
     assert long_ < 300.0
+
+
+def test_demo_duration_beyond_the_scenario_is_the_long_drive(tmp_path):
+    """`estimator demo --scenario upshift-1-2 --duration 12`: 12 s of the composed drive (the upshift,
+    the stop, the next leg), not 3 s of upshift held for 9 s."""
+    from clutch_demo import run_demo
+
+    r = run_demo(scenario="upshift-1-2", duration=12.0, plots=False, quiet=True, out_dir=tmp_path)
+    t = r["truth"]["t"]
+    assert t[-1] > 11.9 and r["frames"] > 6000
+    sc = drives.drive("upshift-1-2", 12.0, seed=0)
+    assert np.isnan(sc.sample(np.array([2.0]))["v_ref"][0]) and not np.isnan(sc.sample(np.array([11.9]))["v_ref"][0])
