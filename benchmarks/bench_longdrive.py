@@ -1,5 +1,5 @@
 """Long drives as a user runs them: `vehicle-sim --duration S --log FILE` as a process, per duration its
-peak RSS (that child alone: os.wait4), wall time, user + system CPU, frames and log size.
+peak RSS (that child alone: os.wait4 in a small wrapper), wall time, user + system CPU, frames and log size.
 
     nice -n 10 .venv/bin/python benchmarks/bench_longdrive.py [--scenario city-cycle] [--durations 60,600,3600]
 
@@ -15,26 +15,41 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 VSIM = str(Path(sys.executable).parent / "vehicle-sim")
 
 
+# The child is started by a small wrapper: Linux carries the RSS high-water mark of the process that
+# execs into the new program's ru_maxrss (with vfork, the parent's: a pytest process of 300 MB would
+# report every child at >= 300 MB).
+_WRAP = ("import os, subprocess, sys, time\n"
+         "t0 = time.perf_counter()\n"
+         "p = subprocess.Popen(sys.argv[1:], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)\n"
+         "err = p.stderr.read()\n"
+         "_, st, ru = os.wait4(p.pid, 0)\n"
+         "print(os.waitstatus_to_exitcode(st), ru.ru_maxrss, ru.ru_utime + ru.ru_stime, time.perf_counter() - t0)\n"
+         "sys.stdout.write(err.decode(errors='replace'))\n")
+
+
+def peak_rss(argv) -> dict:
+    """Run `argv` as a process; its peak RSS (MB, that process alone), CPU s, wall s, exit code, stderr."""
+    r = subprocess.run([sys.executable, "-S", "-c", _WRAP, *map(str, argv)], capture_output=True, text=True)
+    head, _, err = r.stdout.partition("\n")
+    code, rss, cpu, wall = head.split()
+    return {"code": int(code), "peak_rss_mb": round(int(rss) / 1024, 1), "cpu_s": round(float(cpu), 2),
+            "wall_s": round(float(wall), 2), "stderr": err.strip()}
+
+
 def run(scenario: str, duration: float, log: Path) -> dict:
-    t0 = time.perf_counter()
-    p = subprocess.Popen([VSIM, "--scenario", scenario, "--duration", f"{duration:g}", "-q", "--log", str(log)],
-                         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _pid, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t0
-    err = p.stderr.read().decode(errors="replace").strip()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"bench_longdrive: vehicle-sim failed: {err}")
+    m = peak_rss([VSIM, "--scenario", scenario, "--duration", f"{duration:g}", "-q", "--log", log])
+    if m["code"] != 0:
+        raise SystemExit(f"bench_longdrive: vehicle-sim failed: {m['stderr']}")
     with open(log, "rb") as f:
         frames = sum(chunk.count(b"\n") for chunk in iter(lambda: f.read(1 << 20), b""))
-    return {"scenario": scenario, "duration_s": duration, "peak_rss_mb": round(ru.ru_maxrss / 1024, 1),
-            "wall_s": round(wall, 2), "cpu_s": round(ru.ru_utime + ru.ru_stime, 2), "frames": frames,
-            "log_mb": round(log.stat().st_size / 1e6, 1), "load_1min": round(os.getloadavg()[0], 1)}
+    return {"scenario": scenario, "duration_s": duration, "peak_rss_mb": m["peak_rss_mb"], "wall_s": m["wall_s"],
+            "cpu_s": m["cpu_s"], "frames": frames, "log_mb": round(log.stat().st_size / 1e6, 1),
+            "load_1min": round(os.getloadavg()[0], 1)}
 
 
 def main(argv=None) -> int:

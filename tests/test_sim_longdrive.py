@@ -262,11 +262,14 @@ def test_interrupted_run_keeps_a_partial_log_and_says_so(tmp_path):
 
 
 def _peak_rss_mb(argv) -> float:
-    """Peak RSS of one child process (os.wait4: that child alone), MB."""
-    p = subprocess.Popen(argv, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    _pid, status, ru = os.wait4(p.pid, 0)
-    assert os.waitstatus_to_exitcode(status) == 0
-    return ru.ru_maxrss / 1024.0
+    """Peak RSS of one child process alone, MB (benchmarks/bench_longdrive.peak_rss: through a small
+    wrapper, since a child exec'd from this big pytest process would report at least its RSS)."""
+    sys.path.insert(0, str(ROOT))
+    from benchmarks.bench_longdrive import peak_rss
+
+    m = peak_rss(argv)
+    assert m["code"] == 0, m["stderr"]
+    return m["peak_rss_mb"]
 
 
 def test_memory_does_not_grow_with_the_drive(tmp_path):
@@ -276,8 +279,8 @@ def test_memory_does_not_grow_with_the_drive(tmp_path):
     _peak_rss_mb(base + ["1"])                              # a warm numba cache for both
     short = _peak_rss_mb(base + ["60"])
     long_ = _peak_rss_mb(base + ["300"])
-    assert long_ - short < 15.0, (short, long_)             # achieved: see the commit's numbers
-    assert long_ < 300.0
+    assert long_ - short < 15.0, (short, long_)             # achieved: 187.2 vs 187.8 MB
+    assert long_ < 300.0, (short, long_)
 
 
 def test_demo_duration_beyond_the_scenario_is_the_long_drive(tmp_path):
