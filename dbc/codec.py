@@ -365,7 +365,7 @@ class Codec:
     def _check_names(self, spec: MessageSpec, signals) -> None:
         extra = set(signals) - set(spec.by_name)
         if extra:
-            raise EncodeError(f"{spec.name}: unknown signal(s) {', '.join(sorted(extra))}")
+            raise EncodeError(f"{spec.name}: unknown signal(s) {', '.join(sorted(map(str, extra)))}")
         missing = [k for k in spec.payload_signals if k not in signals]
         if missing:
             raise EncodeError(f"{spec.name}: missing signal(s) {', '.join(missing)}")

@@ -85,6 +85,12 @@ def _common(p: argparse.ArgumentParser) -> None:
     _global(p)
 
 
+def _secoc_args(p: argparse.ArgumentParser, what: str, required: bool = False) -> None:
+    p.add_argument("--secoc-key", metavar="FILE", required=required, help=what)
+    p.add_argument("--secoc-fv-start", type=int, default=1, metavar="N",
+                   help="first freshness value (default 1; the daemon logs its own at start)")
+
+
 def _dbc_map(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dbc", metavar="FILE|NAME",
                    help="input DBC: a file or a packaged name (opendbc/hyundai_2015_ccan.dbc); default: the "
@@ -156,7 +162,15 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     p.add_argument("--report", metavar="DIR", help="accuracy report (needs SimTruth frames in the log)")
     p.add_argument("--engine", choices=("auto", "python", "compiled"), default=None,
                    help=argparse.SUPPRESS)   # accepted for old scripts: there is one engine now
+    _secoc_args(p, "authenticate the output frames (SecOC, extra `secoc`) with the 128-bit key in FILE")
     _common(p)
+
+    v = sub.add_parser("verify", help="check the SecOC authentication of our frames in a log")
+    v.add_argument("logs", nargs="+", metavar="LOG")
+    v.add_argument("-c", "--channel", help="only frames of this channel")
+    _secoc_args(v, "the 128-bit key in FILE (16 bytes or 32 hex digits)", required=True)
+    v.add_argument("--config", metavar="FILE", help="service config TOML: our IDs ([tx], secoc.auth_id)")
+    _global(v)
 
     pl = sub.add_parser("plot", help="figures of an estimate log (Figs. 2-8 of the paper; truth optional)")
     pl.add_argument("logs", nargs="+", metavar="LOG",
@@ -305,6 +319,11 @@ def cmd_replay(a) -> int:
         if p.severity == "warning":
             log.debug("signal map: %s", p)
     pipe = Pipeline.from_setup(s)
+    signer = None
+    if a.secoc_key:
+        from estimator.service.secoc import Signer, read_key
+
+        signer = Signer(read_key(a.secoc_key), pipe.tx_ids, s.config.secoc.auth_id, fv_start=a.secoc_fv_start)
     if a.engine is not None:
         print("estimator replay: --engine is obsolete (one engine: the compiled kernel where it is built); "
               "ignored", file=sys.stderr)
@@ -319,7 +338,7 @@ def cmd_replay(a) -> int:
         with _interruptible(plan, "replay"), plan.writing(out) as tmp, _replay_progress(a.logs, pipe):
             # estimates decoded back only where an output needs them (CSV, report): memory stays flat
             res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
-                             collect=bool(a.csv or a.report))
+                             collect=bool(a.csv or a.report), signer=signer)
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
@@ -442,6 +461,23 @@ def cmd_demo(a) -> int:
     return EXIT_OK
 
 
+def cmd_verify(a) -> int:
+    from estimator.config import load_config
+    from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
+    from estimator.service.secoc import EXIT_VERIFY_FAILED, read_key, verify_log
+
+    _setup_logging(a.log_level or "warning")
+    c = load_config(a.config)
+    tx = {CLUTCH_MSG: c.tx.clutch_id, OUTPUT_MSG: c.tx.output_id, STATUS_MSG: c.tx.status_id}
+    key = read_key(a.secoc_key)
+    failed = 0
+    for path in a.logs:
+        r = verify_log(path, key, tx, c.secoc.auth_id, a.secoc_fv_start, a.channel)
+        print(f"{path}: {r.line()}")
+        failed += r.failed + (r.verified == 0)
+    return EXIT_VERIFY_FAILED if failed else EXIT_OK
+
+
 def cmd_report(a) -> int:
     from estimator.kernel.pipeline import Pipeline
     from estimator.service.replay import LogError, report, run_replay
@@ -536,7 +572,8 @@ class _interruptible:
         return False
 
 
-COMMANDS = {"run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "plot": cmd_plot, "demo": cmd_demo,
+COMMANDS = {"run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "verify": cmd_verify, "plot": cmd_plot,
+            "demo": cmd_demo,
             "check-config": cmd_check_config, "report": cmd_report}
 
 

@@ -91,6 +91,14 @@ class LoggingConfig:
 
 
 @dataclass(frozen=True)
+class SecocConfig:
+    enabled: bool = False
+    auth_id: int = 0x311
+    key_credential: str = "secoc-key"
+    freshness_file: str = ""
+
+
+@dataclass(frozen=True)
 class Config:
     bus: BusConfig
     files: FilesConfig
@@ -100,6 +108,7 @@ class Config:
     metrics: MetricsConfig
     recording: RecordingConfig
     logging: LoggingConfig
+    secoc: SecocConfig = SecocConfig()
     source: str = "<default>"
     raw: dict = field(default_factory=dict, compare=False, repr=False)
 
@@ -107,7 +116,7 @@ class Config:
 _SECTIONS = {
     "bus": BusConfig, "files": FilesConfig, "estimator": EstimatorConfig, "tx": TxConfig,
     "timeouts": TimeoutConfig, "metrics": MetricsConfig, "recording": RecordingConfig,
-    "logging": LoggingConfig,
+    "logging": LoggingConfig, "secoc": SecocConfig,
 }
 
 
@@ -216,6 +225,14 @@ def _validate(c: Config) -> None:
                           field=("recording", "max_bytes"))
     if c.recording.enabled and not c.recording.path:
         raise ConfigError("recording.path must be set when recording.enabled = true", field=("recording", "path"))
+    _between("secoc.auth_id", c.secoc.auth_id, 0, 0x7FF)
+    if c.secoc.auth_id in ids:
+        raise ConfigError("secoc.auth_id must differ from the tx IDs", field=("secoc", "auth_id"))
+    if c.secoc.enabled and any(i > 0x7FF for i in ids):
+        raise ConfigError("secoc.enabled needs standard (11-bit) tx IDs", field=("secoc", "enabled"))
+    if c.secoc.enabled and not c.secoc.key_credential:
+        raise ConfigError("secoc.key_credential must name the systemd credential holding the key",
+                          field=("secoc", "key_credential"))
     _choice("logging.level", c.logging.level, LOG_LEVELS)
     _between("logging.warn_interval", c.logging.warn_interval, 0.0, 86400.0)
 
@@ -223,6 +240,11 @@ def _validate(c: Config) -> None:
 def build_config(data: dict, source: str = "<dict>") -> Config:
     """Validate a merged dict (same layout as the default TOML) into a Config."""
     base = _read_toml(DEFAULT_CONFIG_PATH)
+    sec = data.get("secoc")
+    if isinstance(sec, dict) and "key" in sec:
+        raise ConfigError(f"{source}: secoc.key: the key is never read from a config file; give it as a "
+                          f"systemd credential (LoadCredential=secoc-key:FILE) or --secoc-key FILE",
+                          field=("secoc", "key"))
     merged = _merge(base, data, source)
     sections = {}
     for sec, cls in _SECTIONS.items():
@@ -247,7 +269,8 @@ def load_config(path: str | Path | None = None, overrides: dict | None = None) -
         data = _read_toml(p)
         source = str(p)
         text = p.read_text(encoding="utf-8")
-        for sec, keys in (("files", ("dbc", "output_dbc", "signal_map", "calibration")), ("recording", ("path",))):
+        for sec, keys in (("files", ("dbc", "output_dbc", "signal_map", "calibration")), ("recording", ("path",)),
+                          ("secoc", ("freshness_file",))):
             for k in keys:
                 v = data.get(sec, {}).get(k) if isinstance(data.get(sec), dict) else None
                 if isinstance(v, str) and v and not Path(v).is_absolute():

@@ -155,8 +155,11 @@ def test_docs_table_matches_dbc(codec):
     """docs/dbc.md's message table and E2E example are the DBC's (regenerate the doc when the DBC changes)."""
     doc = (Path(__file__).resolve().parent.parent / "docs" / "dbc.md").read_text()
     for m in codec.messages:
-        row = (f"| `{m.name}` | 0x{m.frame_id:03X} | {m.length} | {round(m.cycle_time * 1000)} ms | "
-               f"{', '.join(m.senders)} | {m.e2e.e2e_data_id} (0x{m.e2e.ids[0]:02X}) |")
+        if m.e2e is None:       # EstimatorAuth (SecOC option): sent after each of our frames, no E2E
+            row = f"| `{m.name}` | 0x{m.frame_id:03X} | {m.length} | after each of ours | {', '.join(m.senders)} |"
+        else:
+            row = (f"| `{m.name}` | 0x{m.frame_id:03X} | {m.length} | {round(m.cycle_time * 1000)} ms | "
+                   f"{', '.join(m.senders)} | {m.e2e.e2e_data_id} (0x{m.e2e.ids[0]:02X}) |")
         assert row in doc, row
         for s in m.signals:
             assert f"| `{s.name}` | {s.start} | {s.length} |" in doc, s.name
@@ -181,7 +184,7 @@ def test_decode_many_and_e2e_ok_many_equal_one_by_one(codec):
     for spec in codec.messages:
         frames = rng.integers(0, 256, size=(400, spec.length), dtype=np.uint8)
         good = np.arange(400) % 3 == 0
-        for j in np.flatnonzero(good):
+        for j in np.flatnonzero(good) if spec.e2e is not None else ():
             buf = bytearray(frames[j].tobytes())
             spec.e2e.protect(buf, int(j) & 15)
             frames[j] = np.frombuffer(bytes(buf), dtype=np.uint8)
@@ -191,7 +194,7 @@ def test_decode_many_and_e2e_ok_many_equal_one_by_one(codec):
             one = codec.decode(spec.frame_id, frames[j].tobytes())
             row = {k: v[j].item() for k, v in cols.items()}
             assert row == one and all(type(row[k]) is type(one[k]) for k in one), spec.name
-            assert ok[j] == spec.e2e.check(frames[j].tobytes())
+            assert ok[j] == (spec.e2e is None or spec.e2e.check(frames[j].tobytes()))
         assert ok[good].all()
     with pytest.raises(DecodeError, match="shape"):
         codec.decode_many("EngineData", np.zeros((3, 4), dtype=np.uint8))
@@ -217,7 +220,7 @@ def test_fuzzed_encode_inputs_only_raise_encode_error(codec):
         sig = {n: rng.choice(values) for n in rng.sample(names, rng.randint(0, len(names)))}
         try:
             data = codec.encode(spec.name, sig, rng.randrange(16), strict=rng.random() < 0.3)
-            assert len(data) == spec.length and spec.e2e.check(data)
+            assert len(data) == spec.length and (spec.e2e is None or spec.e2e.check(data))
             ok += 1
         except EncodeError as e:
             assert "\n" not in str(e)

@@ -41,6 +41,7 @@ from estimator.service.notify import Notifier, watchdog_interval
 from estimator.kernel.contract import STATE_NAMES
 from estimator.kernel.pipeline import Pipeline
 from estimator.service.ratelog import RateLimitedLog
+from estimator.service import secoc
 from estimator.service.shedding import BacklogMeter, shed
 
 log = logging.getLogger("estimator.daemon")
@@ -156,6 +157,10 @@ class Daemon:
         self.install_signals = install_signals
         self.ratelog = RateLimitedLog(log, config.logging.warn_interval)
         self.pipeline = Pipeline(config, calibration, codec, timer=time.perf_counter_ns)
+        self.signer = secoc.signer_for(config, self.pipeline.tx_ids)     # authenticated outputs (option)
+        if self.signer is not None:
+            log.info("secoc: an EstimatorAuth frame (0x%X) after each of ours, freshness from %d",
+                     config.secoc.auth_id, self.signer.fv)
         self.stop_event = threading.Event()
         self.ready = threading.Event()      # set once the bus is open (READY=1)
         self._reload = False
@@ -420,6 +425,7 @@ class Daemon:
                 raise RuntimeError("no loader configured")
             config, calibration, codec = self.loader(self.config_path, self.calibration_path)
             new = Pipeline(config, calibration, codec, timer=time.perf_counter_ns)
+            signer = secoc.signer_for(config, new.tx_ids, previous=self.signer)
         except Exception as e:  # noqa: BLE001 - any bad file: keep the old configuration running
             log.error("reload failed, keeping the running configuration: %s", e)
             self.notifier.ready(self.pipeline.status_text())
@@ -429,6 +435,7 @@ class Daemon:
         bus_changed = config.bus != self.config.bus
         rec_changed = config.recording != self.config.recording
         self.config, self.calibration, self.codec, self.pipeline = config, calibration, codec, new
+        self.signer = signer
         self.ratelog.interval = config.logging.warn_interval
         logging.getLogger("estimator").setLevel(config.logging.level.upper())
         if bus_changed:
@@ -530,6 +537,8 @@ class Daemon:
             msg.timestamp = t
         rejected = self.pipeline.n_frames_rejected
         out = self.pipeline.on_frame(msg)
+        if self.signer is not None:
+            out = self.signer.messages(out)
         if self.recorder is not None:
             ft = self.pipeline.frame_time
             earlier = [m for m in out if m.timestamp < ft]   # grid instants before the frame
@@ -546,7 +555,8 @@ class Daemon:
     def _tick(self, mono: float) -> None:
         now = self._now(mono)
         if now is not None:
-            self._send(self.pipeline.on_tick(now))
+            out = self.pipeline.on_tick(now)
+            self._send(self.signer.messages(out) if self.signer is not None and out else out)
 
     def _shutdown(self) -> None:
         self.notifier.stopping()

@@ -172,6 +172,7 @@ class _Output:
     def __init__(self, out_path, est, res):
         self.est, self.res = est, res
         self.channel = None
+        self.signer = None
         self.f = self.writer = None
         self.stdout = out_path == "-"
         if self.stdout:                 # streamed: candump lines to stdout as they come
@@ -195,6 +196,8 @@ class _Output:
     def frames(self, frames: list) -> None:
         if not frames:
             return
+        if self.signer is not None:
+            frames = self.signer.tuples(frames)
         try:
             self._write(frames)
         except OSError as e:
@@ -251,10 +254,11 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None) -> ReplayResult:
+               collect: bool = True, progress=None, signer=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
-    `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
+    `progress(done_bytes, total_bytes)` is called after each block of a log, if given. `signer`
+    (estimator.service.secoc.Signer): an EstimatorAuth frame after each of our frames."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
@@ -263,6 +267,7 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         pipeline.tap(truth.ids)
     out = _Output(out_path, est, res)
     out.channel = out_channel
+    out.signer = signer
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]
     done = 0
