@@ -25,12 +25,15 @@ import zlib
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 
 from estimator.errors import LogError  # noqa: F401 - one tree (estimator/errors.py); replay's callers catch it
 from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
 from estimator.kernel.pipeline import Pipeline
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
 
 log = logging.getLogger("estimator.replay")
 
@@ -94,6 +97,8 @@ class EstimateCollector:
         self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         a = np.array(self.rows, dtype=float).reshape(-1, len(EST_FIELDS))
         out = {k: a[:, i] for i, k in enumerate(EST_FIELDS)}
         out["valid"] = out["valid"].astype(bool)
@@ -129,6 +134,8 @@ class TruthCollector:
         return len(self.data[TRUTH_CLUTCH]) > 1 and len(self.data[TRUTH_DRIVELINE]) > 1
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         c, d = self.data[TRUTH_CLUTCH], self.data[TRUTH_DRIVELINE]
         t = np.array([x[0] for x in c])
         td = np.array([x[0] for x in d])
@@ -165,6 +172,7 @@ class _Output:
     def __init__(self, out_path, est, res):
         self.est, self.res = est, res
         self.channel = None
+        self.signer = None
         self.f = self.writer = None
         self.stdout = out_path == "-"
         if self.stdout:                 # streamed: candump lines to stdout as they come
@@ -188,6 +196,8 @@ class _Output:
     def frames(self, frames: list) -> None:
         if not frames:
             return
+        if self.signer is not None:
+            frames = self.signer.tuples(frames)
         try:
             self._write(frames)
         except OSError as e:
@@ -244,10 +254,11 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None) -> ReplayResult:
+               collect: bool = True, progress=None, signer=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
-    `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
+    `progress(done_bytes, total_bytes)` is called after each block of a log, if given. `signer`
+    (estimator.service.secoc.Signer): an EstimatorAuth frame after each of our frames."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
@@ -256,6 +267,7 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         pipeline.tap(truth.ids)
     out = _Output(out_path, est, res)
     out.channel = out_channel
+    out.signer = signer
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]
     done = 0
