@@ -1,5 +1,6 @@
-"""Bit layout of DBC messages: the one place where signal bits are read from and written into frame
-bytes. The codec (dbc/codec.py) and the estimator's pipeline kernel (estimator/kernel) both use it.
+"""Bit layout of DBC messages: where the estimator's pipeline kernel (estimator/kernel) reads signal bits
+from frame bytes and writes them (dbc/codec.py keeps its own generated decoders for the sim and the tools,
+held equal to cantools by tests/test_bus_codec.py).
 
 One source, two ways to run (docs/architecture.md, "Compiled kernel"): plain Python, or compiled by
 Cython from this same file with the types of layout.pxd (built at install when a C compiler is there).

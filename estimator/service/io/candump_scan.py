@@ -1,7 +1,7 @@
 """The batch front end of replay for candump logs: lines of the log format are scanned straight from
 the file's bytes into the pipeline kernel (`Pipeline.take_raw`), every other line goes, in order and with
 its line number, through `CandumpReader`'s own code (`_line`) — so frames, counts and warnings are the
-reader's exactly (tests/test_replay_batch.py). Compiled with the kernel (dbc/_compiled.py).
+reader's exactly (tests/test_kernel_replay.py: compiled, this scan; plain, the reader). Compiled with the kernel (dbc/_compiled.py).
 
 A fast line: ``(SECONDS.FRACTION) CHANNEL ID#DATA`` + optional `` R``/`` T``, ``\\n`` or ``\\r\\n``: ASCII,
 ID of 3 or 8 hex digits (no error flag), 0..8 data bytes. Its stamp is taken as the reader takes it
