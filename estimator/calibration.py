@@ -21,7 +21,7 @@ import functools
 import hashlib
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -109,10 +109,15 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("map_uncertainty", 0.0, 10.0), _k("ecu_uncertainty", 0.0, 10.0),
         _k("map_uncertainty_coast", 0.0, 10.0), _k("ecu_rate_coast", 0.0, 100.0, "1/s"),
         _k("kappa_limit_coast", 0.0, 1.0),
-        _k("delay_powertrain", 0.0, 0.2, "s"), _k("delay_wheels", 0.0, 0.2, "s"),
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
     ),
     "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
+}
+#: keys that moved out of the calibration: (section, key) -> (range, where they are now). Still read (range
+#: checked) into ``Calibration.legacy`` with a warning; used only where the new place does not set them.
+DEPRECATED: dict[tuple[str, str], tuple[Key, str]] = {
+    ("improved", "delay_powertrain"): (_k("delay_powertrain", 0.0, 0.2, "s"), "[delays] powertrain"),
+    ("improved", "delay_wheels"): (_k("delay_wheels", 0.0, 0.2, "s"), "[delays] wheels"),
 }
 #: other tables a calibration may carry, read by their own modules (kept in ``Calibration.extra``)
 EXTRA_SECTIONS = ("kalman",)
@@ -167,7 +172,8 @@ class Calibration:
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"
-    warnings: tuple[str, ...] = ()   # unknown keys / sections (ignored), one line each
+    warnings: tuple[str, ...] = ()   # unknown keys / sections (ignored), deprecated keys, one line each
+    legacy: dict[str, float] = field(default_factory=dict)   # deprecated keys still given (DEPRECATED)
 
     # ---- derived quantities used by several observers -------------------------------------------
     @property
@@ -278,11 +284,21 @@ def _nearest(name: str, known, fmt: str = "{}") -> str:
     return f" (did you mean {fmt.format(near[0])}?)" if near else ""
 
 
-def _section(sec: str, table: dict[str, Any], packaged: dict[str, Any] | None, warnings: list) -> dict:
+def _section(sec: str, table: dict[str, Any], packaged: dict[str, Any] | None, warnings: list,
+             legacy: dict[str, float]) -> dict:
     keys = {k.name: k for k in SCHEMA[sec]}
     out: dict[str, Any] = {}
     for name in table:
-        if name not in keys:
+        if (sec, name) in DEPRECATED:
+            key, now = DEPRECATED[(sec, name)]
+            try:
+                legacy[name] = _check(sec, key, table[name])
+            except CalibrationError as e:
+                e.field = (sec, name)
+                raise
+            warnings.append(f"calibration [{sec}] {name}: deprecated, a sensor latency is a property of the "
+                            f"car's bus: set {now} in the signal map (used only while the map does not)")
+        elif name not in keys:
             warnings.append(f"calibration [{sec}] {name}: unknown key, ignored{_nearest(name, keys)}")
     for name, key in keys.items():
         if name in table:
@@ -311,12 +327,13 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
     if not isinstance(data, dict):
         raise CalibrationError("calibration: top level must be a table")
     warnings: list[str] = []
+    legacy: dict[str, float] = {}
     sections: dict[str, dict[str, Any]] = {}
     for sec in SCHEMA:
         table = data.get(sec, {})
         if not isinstance(table, dict):
             raise CalibrationError(f"calibration [{sec}]: must be a table")
-        sections[sec] = _section(sec, table, gains.get(sec) if gains is not None else None, warnings)
+        sections[sec] = _section(sec, table, gains.get(sec) if gains is not None else None, warnings, legacy)
     _converter(sections["torque_converter"])
     gears = sections["driveline"]["gear_ratios"]
     if any(b >= a for a, b in zip(gears, gears[1:])):
@@ -332,7 +349,8 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
         extra[k] = v
     return Calibration(
         **{sec: Section(sec, vals) for sec, vals in sections.items()},
-        extra=extra, hash=hashlib.sha256(raw).hexdigest(), source=source, warnings=tuple(warnings))
+        extra=extra, hash=hashlib.sha256(raw).hexdigest(), source=source, warnings=tuple(warnings),
+        legacy=legacy)
 
 
 def default_calibration_path() -> Path:

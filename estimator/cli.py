@@ -386,7 +386,7 @@ def cmd_check_config(a) -> int:
     dbc_name = c.files.dbc or s.signal_map.dbc or "packaged clutch_torque.dbc"
     print(f"DBC {dbc_name}: ok ({len(s.codec.messages)} messages, DbcHash 0x{s.codec.dbc_hash8:02X})")
     print(f"signal map {s.signal_map.path}: ok")
-    print(format_problems(s.signal_map, s.problems))
+    print(format_problems(s.signal_map, s.problems, s.calibration.vehicle.driven_axle))
     print(f"calibration {s.calibration.source}: ok (CalibrationHash 0x{s.calibration.hash[:2].upper()})")
     from estimator.service.checkconfig import TrialFailed, trial_run
 

@@ -23,6 +23,8 @@ cdef class EstimatorCore:
     cdef public bint anchored, fresh_state, tf_known, last_valid
     cdef public long long k, last_k
     cdef public double T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat
+    cdef public object bus
+    cdef public bint has_T_c, has_T_c12, has_T_o, valid_T_c, valid_T_c12, valid_T_o
 
     cpdef void reset(self)
     @cython.locals(j=int)
@@ -46,3 +48,4 @@ cdef class EstimatorCore:
     @cython.locals(o=Observer)
     cdef void _keep(self, long long k, double t_k, bint fresh)
     cdef void _keep_invalid(self, long long k, double t_k)
+    cdef void _availability(self)

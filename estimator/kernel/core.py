@@ -14,6 +14,12 @@ Pure and deterministic: time comes only from the samples' own timestamps.
   ``timeout`` of the step time and no ``mark_invalid`` since) and the observer has run ``settle_time``
   since the start / reset / the end of an invalid period. When inputs go stale the observer is reset (it
   re-initialises from the next fresh samples); no stale estimate is ever marked valid.
+* Availability (issue 11 item 4): the core runs on a bus (``bus``, estimator/kernel/busprofile.py; default
+  our own DBC's, every measurement). Each output depends on exactly the inputs it needs (T_c: engine and
+  turbine speed; T_o, T_L: output-shaft and driven wheel speeds; the split T_c1/T_c2: both plus gears).
+  The variant's required inputs are those of its ``required`` the bus carries; an output the bus cannot
+  give is *not available*: always 0 and never valid (``valid_T_c`` / ``valid_T_c12`` / ``valid_T_o``);
+  ``valid`` is then the validity of the outputs that are available (False when none is).
 
 Two entry points over the same loop: ``advance_to(now)`` (the pipeline: returns the number of steps, the
 last step's estimate in ``last_*``) and ``advance(now)`` (tests, evaluation: every step's `Estimate`).
@@ -34,6 +40,7 @@ if not cython.compiled:                # compiled: C enum members / libc (_contr
     from math import ceil, floor
 
     from estimator.kernel.contract import N_MEAS, QUEUE_CAPACITY
+from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.contract import MEASUREMENT_INDEX, MEASUREMENT_NAMES
 from estimator.kernel.observers.base import Measurements, observer_class
 
@@ -52,19 +59,23 @@ class Estimate(NamedTuple):
     omega_t_hat: float
     omega_o_hat: float
     omega_w_hat: float
+    valid_T_c: bool = False      # per output (valid = those available are); not available: never valid
+    valid_T_c12: bool = False
+    valid_T_o: bool = False      # T_o and T_L
 
 
 class EstimatorCore:
     """See module docstring. ``variant`` in estimator.kernel.observers.base.VARIANTS."""
 
     def __init__(self, cal, variant: str = "improved", dt: float = 1e-3,
-                 timeout: float | None = None, settle_time: float | None = None):
+                 timeout: float | None = None, settle_time: float | None = None, bus=None):
         if not (isinstance(dt, (int, float)) and 0.0 < dt <= 0.1):
             raise ValueError(f"observer step dt must be in (0, 0.1] s, got {dt!r}")
         self.cal = cal
         self.dt = float(dt)
         self.variant = variant
         self.observer = observer_class(variant).from_calibration(cal, self.dt)
+        self._configure(BusProfile.default(cal) if bus is None else bus)
         self.timeout = float(cal.validity.timeout if timeout is None else timeout)
         self.settle_time = float(max(self.observer.settle_time,
                                      cal.validity.settle_time if settle_time is None else settle_time))
@@ -80,6 +91,15 @@ class EstimatorCore:
             self.q_i = [0] * QUEUE_CAPACITY
             self.q_v = [0.0] * QUEUE_CAPACITY
         self.reset()
+
+    def _configure(self, bus) -> None:
+        """Which outputs the bus allows (busprofile.outputs_available); the observer adapts to the bus."""
+        self.bus = bus
+        outs = bus.outputs(self.cal.vehicle.driven_axle)
+        self.has_T_c, self.has_T_c12, self.has_T_o = outs["T_c"], outs["T_c1/T_c2"], outs["T_o"]
+        has_gears = MEASUREMENT_INDEX["gear_actual"] in bus.available and \
+            MEASUREMENT_INDEX["gear_target"] in bus.available
+        self.observer.configure(bus, self.has_T_o, has_gears)
 
     @property
     def counters(self) -> dict[str, int]:
@@ -314,12 +334,28 @@ class EstimatorCore:
         self.last_valid = fresh and o.ok and t_k - self.settle_start >= self.settle_time
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
+        self._availability()
+
+    def _availability(self) -> None:
+        """Outputs the bus cannot give: 0, never valid; `last_valid` is that of the available ones."""
+        if not self.has_T_c:
+            self.T_c = 0.0
+        if not self.has_T_c12:
+            self.T_c1 = self.T_c2 = 0.0
+        if not self.has_T_o:
+            self.T_o = self.T_L = 0.0
+            self.omega_o_hat = self.omega_w_hat = 0.0
+        v = self.last_valid and (self.has_T_c or self.has_T_o)
+        self.last_valid = v
+        self.valid_T_c = v and self.has_T_c
+        self.valid_T_c12 = v and self.has_T_c12
+        self.valid_T_o = v and self.has_T_o
 
     def _keep_invalid(self, k: int, t_k: float) -> None:
         """A step with a stale input: zeros, invalid (the observer was not stepped)."""
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = False
+        self.last_valid = self.valid_T_c = self.valid_T_c12 = self.valid_T_o = False
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
 
@@ -328,4 +364,5 @@ class EstimatorCore:
         if self.last_k < 0:
             return None
         return Estimate(self.last_k, self.last_t, self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L,
-                        self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat)
+                        self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat,
+                        self.valid_T_c, self.valid_T_c12, self.valid_T_o)

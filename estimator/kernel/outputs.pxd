@@ -16,11 +16,11 @@ cdef class OutputFrames:
     cdef public OurMessage clutch, output, status
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
-    cdef public object s_drop
+    cdef public object s_drop, c_split
     cdef public list frames
     cdef public long long n_tx
     cpdef void estimate(self, long long t_us, int valid, int step, double T_c, double T_c1, double T_c2,
-                        double T_o, double T_L)
+                        double T_o, double T_L, int split_valid=*, int out_valid=*)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)
     cdef void _emit(self, OurMessage m, long long t_us)

@@ -57,6 +57,7 @@ class OutputFrames:
         self.c_valid, self.c_step = c.signal("EstimateValid"), c.signal("ClutchEstStep")
         self.c_T_c, self.c_T_c1 = c.signal("ClutchTorqueLumpedEst"), c.signal("Clutch1TorqueEst")
         self.c_T_c2 = c.signal("Clutch2TorqueEst")
+        self.c_split = c.by_name.get("SplitEstValid")   # (an older output DBC lacks it)
         self.o_valid, self.o_step = o.signal("OutputEstValid"), o.signal("OutputEstStep")
         self.o_T_o, self.o_T_L = o.signal("OutputShaftTorqueEst"), o.signal("LoadTorqueEst")
         self.s_state, self.s_variant = s.signal("EstimatorState"), s.signal("EstimatorVariant")
@@ -67,14 +68,22 @@ class OutputFrames:
         self.n_tx = 0
 
     def estimate(self, t_us: int, valid: int, step: int, T_c: float, T_c1: float, T_c2: float, T_o: float,
-                 T_L: float) -> None:
+                 T_L: float, split_valid: int = -1, out_valid: int = -1) -> None:
+        """One step's two frames. `valid`: T_c's validity; `split_valid` (T_c1/T_c2) and `out_valid`
+        (T_o, T_L) default to it (-1). An output not available on the bus is sent invalid (and 0)."""
+        if split_valid < 0:
+            split_valid = valid
+        if out_valid < 0:
+            out_valid = valid
         self.c_valid.value = valid
+        if self.c_split is not None:
+            self.c_split.value = split_valid
         self.c_step.value = step
         self.c_T_c.value = T_c
         self.c_T_c1.value = T_c1
         self.c_T_c2.value = T_c2
         self._emit(self.clutch, t_us)
-        self.o_valid.value = valid
+        self.o_valid.value = out_valid
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L

@@ -7,11 +7,11 @@ from estimator.kernel.inputs cimport InputMessage, InputStage
 from estimator.kernel.outputs cimport OutputFrames
 
 cdef class Pipeline:
-    cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer
+    cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer, bus
     cdef public double frame_t
     cdef public bint has_frame
     cdef public str variant
-    cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask
+    cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
     cdef public long clutch_id, output_id, status_id

@@ -45,6 +45,7 @@ if not cython.compiled:                # compiled: cimported C functions (pipeli
     from dbc.layout import round_half_even
 from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, STATE_NAMES, STATUS_MSG,
                                        VARIANT_CODES)
+from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.core import EstimatorCore
 from estimator.kernel.inputs import InputMessage, InputStage
 from estimator.kernel.outputs import OutputFrames
@@ -82,7 +83,12 @@ class Pipeline:
         if self.variant not in VARIANT_CODES:
             raise ValueError(f"unknown variant {self.variant!r} (paper, improved, kalman)")
         self.variant_code = VARIANT_CODES[self.variant]
+        if signal_map is None:
+            from estimator.service.signal_map import load_signal_map
+
+            signal_map = load_signal_map(config.files.signal_map or None)
         self.inputs = InputStage.from_config(config, codec, signal_map)
+        self.bus = BusProfile.from_signal_map(signal_map, calibration)   # what the bus carries, its delays
         tx = config.tx
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
         self.clutch_id, self.output_id, self.status_id = tx.clutch_id, tx.output_id, tx.status_id
@@ -109,7 +115,15 @@ class Pipeline:
         self.rx_dropped = 0        # set by the shell: input frames its receive path lost (RxDropCount)
         self.tap_ids = frozenset()
         self.tapped = []
-        self.core = EstimatorCore(calibration, variant=self.variant, dt=self.dt)
+        self.core = EstimatorCore(calibration, variant=self.variant, dt=self.dt, bus=self.bus)
+        # a timeout of these messages makes the estimate invalid: those carrying an input the variant
+        # needs on this bus (core.required) or one the map declares required
+        need = set(self.core.required) | {MEASUREMENT_NAMES.index(n) for n in signal_map.required()}
+        self.required_mask = 0
+        for m in self.inputs.messages:
+            for e in m.entries:
+                if e.meas in need:
+                    self.required_mask |= 1 << m.bit
         self.has_estimate = False
         self.ever_valid = False
         self.state = STATE_INIT
@@ -141,7 +155,7 @@ class Pipeline:
     # ----------------------------------------------------------------------------------- setup
     def reset_observers(self) -> None:
         """Fresh observer state (after silence, or a calibration change); re-converges, invalid meanwhile."""
-        self.core = EstimatorCore(self.calibration, variant=self.variant, dt=self.dt)
+        self.core = EstimatorCore(self.calibration, variant=self.variant, dt=self.dt, bus=self.bus)
         self.has_estimate = False
         self.ever_valid = False
         self.has_sent = False
@@ -439,7 +453,7 @@ class Pipeline:
             self.state = STATE_OK
 
     def _valid(self) -> bool:
-        return self.core.last_valid and not (self.timeout_mask & self.inputs.required_mask)
+        return self.core.last_valid and not (self.timeout_mask & self.required_mask)
 
     def _estimate_frames(self, t_us: int, force: bool) -> None:
         if not self.has_estimate:
@@ -454,6 +468,10 @@ class Pipeline:
         finite = isfinite(T_c) and isfinite(T_c1) and isfinite(T_c2) and isfinite(T_o) and isfinite(T_L)
         valid = 1 if finite and self._valid() else 0
         self.n_valid_estimates += valid
+        # per output: one the bus cannot give is sent 0 and invalid (docs/conventions.md)
+        v_c = 1 if valid and c.valid_T_c else 0
+        v_s = 1 if valid and c.valid_T_c12 else 0
+        v_o = 1 if valid and c.valid_T_o else 0
         if not finite:          # never put NaN/inf on the bus: zeros, marked invalid
             T_c = T_c if isfinite(T_c) else 0.0
             T_c1 = T_c1 if isfinite(T_c1) else 0.0
@@ -461,7 +479,7 @@ class Pipeline:
             T_o = T_o if isfinite(T_o) else 0.0
             T_L = T_L if isfinite(T_L) else 0.0
         # out-of-range values saturate at the DBC limits (counted: saturations())
-        self.out.estimate(t_us, valid, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L)
+        self.out.estimate(t_us, v_c, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L, v_s, v_o)
         self.n_frames_tx += 2
 
     def _status_frame(self, t_us: int) -> None:

@@ -78,21 +78,35 @@ def _counter_parts(spec, counter) -> list[tuple[str, int]]:
 def synthetic_frames(setup, duration: float = TRIAL_S) -> tuple[list[can.Message], list[str]]:
     """Frames of the steady drive for every message the signal map reads, at its cycle time (DBC or map),
     with alive counters (our E2E or the map's own) counting. Returns (frames by time, notes)."""
-    codec, smap, cal = setup.codec, setup.signal_map, setup.calibration
-    drive = steady_drive(cal)
+    drive = steady_drive(setup.calibration)
+    return encode_drive(setup, lambda t: drive, duration)
+
+
+def encode_drive(setup, drive_at, duration: float) -> tuple[list[can.Message], list[str]]:
+    """A drive encoded on the setup's DBC through its signal map: `drive_at(t)` gives the canonical
+    measurements (SI, docs/architecture.md) at time t; every message the map reads is sent at its cycle
+    time (DBC or map) with its alive counter (our E2E or the map's own) counting, carrying the values of
+    `drive_at` at its send time (a measurement `drive_at` leaves out: a valid filler). (frames by time, notes)."""
+    codec, smap = setup.codec, setup.signal_map
     notes, streams = [], []
     for name in smap.messages:
         spec = codec.message(name)
+        by_sig = {s.name: s for s in spec.signals}
         period = smap.cycle_times.get(name) or spec.cycle_time or 0.01
         values = {s.name: _filler(s) for s in spec.signals if s.name not in (spec.crc_signal, spec.counter_signal)}
-        for mp in smap.mappings.values():
-            if mp.message == name and mp.measurement in drive:
-                values[mp.signal] = _dbc_value(mp, drive[mp.measurement])
+        mine = [mp for mp in smap.mappings.values() if mp.message == name]
         parts = _counter_parts(spec, smap.counters.get(name))
         n = max(1, int(duration / period))
         first = None
         frames = []
         for k in range(n):
+            # stagger messages by their index so that no two frames share a stamp
+            t = round(k * period + 1e-4 * (len(streams) + 1), 6)
+            drive = drive_at(t)
+            for mp in mine:
+                if mp.measurement in drive:       # clipped into the DBC's range (a sensor saturates)
+                    sp = by_sig[mp.signal]
+                    values[mp.signal] = min(max(_dbc_value(mp, drive[mp.measurement]), sp.lo), sp.hi)
             shift = 0
             for sig, bits in parts:
                 values[sig] = float((k >> shift) & ((1 << bits) - 1))
@@ -102,8 +116,6 @@ def synthetic_frames(setup, duration: float = TRIAL_S) -> tuple[list[can.Message
             except Exception as e:  # noqa: BLE001 - reported; the message then simply times out
                 first = f"{type(e).__name__}: {e}"
                 break
-            # stagger messages by their index so that no two frames share a stamp
-            t = round(k * period + 1e-4 * (len(streams) + 1), 6)
             frames.append(can.Message(timestamp=t, arbitration_id=spec.frame_id, data=data,
                                       is_extended_id=spec.is_extended, channel="trial"))
         if first is not None:
@@ -132,10 +144,18 @@ def _run_variant(setup, variant: str, frames: list[can.Message], duration: float
     if not est or len(est) != len(out) or not status:
         raise TrialFailed(f"trial ({variant}): the pipeline sent {len(est)} ClutchTorqueEst, {len(out)} "
                           f"OutputTorqueEst and {len(status)} EstimatorStatus frames in {duration:g} s")
-    valid = sum(1 for e in est if e["EstimateValid"])
+    caps = setup.signal_map.capabilities(setup.calibration.vehicle.driven_axle)
+    # per output: frames with its valid bit set (an output the bus cannot give must never have it)
+    per = {"T_c": sum(1 for e in est if e["EstimateValid"]),
+           "T_c1/T_c2": sum(1 for e in est if e.get("SplitEstValid", e["EstimateValid"])),
+           "T_o": sum(1 for o in out if o["OutputEstValid"])}
+    valid = sum(1 for e, o in zip(est, out)
+                if (e["EstimateValid"] or not caps["T_c"]) and (o["OutputEstValid"] or not caps["T_o"])
+                and (e.get("SplitEstValid", e["EstimateValid"]) or not caps["T_c1/T_c2"])
+                and any(caps.values()))
     code = int(status[-1]["EstimatorState"])
     state = STATE_NAMES[code] if 0 <= code < len(STATE_NAMES) else str(code)
-    return {"estimates": len(est), "valid": valid, "state": state,
+    return {"estimates": len(est), "valid": valid, "state": state, "per_output": per, "caps": caps,
             "rejected": pipe.stats["frames_rejected"], "inputs": pipe.stats["frames_input"]}
 
 
@@ -159,9 +179,15 @@ def trial_run(setup, duration: float = TRIAL_S) -> list[str]:
                               f"{str(e).splitlines()[0] if str(e) else ''}") from None
         share = 100.0 * r["valid"] / r["estimates"]
         tag = " (configured)" if variant == first else ""
+        each = ", ".join(f"{k} {100.0 * n / r['estimates']:.0f} %" if r["caps"][k] else f"{k} not available"
+                         for k, n in r["per_output"].items())
         lines.append(f"trial {variant}{tag}: {duration:g} s synthetic drive, {r['inputs']} input frames "
-                     f"({r['rejected']} rejected) -> {r['estimates']} estimates, {share:.0f} % valid, "
-                     f"state {r['state']}")
+                     f"({r['rejected']} rejected) -> {r['estimates']} estimates, {share:.0f} % valid "
+                     f"({each}), state {r['state']}")
+        wrong = [k for k, n in r["per_output"].items() if n and not r["caps"][k]]
+        if wrong:       # the pipeline must agree with "can estimate" above
+            raise TrialFailed(f"trial ({variant}): {', '.join(wrong)} sent valid although the map cannot "
+                              "give it")
         if r["valid"] == 0 and variant == first:
             lines.append(f"warning: trial {variant}: no estimate became valid in {duration:g} s of a steady "
                          "drive (an input the variant needs is missing, or its settle time is longer)")

@@ -95,6 +95,10 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
 }
 
 
+#: [delays] keys of a signal map: sensor latency of the powertrain speeds / the wheel speeds (s)
+DELAYS = ("powertrain", "wheels")
+
+
 @dataclass(frozen=True)
 class Problem:
     severity: str        # "error" (check-config fails) | "warning" (runs, degraded) | "info"
@@ -125,6 +129,7 @@ class SignalMap:
     mappings: dict[str, Mapping]                      # measurement -> mapping
     cycle_times: dict[str, float] = field(default_factory=dict)   # message -> s (overrides the DBC)
     counters: dict = field(default_factory=dict)     # message -> its alive-counter signal (or parts, LSB first)
+    delays: dict = field(default_factory=dict)       # "powertrain" / "wheels" -> sensor latency (s) of this bus
     dbc: str = ""
     path: str = ""
 
@@ -136,13 +141,12 @@ class SignalMap:
     def required(self) -> list[str]:
         return [k for k, m in self.mappings.items() if m.required]
 
-    def capabilities(self) -> dict[str, bool]:
-        """Which estimates the mapped measurements allow (see docs/dbc.md)."""
-        has = set(self.mappings)
-        wheels = sum(w in has for w in WHEELS)
-        tc = {"omega_e", "omega_t"} <= has
-        to = "omega_out" in has and wheels >= 2
-        return {"T_c": tc, "T_c1/T_c2": tc and to and "gear_actual" in has, "T_o": to, "T_L": wheels >= 2}
+    def capabilities(self, driven_axle: str | None = None) -> dict[str, bool]:
+        """Which estimates the mapped measurements allow (docs/dbc.md): the same rule the core applies
+        (estimator/kernel/busprofile.py), so check-config says what a replay then produces."""
+        from estimator.kernel.busprofile import indices, outputs_available
+
+        return outputs_available(indices(self.mappings), driven_axle)
 
     def apply(self, message_name: str, signals: dict) -> list[tuple[str, float]]:
         """Canonical SI values of one decoded message's signals (a dict of DBC values; absent or
@@ -198,7 +202,7 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
     def err(msg, *field):
         return SignalMapError(f"signal map {path}: {msg}", field=field or None)
 
-    unknown = set(doc) - {"map", "messages", "measurements"}
+    unknown = set(doc) - {"map", "messages", "measurements", "delays"}
     if unknown:
         raise err(f"unknown section(s) {', '.join(sorted(unknown))}")
     head = doc.get("map", {})
@@ -268,8 +272,14 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
                 raise err(f"messages.{mname}.counter must be a signal name or a list of them (LSB part first)",
                           "messages", mname, "counter")
             counters[mname] = cnt
+    delays = doc.get("delays") or {}
+    if not isinstance(delays, dict) or set(delays) - set(DELAYS):
+        raise err(f"[delays] takes {' and/or '.join(DELAYS)} (sensor latencies in s)", "delays")
+    for k, d in delays.items():
+        if not isinstance(d, (int, float)) or isinstance(d, bool) or not 0.0 <= d <= 0.2:
+            raise err(f"delays.{k} must be a number of seconds in [0, 0.2]", "delays", k)
     return SignalMap(str(head.get("name", Path(path).stem)), mappings, cycles, counters,
-                     str(head.get("dbc", "")), path)
+                     {k: float(d) for k, d in delays.items()}, str(head.get("dbc", "")), path)
 
 
 def _db_messages(db):
@@ -368,9 +378,10 @@ def _has_e2e(cmsg) -> bool:
     return cmsg.dbc is not None and "E2EDataID" in cmsg.dbc.attributes
 
 
-def format_problems(smap: SignalMap, problems: list[Problem]) -> str:
-    """Human-readable check-config report: problems, then what the estimator can still do."""
+def format_problems(smap: SignalMap, problems: list[Problem], driven_axle: str | None = None) -> str:
+    """Human-readable check-config report: problems, then what the estimator can still do (the outputs
+    not listed "yes" are sent as not available: 0, never valid)."""
     lines = [str(p) for p in problems]
-    caps = smap.capabilities()
+    caps = smap.capabilities(driven_axle)
     lines.append("can estimate: " + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in caps.items()))
     return "\n".join(lines)

@@ -112,7 +112,17 @@ class Observer:
     def __init__(self):
         self.required = ()          # measurement indices that must be fresh for an estimate to be valid
         self.settle_time = 0.0      # designed settling time (s) after start / reset / an invalid period
+        # what the bus carries (configure): the output side (omega_out + driven wheels), the gear state
+        self.has_out = self.has_gears = True
         self.clear_output()
+
+    def configure(self, bus, has_out: bool, has_gears: bool) -> None:
+        """The bus this observer runs on (estimator/kernel/busprofile.py), before the first step: `required`
+        keeps only the measurements the bus carries; without the output side (`has_out`) or the gear state
+        (`has_gears`) a variant estimates what it still can (T_c) and leaves the rest at 0. A variant with
+        more to adapt (delays, settling) overrides this and calls it."""
+        self.has_out, self.has_gears = has_out, has_gears
+        self.required = tuple(i for i in self.required if i in bus.available)
 
     def clear_output(self) -> None:
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0

@@ -22,7 +22,8 @@ cdef class ImprovedObserver(Observer):
     cdef public LumpedClutchUIO uio
     cdef public double w_c, z_c, w_L, e_clip, w_beta, w_low, w_low_loop, slip_lock, beta_max, ecu_rate
     cdef public double kappa_lim, sr_max_ecu, w_ecu, w_ecu_c, ecu_rate_coast, kappa_lim_c, coast_iw2
-    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w
+    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w, settle_uio
+    cdef public int track_mask
     cdef public bint freeze_in_shift, use_ecu, init, low, shifting, mode_ok
     cdef public Track tr_e, tr_t, tr_s1, tr_s2, tr_o, tr_w
     cdef public double t_uio, T_t, t_a, dth, a_o, b_oo, a_w, b_ww, beta, drift, tw_rate, tw_slope
@@ -43,7 +44,7 @@ cdef class ImprovedObserver(Observer):
                    inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
                    T_in=double, T_ref=double, T_o=double, e=double, lim=double, target=double)
     cdef void _events(self, Measurements meas)
-    @cython.locals(tk=Track)
+    @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
     @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
                    coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list,

@@ -141,8 +141,27 @@ class ImprovedObserver(Observer):
             sr_c.append(sr_c[-1] + step)
         self.sr_c = sr_c
         self.coast_iw2 = 0.5 / COAST_SR_WIDTH ** 2
-        self.d_pt, self.d_w = im.delay_powertrain, im.delay_wheels
+        self.d_pt = self.d_w = 0.0          # the bus's sensor latencies: configure()
+        self.track_mask = (1 << N_TRACKS) - 1   # the speed channels the bus carries (bit per track)
+        self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
         self.slope_alpha_pt, self.slope_alpha_w = im.slope_filter_powertrain, im.slope_filter_wheels
+        self.reset()
+
+    def configure(self, bus, has_out: bool, has_gears: bool) -> None:
+        """The bus's sensor latencies (signal map [delays]) and what it carries: without the output side
+        the twist state is not run (T_o, T_L, the split stay 0) and the settling is the UIO's alone; the
+        input-shaft speeds, when absent, are not waited for (slips unknown: a shift is split by eqs. 16-17)."""
+        Observer.configure(self, bus, has_out, has_gears)
+        self.d_pt, self.d_w = bus.delay_powertrain, bus.delay_wheels
+        mask = 0
+        for j in range(N_TRACKS - 1):
+            if j in bus.available and (has_out or j != OMEGA_OUT):
+                mask |= 1 << j
+        if has_out:
+            mask |= 1 << TR_WHEEL
+        self.track_mask = mask
+        if not has_out:
+            self.settle_time = self.settle_uio
         self.reset()
 
     @classmethod
@@ -261,7 +280,7 @@ class ImprovedObserver(Observer):
         if w_new:
             self.tr_w.add(max(st[a], st[b]), 0.5 * (v[a] + v[b]) / self.r_w)
         if not self.init:
-            if self._all_tracked() and v[GEAR_ACTUAL] == v[GEAR_ACTUAL]:
+            if self._all_tracked() and (v[GEAR_ACTUAL] == v[GEAR_ACTUAL] or not self.has_gears):
                 self._initialise(meas)
             return
         to, tw = self.tr_o, self.tr_w
@@ -327,8 +346,9 @@ class ImprovedObserver(Observer):
                 self.T_L += min(1.0, h * self.w_L) * (target - self.T_L)
 
     def _all_tracked(self) -> bool:
-        for tk in self.tr:
-            if not tk.n:
+        """Every speed channel the bus carries has had a sample."""
+        for j in range(N_TRACKS):
+            if self.track_mask >> j & 1 and not self.tr[j].n:
                 return False
         return True
 
@@ -443,7 +463,7 @@ class ImprovedObserver(Observer):
         self.omega_t_hat = uio.omega_t_hat + (t - self.t_uio) * g_t
         self.omega_o_hat = self.a_o + self.b_oo * tau
         self.omega_w_hat = self.a_w + self.b_ww * tau
-        self.ok = self.mode_ok
+        self.ok = self.mode_ok or not self.has_gears
 
     def step(self, meas: Measurements, dt: float) -> None:
         if meas.n_new:

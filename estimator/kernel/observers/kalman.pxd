@@ -4,7 +4,7 @@ from .base cimport Measurements, Observer
 from .turbine cimport ConverterMap
 
 cdef class KalmanObserver(Observer):
-    cdef public object cal, tuning, x, P, _cache
+    cdef public object cal, tuning, x, P, P_out, _cache
     cdef public double dt, i_f, J_e, J_t, J_v, k_o, b_o, r_w, m_v, c_roll, c_aero
     cdef public dict _nz, innovations
     cdef public list ratios

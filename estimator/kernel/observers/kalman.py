@@ -71,6 +71,8 @@ STATE_NAMES = ("omega_e", "omega_t", "omega_o", "omega_w", "theta", "T_c1", "T_c
                "g_a")
 IE, IT, IO, IW, ITH, IC1, IC2, IL, IP, IB, IG = range(11)
 NX = 11
+#: the states of the output side (shaft, wheels, load, wheel-scale bias, accelerometer offset)
+OUT_SIDE = [IO, IW, ITH, IL, IB, IG]
 TUNING_PATH = Path(str(resources.files("estimator") / "data" / "kalman_tuning.toml"))
 
 
@@ -248,6 +250,7 @@ class KalmanObserver(Observer):
     def reset(self) -> None:
         self.x = np.zeros(NX)
         self.P = np.eye(NX)
+        self.P_out = None           # the output side's prior covariance (held there without that side)
         self.initialised = False
         self.innovations: dict[str, list[float]] = {}   # normalised innovations (diagnostics/tests)
         self.record_innovations = False
@@ -345,18 +348,18 @@ class KalmanObserver(Observer):
     # ---- init ------------------------------------------------------------------------------------
     def _init(self, meas: Measurements) -> bool:
         v = meas.value
-        for n in (OMEGA_E, OMEGA_T, OMEGA_OUT):
+        for n in ((OMEGA_E, OMEGA_T, OMEGA_OUT) if self.has_out else (OMEGA_E, OMEGA_T)):
             if not (meas.valid[n] and math.isfinite(v[n])):
                 return False
-        ww = self._wheel_speed(meas)
-        w_o = v[OMEGA_OUT] / self.i_f
+        ww = self._wheel_speed(meas) if self.has_out else 0.0
+        w_o = v[OMEGA_OUT] / self.i_f if self.has_out else 0.0
         ww = w_o if ww is None else ww
         i1, i2, active, shifting = self.gear_state(meas)
         T_p, tr, _ = self.converter(v[OMEGA_E], v[OMEGA_T])
         T_c = tr * T_p
         T_L = self.c_roll + self.c_aero * ww * ww
         ia = i1 if active == 1 else (i2 if active == 2 else 0.0)
-        T_o = T_c * ia * self.i_f if ia else 0.0
+        T_o = T_c * ia * self.i_f if ia and self.has_out else 0.0
         x = self.x
         x[:] = 0.0
         x[IE], x[IT], x[IO], x[IW] = v[OMEGA_E], v[OMEGA_T], w_o, ww
@@ -368,11 +371,12 @@ class KalmanObserver(Observer):
         # d_L from eq. (6): T_L = T_o - J_v·dω_w/dt with the accelerometer's dv/dt when there is one
         # (its offset unknown yet), else equilibrium
         a_x = v[A_X]
-        acc = a_x if (meas.valid[A_X] and math.isfinite(a_x)) else 0.0
-        x[IL] = T_o - self.J_v * acc / self.r_w - T_L
+        acc = a_x if (meas.valid[A_X] and math.isfinite(a_x) and self.has_out) else 0.0
+        x[IL] = T_o - self.J_v * acc / self.r_w - T_L if self.has_out else 0.0
         sd = np.array([1.0, 1.0, 0.5, 0.5, 0.2 * max(abs(T_o), 200.0) / self.k_o,
                        150.0, 150.0, 500.0, 30.0, 0.02, 0.5])
         self.P = np.diag(sd * sd)
+        self.P_out = self.P[np.ix_(OUT_SIDE, OUT_SIDE)].copy()
         self.initialised = True
         return True
 
@@ -387,6 +391,10 @@ class KalmanObserver(Observer):
         x, P = self.x, self.P
         nz = self._nz
         i1, i2, active, shifting = self.gear_state(meas)
+        out = self.has_out
+        # without the output side the clutches are decoupled from the (unmeasured) output states: the
+        # model's A, Phi and P are block-diagonal, so those states cannot move T_c; held at their prior
+        i1_m, i2_m = (i1, i2) if out else (0.0, 0.0)
         we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) else x[IE]
         wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) else x[IT]
         T_p, tr, _ = self.converter(we, wt)
@@ -398,12 +406,15 @@ class KalmanObserver(Observer):
         ww0 = max(float(x[IW]), 0.0)
         dl_dw = 2.0 * self.c_aero * ww0
         u = np.array([T_e - T_p, tr * T_p, self.c_roll - self.c_aero * ww0 * ww0])
-        Phi, Gam, Qd = self._system(i1, i2, tr, shifting, braking, dl_dw)
+        Phi, Gam, Qd = self._system(i1_m, i2_m, tr, shifting, braking, dl_dw)
         if Gam.shape[1] != u.size:  # pragma: no cover - programming error guard
             raise RuntimeError("kalman: input size mismatch")
         x[:] = Phi @ x + Gam @ u
         P[:] = Phi @ P @ Phi.T + Qd
         P[:] = 0.5 * (P + P.T)
+        if not out:
+            x[OUT_SIDE] = 0.0
+            P[np.ix_(OUT_SIDE, OUT_SIDE)] = self.P_out
 
         rec = self.record_innovations
         for name, mi, idx, r in (("omega_e", OMEGA_E, IE, nz["r_e"]), ("omega_t", OMEGA_T, IT, nz["r_t"])):
@@ -411,7 +422,7 @@ class KalmanObserver(Observer):
                 nu, s = kf_update(x, P, v[mi], idx, r)
                 if rec:
                     self.innovations.setdefault(name, []).append(nu / math.sqrt(s))
-        if meas.is_new[OMEGA_OUT] and math.isfinite(v[OMEGA_OUT]):
+        if out and meas.is_new[OMEGA_OUT] and math.isfinite(v[OMEGA_OUT]):
             nu, s = kf_update(x, P, v[OMEGA_OUT] / self.i_f, IO, nz["r_o"])
             if rec:
                 self.innovations.setdefault("omega_o", []).append(nu / math.sqrt(s))
@@ -419,13 +430,13 @@ class KalmanObserver(Observer):
         # compliance of eqs. 9-10 is left to the noise). Its gear is GearActual's or, in a shift,
         # GearTarget's; a shaft without a known engaged gear is not used.
         for name, mi, ik in (("omega_s1", OMEGA_S1, i1), ("omega_s2", OMEGA_S2, i2)):
-            if ik > 0.0 and meas.is_new[mi] and math.isfinite(v[mi]):
+            if out and ik > 0.0 and meas.is_new[mi] and math.isfinite(v[mi]):
                 h = np.zeros(NX)
                 h[IO] = ik * self.i_f
                 nu, s = kf_update(x, P, v[mi], h, nz["r_s"])
                 if rec:
                     self.innovations.setdefault(name, []).append(nu / math.sqrt(s))
-        if meas.is_new[self.wheels[0]] or meas.is_new[self.wheels[1]]:
+        if out and (meas.is_new[self.wheels[0]] or meas.is_new[self.wheels[1]]):
             z = self._wheel_speed(meas)
             if z is not None:
                 h = np.zeros(NX)
@@ -434,7 +445,7 @@ class KalmanObserver(Observer):
                 nu, s = kf_update(x, P, z, h, nz["r_w"], z_hat=x[IW] * (1.0 + x[IB]))
                 if rec:
                     self.innovations.setdefault("omega_w", []).append(nu / math.sqrt(s))
-        if meas.is_new[A_X] and meas.valid[A_X] and math.isfinite(v[A_X]):
+        if out and meas.is_new[A_X] and meas.valid[A_X] and math.isfinite(v[A_X]):
             # accelerometer: a_x = r_w·dω_w/dt + g_a with dω_w/dt from eq. (6) (linear in the state);
             # g_a takes grade and sensor offset, so neither leaks into T_L
             k = self.r_w / self.J_v
@@ -450,13 +461,13 @@ class KalmanObserver(Observer):
         if not shifting and active in (1, 2):
             # structural knowledge: outside a shift the clutch of the other shaft is released
             kf_update(x, P, 0.0, IC2 if active == 1 else IC1, nz["r_open"])
-        elif active == 0:
+        elif active == 0 and self.has_gears:
             for idx in (IC1, IC2):
                 kf_update(x, P, 0.0, idx, nz["r_open"])
 
         T_o = self.k_o * x[ITH] + self.b_o * (x[IO] - x[IW])
         T_L = self.c_roll + self.c_aero * x[IW] * x[IW] + x[IL]
-        self.ok = math.isfinite(float(x.sum())) and active != 0
+        self.ok = math.isfinite(float(x.sum())) and (active != 0 or not self.has_gears)
         self.T_c, self.T_c1, self.T_c2 = float(x[IC1] + x[IC2]), float(x[IC1]), float(x[IC2])
         self.T_o, self.T_L = float(T_o), float(T_L)
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = float(x[IT]), float(x[IO]), float(x[IW])

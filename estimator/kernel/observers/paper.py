@@ -63,7 +63,8 @@ class PaperObserver(Observer):
         w_e, w_t = v[OMEGA_E], v[OMEGA_T]
         w_o = v[OMEGA_OUT] / self.i_f
         w_w = 0.5 * (v[self.wheel_a] + v[self.wheel_b]) / self.r_w
-        if w_e != w_e or w_t != w_t or w_o != w_o or w_w != w_w:      # nan: not all seen yet
+        out = self.has_out          # the bus carries the output side (else T_o, T_L, the split stay 0)
+        if w_e != w_e or w_t != w_t or (out and (w_o != w_o or w_w != w_w)):   # nan: not all seen yet
             self.clear_output()
             return
         self.tc.turbine(w_e, w_t)
@@ -71,18 +72,20 @@ class PaperObserver(Observer):
         uio, smo = self.uio, self.smo
         if not uio.initialised:
             uio.init(w_t, T_t)
-        if not smo.initialised:
-            smo.init(w_o, w_w, self.load.at(self.r_w * w_w))
         uio.correct(w_t, dt)                      # eq. (14), held sample, every step
         T_c = uio.T_c_hat
-        T_L = self.load.at(self.r_w * smo.omega_w_hat)   # eq. (7), theta = 0
-        T_o = smo.T_o_hat
-        out_w_o, out_w_w = smo.omega_o_hat, smo.omega_w_hat
-        smo.step(w_o, w_w, T_L, dt)               # eq. (25)
+        T_L = T_o = out_w_o = out_w_w = 0.0
+        if out:
+            if not smo.initialised:
+                smo.init(w_o, w_w, self.load.at(self.r_w * w_w))
+            T_L = self.load.at(self.r_w * smo.omega_w_hat)   # eq. (7), theta = 0
+            T_o = smo.T_o_hat
+            out_w_o, out_w_w = smo.omega_o_hat, smo.omega_w_hat
+            smo.step(w_o, w_w, T_L, dt)           # eq. (25)
         T_c1 = T_c2 = 0.0
-        pair = active_pair(v[GEAR_ACTUAL], v[GEAR_TARGET], self.n_gears)
-        ok = pair is not None
-        if ok:
+        pair = active_pair(v[GEAR_ACTUAL], v[GEAR_TARGET], self.n_gears) if self.has_gears else None
+        ok = pair is not None or not self.has_gears
+        if pair is not None and out:
             g1, g2 = pair
             T_c1, T_c2 = split_pair(T_c, T_o, self.ratios[g1 - 1], self.ratios[g2 - 1], self.i_f)  # (16)-(17)
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = T_c, T_c1, T_c2, T_o, T_L
