@@ -82,11 +82,12 @@ def synthetic_frames(setup, duration: float = TRIAL_S) -> tuple[list[can.Message
     return encode_drive(setup, lambda t: drive, duration)
 
 
-def encode_drive(setup, drive_at, duration: float) -> tuple[list[can.Message], list[str]]:
+def encode_drive(setup, drive_at, duration: float, times=None) -> tuple[list[can.Message], list[str]]:
     """A drive encoded on the setup's DBC through its signal map: `drive_at(t)` gives the canonical
     measurements (SI, docs/architecture.md) at time t; every message the map reads is sent at its cycle
-    time (DBC or map) with its alive counter (our E2E or the map's own) counting, carrying the values of
-    `drive_at` at its send time (a measurement `drive_at` leaves out: a valid filler). (frames by time, notes)."""
+    time (DBC or map), or at the instants `times[message]` gives, with its alive counter (our E2E or the
+    map's own) counting, carrying the values of `drive_at` at its send time (a measurement `drive_at`
+    leaves out: a valid filler). Returns (frames by time, notes)."""
     codec, smap = setup.codec, setup.signal_map
     notes, streams = [], []
     for name in smap.messages:
@@ -96,12 +97,13 @@ def encode_drive(setup, drive_at, duration: float) -> tuple[list[can.Message], l
         values = {s.name: _filler(s) for s in spec.signals if s.name not in (spec.crc_signal, spec.counter_signal)}
         mine = [mp for mp in smap.mappings.values() if mp.message == name]
         parts = _counter_parts(spec, smap.counters.get(name))
-        n = max(1, int(duration / period))
+        given = (times or {}).get(name)
+        n = len(given) if given is not None else max(1, int(duration / period))
         first = None
         frames = []
         for k in range(n):
             # stagger messages by their index so that no two frames share a stamp
-            t = round(k * period + 1e-4 * (len(streams) + 1), 6)
+            t = given[k] if given is not None else round(k * period + 1e-4 * (len(streams) + 1), 6)
             drive = drive_at(t)
             for mp in mine:
                 if mp.measurement in drive:       # clipped into the DBC's range (a sensor saturates)

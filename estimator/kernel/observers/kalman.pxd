@@ -10,7 +10,7 @@ cdef class KalmanObserver(Observer):
     cdef public list ratios
     cdef public tuple wheels
     cdef public ConverterMap conv
-    cdef public bint initialised, record_innovations
+    cdef public bint initialised, record_innovations, pin_dp
     cpdef void reset(self)
     @cython.locals(v=cython.p_double)
     cdef bint _init(self, Measurements meas)

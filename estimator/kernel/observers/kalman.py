@@ -238,6 +238,7 @@ class KalmanObserver(Observer):
         self.c_aero = 0.5 * float(ve.rho_air) * float(ve.C_d) * float(ve.A_f) * self.r_w ** 3  # N m/(rad/s)²
         self.wheels = (V_W_FL, V_W_FR) if ve.driven_axle == "front" else (V_W_RL, V_W_RR)
         self.conv = ConverterMap(cal)
+        self.pin_dp = False         # configure()
         self._cache: dict[tuple, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         self.reset()
 
@@ -245,6 +246,11 @@ class KalmanObserver(Observer):
     def from_calibration(cls, cal: "Calibration", dt: float, tuning: KalmanTuning | None = None
                          ) -> "KalmanObserver":
         return cls(cal, dt, tuning)
+
+    def configure(self, bus, has_out: bool, has_gears: bool) -> None:
+        """What the bus carries; without the output side and without ECU torque, d_p is held at 0."""
+        Observer.configure(self, bus, has_out, has_gears)
+        self.pin_dp = not has_out and T_E_ECU not in bus.available
 
     # ---- state -----------------------------------------------------------------------------------
     def reset(self) -> None:
@@ -348,8 +354,8 @@ class KalmanObserver(Observer):
     # ---- init ------------------------------------------------------------------------------------
     def _init(self, meas: Measurements) -> bool:
         v = meas.value
-        for n in ((OMEGA_E, OMEGA_T, OMEGA_OUT) if self.has_out else (OMEGA_E, OMEGA_T)):
-            if not (meas.valid[n] and math.isfinite(v[n])):
+        for n in (OMEGA_E, OMEGA_T, OMEGA_OUT):
+            if (n != OMEGA_OUT or self.has_out) and not (meas.valid[n] and math.isfinite(v[n])):
                 return False
         ww = self._wheel_speed(meas) if self.has_out else 0.0
         w_o = v[OMEGA_OUT] / self.i_f if self.has_out else 0.0
@@ -415,6 +421,12 @@ class KalmanObserver(Observer):
         if not out:
             x[OUT_SIDE] = 0.0
             P[np.ix_(OUT_SIDE, OUT_SIDE)] = self.P_out
+        if self.pin_dp:
+            # no ECU torque and no output side: the map correction d_p and T_c enter eq. (2) only as
+            # TR d_p - T_c (not separable): d_p held at 0, the converter map taken as it is (as the UIO does)
+            x[IP] = 0.0
+            P[IP, :] = 0.0
+            P[:, IP] = 0.0
 
         rec = self.record_innovations
         for name, mi, idx, r in (("omega_e", OMEGA_E, IE, nz["r_e"]), ("omega_t", OMEGA_T, IT, nz["r_t"])):
