@@ -66,6 +66,24 @@ def test_fixed_keys_only_file_gets_exactly_the_packaged_gains(tmp_path):
     assert cal.warnings == () and cal.hash != ref.hash      # the hash stays that of the file given
 
 
+@pytest.mark.parametrize("variant", ("paper", "improved", "kalman"))
+def test_fixed_keys_only_file_behaves_exactly_as_the_packaged_one(tmp_path, variant):
+    """Not only the same numbers: the same estimates, bit for bit, on a drive with a shift (issue 11 cause 1)."""
+    from estimator.kernel.core import EstimatorCore
+    from test_obs_model import bus, run_core, simulate
+
+    samples = bus(simulate(T_end=2.2, t_shift=1.2), profile="production", seed=1)
+    mine = load_calibration(_write(tmp_path, fixed_keys_only()))
+    a = run_core(EstimatorCore(mine, variant), samples)
+    b = run_core(EstimatorCore(load_calibration(), variant), samples)
+    assert len(a) == len(b) > 2000 and any(e.valid for e in a)
+    assert [tuple(e) for e in a] == [tuple(e) for e in b]
+    # and a gain the file does give changes them (the comparison can fail)
+    other = load_calibration(_write(tmp_path, fixed_keys_only() + "\n[validity]\nsettle_time = 1.0\n", "o.toml"))
+    c = run_core(EstimatorCore(other, variant), samples)
+    assert [e.valid for e in c] != [e.valid for e in b]
+
+
 def test_a_given_gain_overrides_only_itself(tmp_path):
     cal = load_calibration(_write(tmp_path, fixed_keys_only() + "\n[improved]\nzeta_c = 0.8\n"))
     ref = load_calibration().improved.as_dict()
