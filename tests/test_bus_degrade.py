@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import bisect
 import functools
-import logging
 import types
 
 import numpy as np
@@ -206,13 +205,13 @@ def test_sensor_delays_come_from_the_signal_map():
     assert "delay_powertrain" not in cal.improved.as_dict()
 
 
-def test_an_old_calibration_with_delays_warns_and_is_used_only_where_the_map_sets_none(tmp_path, caplog):
+def test_an_old_calibration_with_delays_warns_and_is_used_only_where_the_map_sets_none(tmp_path):
     from estimator.calibration import default_calibration_path
     from estimator.kernel.busprofile import BusProfile
 
     p = tmp_path / "old.toml"
     p.write_text(default_calibration_path().read_text().replace(
-        "[validity]", "delay_powertrain = 0.004\ndelay_wheels = 0.012\n[validity]"))
+        "\n[validity]\n", "\ndelay_powertrain = 0.004\ndelay_wheels = 0.012\n[validity]\n"))
     cal = load_calibration(p)
     assert any("delay_powertrain: deprecated" in w and "[delays] powertrain in the signal map" in w
                for w in cal.warnings)
@@ -228,8 +227,6 @@ def test_an_old_calibration_with_delays_warns_and_is_used_only_where_the_map_set
 
     with pytest.raises(CalibrationError, match=r"delay_wheels = 0.5: outside its range \[0, 0.2\] s"):
         load_calibration(bad)
-    with caplog.at_level(logging.WARNING):
-        pass
 
 
 def test_signal_map_delays_are_checked(tmp_path):
