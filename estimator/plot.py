@@ -308,7 +308,7 @@ def load_plot_data(setup, logs, truth_logs=None, channel=None, progress=None) ->
     pipe = Pipeline.from_setup(setup)
     fa = read(logs)
     out_codec = pipe.out_codec
-    ec = EstimateCollector(out_codec, pipe.tx_ids)
+    ec = EstimateCollector(out_codec, pipe.tx_ids, (pipe.core.has_T_c, pipe.core.has_T_c12, pipe.core.has_T_o))
     for t, i, d in fa.rows:
         ec.feed_frame(t, i, d)
     est = ec.arrays()

@@ -240,3 +240,33 @@ def test_signal_map_delays_are_checked(tmp_path):
                      else text.replace("wheels = 0.015", bad, 1))
         with pytest.raises(SignalMapError, match=r"delays"):
             load_signal_map(p)
+
+
+@pytest.mark.parametrize("map_name", sorted(EXPECTED))
+def test_estimator_replay_of_the_car_log_agrees_with_check_config(tmp_path, map_name):
+    """As a user meets it: the drive as a candump log on the car's DBC, `estimator replay`'s engine
+    (run_replay) with the map: its `valid` column is that of the outputs check-config promises; a map
+    that promises nothing is refused by load_setup (check-config fails it) before anything runs."""
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import SetupError, load_setup
+
+    drive_at, _, t_end, stamps = sim_drive()
+    s = setup_of(map_name)
+    caps = s.signal_map.capabilities(s.calibration.vehicle.driven_axle)
+    over = {"files": {"signal_map": map_name}, "estimator": {"variant": "improved"}}
+    if not any(caps.values()):
+        with pytest.raises(SetupError, match="omega_t: not mapped"):
+            load_setup(None, over)
+        return
+    frames, _ = encode_drive(s, drive_at, t_end, send_times(s.signal_map, stamps))
+    log = tmp_path / "car.log"
+    log.write_text("".join(f"({m.timestamp:.6f}) can0 {m.arbitration_id:03X}#{bytes(m.data).hex().upper()}\n"
+                           for m in frames))
+    setup = load_setup(None, over)
+    res = run_replay([log], Pipeline.from_setup(setup))
+    est = res.estimates
+    late = est["t"] >= SETTLE
+    assert est["valid"][late].mean() > 0.9
+    for out, names in {"T_c1/T_c2": ("T_c1", "T_c2"), "T_o": ("T_o", "T_L")}.items():
+        if not caps[out]:
+            assert all(not np.any(est[n]) for n in names)

@@ -66,8 +66,12 @@ def _read_error(path, e: BaseException) -> str:
 class EstimateCollector:
     """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows."""
 
-    def __init__(self, codec, tx_ids: dict[str, int]):
+    def __init__(self, codec, tx_ids: dict[str, int], outputs: tuple | None = None):
+        """`outputs`: which outputs the bus gives (T_c, T_c1/T_c2, T_o: the pipeline core's has_T_c,
+        has_T_c12, has_T_o; default all); a row is `valid` when every one of those is (docs/conventions.md:
+        an output not available is never valid and does not count)."""
         self.codec = codec
+        self.need = tuple(outputs) if outputs is not None else (True, True, True)
         self.clutch_id, self.output_id = tx_ids[CLUTCH_MSG], tx_ids[OUTPUT_MSG]
         self.status_id = tx_ids[STATUS_MSG]
         self._c = codec.message(CLUTCH_MSG)
@@ -86,7 +90,10 @@ class EstimateCollector:
             self._pending = None
             if c["ClutchEstStep"] != o["OutputEstStep"]:
                 return
-            self.rows.append((tc, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
+            n_c, n_s, n_o = self.need
+            valid = (n_c or n_s or n_o) and (c["EstimateValid"] or not n_c) and (o["OutputEstValid"] or not n_o) \
+                and (c.get("SplitEstValid", c["EstimateValid"]) or not n_s)
+            self.rows.append((tc, c["ClutchEstStep"], bool(valid),
                               c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
                               o["OutputShaftTorqueEst"], o["LoadTorqueEst"]))
         elif aid == self.status_id:
@@ -257,7 +264,9 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
     `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
-    est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
+    core = pipeline.core
+    est = EstimateCollector(codec, pipeline.tx_ids, (core.has_T_c, core.has_T_c12, core.has_T_o)) \
+        if collect else None
     truth = TruthCollector(codec) if collect else None
     if truth is not None and truth.ids:
         pipeline.tap(truth.ids)
