@@ -117,14 +117,17 @@ def test_a_car_only_calibration_passes_check_config_and_replays_as_the_packaged_
 @pytest.mark.skipif(not (SHARED_DBC / "hyundai_2015_ccan.dbc").exists(), reason="no production DBCs")
 def test_a_production_dbc_setup_runs_its_trial_and_says_what_is_not_valid(tmp_path):
     """Hyundai C-CAN through its map: the trial runs (frames encoded on that DBC, its own alive counters),
-    and says that no estimate became valid (issue 11.6: no output-shaft speed on that bus)."""
+    T_c becomes valid and the outputs that bus cannot give are said to be not available (issue 11.4/11.6:
+    no output-shaft speed on that bus)."""
     cfg = _file(tmp_path, "hy.toml", f'[files]\ndbc = "{SHARED_DBC}/hyundai_2015_ccan.dbc"\n'
                                      'signal_map = "hyundai_2015_ccan"\n')
     r = check(cfg)
     assert r.code == EXIT_OK, r.stderr
     trial = next(ln for ln in r.stdout.splitlines() if ln.startswith("trial improved (configured):"))
     assert "0 rejected" in trial
-    assert "warning: trial improved: no estimate became valid" in r.stdout
+    assert "no estimate became valid" not in r.stdout
+    assert "(T_c " in trial and "T_c1/T_c2 not available, T_o not available" in trial
+    assert " 0 % valid" not in trial
 
 
 @pytest.mark.parametrize("which", [0, 1], ids=["all-keys-at-lower-end", "all-keys-at-upper-end"])
