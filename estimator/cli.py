@@ -1,4 +1,4 @@
-"""`estimator` command: run | monitor | replay | plot | report | demo | check-config.
+"""`estimator` command: run | monitor | replay | fleet | plot | report | demo | check-config.
 
 Exit codes: 0 ok; 1 unexpected internal error (one line, `--debug` for the traceback); 2 bad usage,
 config, DBC, signal map or calibration; 3 unreadable input log (or unwritable output); 4 CAN bus cannot
@@ -176,6 +176,10 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("-c", "--channel", help="only frames of this channel")
     rp.add_argument("--no-plots", action="store_true")
     _common(rp)
+
+    from estimator.fleet.cli import add_parser as add_fleet
+
+    add_fleet(sub)
 
     c = sub.add_parser("check-config", help="validate config, DBC, signal map and calibration")
     c.add_argument("file", nargs="?", metavar="FILE", help="config TOML (default: the packaged one)")
@@ -518,7 +522,13 @@ class _interruptible:
         return False
 
 
-COMMANDS = {"run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "plot": cmd_plot, "demo": cmd_demo,
+def cmd_fleet(a) -> int:
+    from estimator.fleet.cli import cmd_fleet as fleet
+
+    return fleet(a)
+
+
+COMMANDS = {"fleet": cmd_fleet, "run": cmd_run, "monitor": cmd_monitor, "replay": cmd_replay, "plot": cmd_plot, "demo": cmd_demo,
             "check-config": cmd_check_config, "report": cmd_report}
 
 

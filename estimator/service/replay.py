@@ -162,8 +162,8 @@ class _Output:
     """Where the kernel's output frames go: the log (candump text or a python-can writer) and the
     collectors, block by block."""
 
-    def __init__(self, out_path, est, res):
-        self.est, self.res = est, res
+    def __init__(self, out_path, est, res, sink=None):
+        self.est, self.res, self.sink = est, res, sink
         self.channel = None
         self.f = self.writer = None
         self.stdout = out_path == "-"
@@ -210,6 +210,8 @@ class _Output:
             feed = self.est.feed_frame
             for t_us, aid, _ext, data in frames:
                 feed(t_us / 1e6, aid, data)
+        if self.sink is not None:
+            self.sink(frames)
 
     def close(self) -> None:
         """Close the output (its last buffered writes: a full disk shows here); raises _WriteError."""
@@ -244,17 +246,19 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None) -> ReplayResult:
+               collect: bool = True, progress=None, sink=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
-    `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
+    `progress(done_bytes, total_bytes)` is called after each block of a log, if given. `sink(frames)`, if
+    given, is called with each block of output frames as they are written ((t_us, id, is_extended, data)
+    tuples; bounded-memory summaries, estimator/fleet)."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
     truth = TruthCollector(codec) if collect else None
     if truth is not None and truth.ids:
         pipeline.tap(truth.ids)
-    out = _Output(out_path, est, res)
+    out = _Output(out_path, est, res, sink)
     out.channel = out_channel
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]

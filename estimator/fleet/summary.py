@@ -1,0 +1,327 @@
+"""What one replay leaves in the fleet table, computed as its output frames stream out (bounded memory).
+
+    s = LogSummary(pipeline)                 # before run_replay (taps the SimTruth frames)
+    run_replay(logs, pipeline, out_path=..., collect=False, sink=s)
+    s.finish(); s.columns()                  # {column: value} of the estimates and the accuracy
+
+Estimates: the ClutchTorqueEst + OutputTorqueEst frames of one step, decoded as `estimator replay --csv`
+decodes them (the same quantised values), a block at a time with the codec's vectorised decoder. Per
+estimate the valid share and, over the valid estimates, count / mean / std / min / max (running sums,
+merged per block: the same numbers whatever the block boundaries of one log are, since those are fixed).
+
+Accuracy (logs with SimTruthClutch + SimTruthDriveline frames): `estimator.evaluate.evaluate`'s
+definitions computed on the fly — truth on the SimTruthClutch instants, driveline truth interpolated
+onto them, each truth instant takes the latest estimate at or before it (causal zero-order hold),
+scale = peak |truth| of the log, windows all / shift (torque or inertia phase +- 0.5 s) / steady. A
+truth instant is scored once everything it depends on has streamed past (the next estimate, the
+driveline sample after it, 0.5 s of phase); only a few of those seconds are held. What the streaming
+form cannot give: the lags (a cross-correlation over the whole window), left out of the table.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from estimator.evaluate import TORQUE_SIGNALS
+from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG
+
+#: estimate -> (message, signal) of our frames
+EST_SIGNALS = {"T_c": (CLUTCH_MSG, "ClutchTorqueLumpedEst"), "T_c1": (CLUTCH_MSG, "Clutch1TorqueEst"),
+               "T_c2": (CLUTCH_MSG, "Clutch2TorqueEst"), "T_o": (OUTPUT_MSG, "OutputShaftTorqueEst"),
+               "T_L": (OUTPUT_MSG, "LoadTorqueEst")}
+TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
+CLUTCH_TRUTH = {"phase": "TrueShiftPhase", "T_c": "TrueClutchTorqueLumped", "T_c1": "TrueClutch1Torque",
+                "T_c2": "TrueClutch2Torque"}
+DRIVELINE_TRUTH = {"T_o": "TrueOutputShaftTorque", "T_L": "TrueLoadTorque"}
+ACC_WINDOWS = ("all", "shift", "steady")
+STATS = ("mean", "std", "min", "max")
+
+
+def _rows(frames, aid: int, length: int) -> np.ndarray:
+    """The data of the frames of one ID as an (n, length) uint8 array (shorter frames left out)."""
+    sel = [d for _t, i, _e, d in frames if i == aid and len(d) >= length]
+    if not sel:
+        return np.zeros((0, length), dtype=np.uint8)
+    return np.frombuffer(b"".join(d[:length] for d in sel), dtype=np.uint8).reshape(len(sel), length)
+
+
+def _times(frames, aid: int, length: int) -> np.ndarray:
+    return np.array([t for t, i, _e, d in frames if i == aid and len(d) >= length], dtype=np.int64)
+
+
+class _Moments:
+    """count, mean, M2, min, max of a stream of numbers (Chan et al.'s pairwise update per block)."""
+
+    __slots__ = ("n", "mean", "m2", "lo", "hi")
+
+    def __init__(self):
+        self.n, self.mean, self.m2, self.lo, self.hi = 0, 0.0, 0.0, math.inf, -math.inf
+
+    def add(self, x: np.ndarray) -> None:
+        nb = int(x.size)
+        if nb == 0:
+            return
+        mb = float(x.mean())
+        m2b = float(((x - mb) ** 2).sum())
+        n = self.n + nb
+        d = mb - self.mean
+        self.mean += d * nb / n
+        self.m2 += m2b + d * d * self.n * nb / n
+        self.n = n
+        self.lo = min(self.lo, float(x.min()))
+        self.hi = max(self.hi, float(x.max()))
+
+    def stats(self) -> dict:
+        if self.n == 0:
+            return {k: None for k in STATS}
+        return {"mean": self.mean, "std": math.sqrt(self.m2 / self.n), "min": self.lo, "max": self.hi}
+
+
+class TruthAccuracy:
+    """evaluate()'s NRMSE / RMSE / max error / valid share per signal and window, streamed."""
+
+    def __init__(self, margin: float = 0.5):
+        self.margin = margin
+        self.est_t = np.zeros(0)                  # estimates not yet passed by every pending truth instant
+        self.est_valid = np.zeros(0, dtype=bool)
+        self.est = {k: np.zeros(0) for k in TORQUE_SIGNALS}
+        self.ct = np.zeros(0)                     # pending clutch truth
+        self.c = {k: np.zeros(0) for k in CLUTCH_TRUTH}
+        self.dt_ = np.zeros(0)                    # driveline truth still needed for interpolation
+        self.d = {k: np.zeros(0) for k in DRIVELINE_TRUTH}
+        self.last_shift = -math.inf               # latest shift-phase instant already scored
+        self.n_clutch = self.n_driveline = 0
+        self.scale = {k: 0.0 for k in TORQUE_SIGNALS}
+        self.win_n = {w: 0 for w in ACC_WINDOWS}
+        self.win_valid = {w: 0 for w in ACC_WINDOWS}
+        self.n = {(k, w): 0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
+        self.sq = {(k, w): 0.0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
+        self.mx = {(k, w): 0.0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
+        self.unordered = False                    # a time base that went backwards: no accuracy
+        self._last = {"est": -math.inf, "clutch": -math.inf, "driveline": -math.inf}
+
+    def _ordered(self, what: str, t: np.ndarray) -> None:
+        if t.size and (t[0] < self._last[what] or (t.size > 1 and bool(np.any(np.diff(t) < 0)))):
+            self.unordered = True
+        if t.size:
+            self._last[what] = max(self._last[what], float(t[-1]))
+
+    # ------------------------------------------------------------------------------------ feeding
+    def add_estimates(self, t: np.ndarray, valid: np.ndarray, values: dict) -> None:
+        self._ordered("est", t)
+        self.est_t = np.concatenate([self.est_t, t])
+        self.est_valid = np.concatenate([self.est_valid, valid])
+        for k in TORQUE_SIGNALS:
+            self.est[k] = np.concatenate([self.est[k], values[k]])
+
+    def add_clutch(self, t: np.ndarray, values: dict) -> None:
+        self._ordered("clutch", t)
+        self.n_clutch += t.size
+        self.ct = np.concatenate([self.ct, t])
+        for k in CLUTCH_TRUTH:
+            self.c[k] = np.concatenate([self.c[k], values[k]])
+
+    def add_driveline(self, t: np.ndarray, values: dict) -> None:
+        self._ordered("driveline", t)
+        self.n_driveline += t.size
+        self.dt_ = np.concatenate([self.dt_, t])
+        for k in DRIVELINE_TRUTH:
+            self.d[k] = np.concatenate([self.d[k], values[k]])
+
+    # ----------------------------------------------------------------------------------- scoring
+    def score(self, final: bool = False) -> None:
+        """Score the pending truth instants whose inputs have all streamed past (all of them if final)."""
+        t = self.ct
+        k = 0
+        if t.size and self.dt_.size:
+            if final:
+                k = t.size
+            else:
+                lim = min(self.est_t[-1] - 1e-9 if self.est_t.size else -math.inf, self.dt_[-1],
+                          t[-1] - self.margin - 1e-9)
+                k = int(np.searchsorted(t, lim, side="right"))
+        if k and not self.unordered:
+            self._score(k)
+        self._drop(k)
+
+    def _score(self, k: int) -> None:
+        t = self.ct
+        tk = t[:k]
+        phase = self.c["phase"]
+        in_shift = (phase == 1) | (phase == 2)
+        ts = t[in_shift]                               # shift instants pending or later (all seen ones)
+        lo = np.searchsorted(ts, tk - self.margin, side="left")
+        hi = np.searchsorted(ts, tk + self.margin, side="right")
+        shift = (hi > lo) | (self.last_shift >= tk - self.margin)
+        steady = (phase[:k] == 0) & ~shift
+        masks = {"all": np.ones(k, dtype=bool), "shift": shift, "steady": steady}
+        idx = np.searchsorted(self.est_t, tk, side="right") - 1
+        has = idx >= 0
+        ii = np.where(has, idx, 0)
+        valid = has & self.est_valid[ii] if self.est_t.size else np.zeros(k, dtype=bool)
+        truth = {name: self.c[name][:k] for name in ("T_c", "T_c1", "T_c2")}
+        for name in DRIVELINE_TRUTH:
+            truth[name] = np.interp(tk, self.dt_, self.d[name])
+        for w, m in masks.items():
+            self.win_n[w] += int(m.sum())
+            self.win_valid[w] += int((m & valid).sum())
+        for name in TORQUE_SIGNALS:
+            x = truth[name]
+            fin = x[np.isfinite(x)]
+            if fin.size:
+                self.scale[name] = max(self.scale[name], float(np.max(np.abs(fin))))
+            if not self.est_t.size:
+                continue
+            xe = np.where(has, self.est[name][ii], np.nan)
+            ok = valid & np.isfinite(xe) & np.isfinite(x)
+            err = xe - x
+            for w, m in masks.items():
+                e = err[m & ok]
+                if e.size:
+                    self.n[name, w] += int(e.size)
+                    self.sq[name, w] += float(np.dot(e, e))
+                    self.mx[name, w] = max(self.mx[name, w], float(np.max(np.abs(e))))
+        if in_shift[:k].any():
+            self.last_shift = float(tk[in_shift[:k]][-1])
+
+    def _drop(self, k: int) -> None:
+        """Forget the scored instants and what no pending or later instant needs (time only moves on)."""
+        self.ct = self.ct[k:]
+        for name in CLUTCH_TRUTH:
+            self.c[name] = self.c[name][k:]
+        t_next = self.ct[0] if self.ct.size else math.inf
+        if self.est_t.size > 1:     # keep the latest estimate at or before the next instant, and later ones
+            j = max(int(np.searchsorted(self.est_t, t_next, side="right")) - 1, 0)
+            if j:
+                self.est_t, self.est_valid = self.est_t[j:], self.est_valid[j:]
+                for name in TORQUE_SIGNALS:
+                    self.est[name] = self.est[name][j:]
+        if self.dt_.size > 1:       # keep the driveline samples bracketing the next instant, and later ones
+            j = max(int(np.searchsorted(self.dt_, t_next, side="right")) - 1, 0)
+            if j:
+                self.dt_ = self.dt_[j:]
+                for name in DRIVELINE_TRUTH:
+                    self.d[name] = self.d[name][j:]
+
+    # ----------------------------------------------------------------------------------- result
+    @property
+    def available(self) -> bool:
+        """As `estimator replay --report`: truth needs more than one frame of each SimTruth message (and
+        times that never go back: a log with a restarted time base is not scored)."""
+        return self.n_clutch > 1 and self.n_driveline > 1 and not self.unordered
+
+    def columns(self) -> dict:
+        out = {"truth_valid_share": (self.win_valid["all"] / self.win_n["all"]) if self.win_n["all"] else None}
+        for name in TORQUE_SIGNALS:
+            scale = max(self.scale[name], 1e-9)
+            for w in ACC_WINDOWS:
+                n = self.n[name, w]
+                rmse = math.sqrt(self.sq[name, w] / n) if n else None
+                out[f"{name}_nrmse_{w}"] = None if rmse is None else rmse / scale
+                if w == "all":
+                    out[f"{name}_rmse_all"] = rmse
+                    out[f"{name}_max_err_all"] = self.mx[name, w] if n else None
+        return out
+
+
+class LogSummary:
+    """The sink of one replay (run_replay(..., sink=LogSummary(pipeline))): estimate statistics and,
+    where the log has truth, the accuracy."""
+
+    def __init__(self, pipeline, margin: float = 0.5):
+        codec = pipeline.out_codec
+        self.codec = codec
+        self.pipeline = pipeline
+        self.cid, self.oid = pipeline.tx_ids[CLUTCH_MSG], pipeline.tx_ids[OUTPUT_MSG]
+        self.clen, self.olen = codec.message(CLUTCH_MSG).length, codec.message(OUTPUT_MSG).length
+        self.n_est = self.n_valid = 0
+        self.moments = {k: _Moments() for k in TORQUE_SIGNALS}
+        self.truth_ids = {}
+        for name in (TRUTH_CLUTCH, TRUTH_DRIVELINE):
+            if name in codec:
+                m = codec.message(name)
+                self.truth_ids[m.frame_id] = (name, m.length)
+        if self.truth_ids:
+            pipeline.tap(self.truth_ids)
+        self.acc = TruthAccuracy(margin)
+
+    def __call__(self, frames: list) -> None:
+        self._estimates(frames)
+        self._truth()
+        self.acc.score()
+
+    def _estimates(self, frames: list) -> None:
+        c_rows, o_rows = _rows(frames, self.cid, self.clen), _rows(frames, self.oid, self.olen)
+        if c_rows.shape[0] == 0:
+            return
+        t = _times(frames, self.cid, self.clen)
+        c = self.codec.decode_many(CLUTCH_MSG, c_rows)
+        o = self.codec.decode_many(OUTPUT_MSG, o_rows)
+        if c_rows.shape[0] != o_rows.shape[0] or not np.array_equal(c["ClutchEstStep"], o["OutputEstStep"]):
+            keep_c, keep_o = _pair(frames, self.cid, self.oid, self.clen, self.olen, c["ClutchEstStep"],
+                                   o["OutputEstStep"])
+            t = t[keep_c]
+            c = {k: v[keep_c] for k, v in c.items()}
+            o = {k: v[keep_o] for k, v in o.items()}
+        valid = (c["EstimateValid"] != 0) & (o["OutputEstValid"] != 0)
+        values = {k: np.asarray((c if msg == CLUTCH_MSG else o)[sig], dtype=float)
+                  for k, (msg, sig) in EST_SIGNALS.items()}
+        self.n_est += int(t.size)
+        self.n_valid += int(valid.sum())
+        for k in TORQUE_SIGNALS:
+            self.moments[k].add(values[k][valid])
+        if self.truth_ids:
+            self.acc.add_estimates(t / 1e6, valid, values)
+
+    def _truth(self) -> None:
+        tapped = self.pipeline.tapped
+        if not tapped:
+            return
+        got = list(tapped)
+        tapped.clear()
+        for aid, (name, length) in self.truth_ids.items():
+            sel = [(t, d) for t, i, d in got if i == aid and len(d) >= length]
+            if not sel:
+                continue
+            t = np.array([x[0] for x in sel])
+            rows = np.frombuffer(b"".join(d[:length] for _t, d in sel), dtype=np.uint8).reshape(len(sel), length)
+            dec = self.codec.decode_many(name, rows)
+            if name == TRUTH_CLUTCH:
+                self.acc.add_clutch(t, {k: np.asarray(dec[s], dtype=float) for k, s in CLUTCH_TRUTH.items()})
+            else:
+                self.acc.add_driveline(t, {k: np.asarray(dec[s], dtype=float) for k, s in DRIVELINE_TRUTH.items()})
+
+    def finish(self) -> None:
+        self._truth()
+        self.acc.score(final=True)
+
+    def columns(self) -> dict:
+        out = {"estimates": self.n_est, "valid_share": self.n_valid / self.n_est if self.n_est else None}
+        for k in TORQUE_SIGNALS:
+            for s, v in self.moments[k].stats().items():
+                out[f"{k}_{s}"] = v
+        out["has_truth"] = self.acc.available
+        acc = self.acc.columns() if self.acc.available else {}
+        for name, v in TruthAccuracy().columns().items():
+            out[name] = acc.get(name)
+        return out
+
+
+def _pair(frames, cid, oid, clen, olen, c_step, o_step):
+    """Indices of the clutch/output frames that pair (an output frame with the clutch frame just before
+    it, same step), as replay's EstimateCollector pairs them."""
+    keep_c, keep_o = [], []
+    ci = oi = 0
+    pending = None
+    for _t, i, _e, d in frames:
+        if i == cid and len(d) >= clen:
+            pending = ci
+            ci += 1
+        elif i == oid and len(d) >= olen:
+            if pending is not None and c_step[pending] == o_step[oi]:
+                keep_c.append(pending)
+                keep_o.append(oi)
+            pending = None
+            oi += 1
+    return np.array(keep_c, dtype=np.int64), np.array(keep_o, dtype=np.int64)
