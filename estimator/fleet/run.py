@@ -123,12 +123,8 @@ class _Cluster:
                 self.client.wait_for_workers(self.n, timeout=300)
         else:
             n = self.n or os.cpu_count() or 1
-            try:
-                import bokeh  # noqa: F401
-                dash = ":0"
-            except ImportError:
-                dash = None
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=dash,
+            # any free port (the scheduler's HTTP server; the dashboard there needs bokeh)
+            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
                                         silence_logs=logging.ERROR)
             self.client = Client(self.cluster)
         return self.client
@@ -151,6 +147,12 @@ def _warm() -> dict:
     from dbc import _compiled
 
     return {"import_s": time.perf_counter() - t0, "compiled": _compiled.compiled(), "code": code_identity()}
+
+
+def _has_bokeh() -> bool:
+    import importlib.util
+
+    return importlib.util.find_spec("bokeh") is not None
 
 
 def _row_of_failure(job: Job, settings: str, exc: BaseException) -> dict:
@@ -194,7 +196,7 @@ def fleet_replay(opts: FleetOptions, say=None) -> FleetResult:
                 raise InputError(f"worker {w} runs another build of clutch-torque-estimator than this client "
                                  "(version or kernel sources differ): install the same package on the workers")
         res.warmup_s = max(i["import_s"] for i in info.values())
-        link = getattr(client, "dashboard_link", None)
+        link = getattr(client, "dashboard_link", None) if _has_bokeh() else None
         if link and opts.progress and not opts.scheduler:
             say(f"estimator fleet replay: {len(work)} jobs on {res.workers} workers; Dask dashboard {link}")
         res.startup_s = time.perf_counter() - t_start
@@ -251,10 +253,10 @@ def _run(client, work, opts, prior, res, say, tpath) -> None:
 
 def _accept(out: dict, job: Job, settings: str, prior: dict, res: FleetResult) -> dict:
     t = dict(out.get("timing") or {}, path=job.path)
-    if "skip" in out:
+    if "skip" in out:       # the previous row, under this job's names (the log may have moved)
         row = dict(prior[out["skip"]])
-        row.update(base_row(job, settings), content_hash=out["skip"][0], status="ok",
-                   out_log=row.get("out_log", ""))
+        ident = base_row(job, settings)
+        row.update({k: v for k, v in ident.items() if k in IDENTITY or k.startswith("meta_")})
         t["skipped"] = True
         res.resumed += 1
     else:
@@ -265,6 +267,10 @@ def _accept(out: dict, job: Job, settings: str, prior: dict, res: FleetResult) -
     res.rows.append(row)
     res.timings.append(t)
     return row
+
+
+#: what a resumed row takes from this run's job (the rest is the previous result)
+IDENTITY = ("path", "recording", "files", "file_list", "car", "config", "calibration")
 
 
 def _checkpoint(res: FleetResult, prior: dict, tpath: str) -> None:

@@ -1,0 +1,250 @@
+"""`estimator fleet replay` on a real Dask LocalCluster (worker processes): output bytes equal to
+`estimator replay` run as a process, one table row per log (a failing log is a row with its error),
+rotated recordings only as the manifest names them, the same table whatever the worker count, resume by
+(content hash, settings hash), fsspec URLs (file://, memory://), and the streamed accuracy equal to
+estimator/evaluate.py's."""
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("distributed")
+pytest.importorskip("pyarrow")
+pytest.importorskip("fsspec")
+
+from estimator.fleet import table  # noqa: E402
+from estimator.fleet.run import FleetOptions, fleet_replay  # noqa: E402
+from vehicle_sim.cli import main as sim_main  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+ESTIMATOR = [sys.executable, "-m", "estimator"]
+ENV = dict(os.environ, CTE_NO_PROGRESS="1")
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """Three short sim drives (with truth), one in a sub-directory, and a file that is no log."""
+    d = tmp_path_factory.mktemp("fleet_in")
+    (d / "sub").mkdir()
+    for name, scen, seed in (("a.log", "upshift-1-2", 1), ("b.log", "tip-in", 2), ("sub/c.log", "launch", 3)):
+        assert sim_main(["--scenario", scen, "--seed", str(seed), "--log", str(d / name)]) == 0
+    (d / "bad.log").write_text("this is not a CAN log\n")
+    (d / "notes.txt").write_text("a directory holds other files too\n")
+    return d
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as c:
+        yield c
+
+
+def replay_bytes(tmp_path, *logs, extra=()) -> bytes:
+    out = tmp_path / "ref.est.log"
+    r = subprocess.run(ESTIMATOR + ["replay", *map(str, logs), "--out", str(out), *extra], cwd=ROOT, env=ENV,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    data = out.read_bytes()
+    out.unlink()
+    return data
+
+
+def rows_of(out_dir) -> list[dict]:
+    return table.read_rows(Path(out_dir, table.TABLE).read_bytes())
+
+
+def test_cli_process_same_bytes_as_replay_one_row_per_log(logs, tmp_path):
+    out = tmp_path / "out"
+    r = subprocess.run(ESTIMATOR + ["fleet", "replay", str(logs), str(tmp_path / "missing.log"), "--out-dir",
+                                    str(out), "--workers", "2", "--no-plot"],
+                       cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr + r.stdout
+    assert "5 logs (3 replayed, 0 resumed, 2 failed) on 2 workers" in r.stdout
+    rows = rows_of(out)
+    assert [Path(x["path"]).name for x in rows] == ["a.log", "b.log", "bad.log", "c.log", "missing.log"]
+    by = {Path(x["path"]).name: x for x in rows}
+    assert by["bad.log"]["status"] == "error" and "not a candump log" in by["bad.log"]["error"]
+    assert by["missing.log"]["status"] == "error" and "cannot read log" in by["missing.log"]["error"]
+    assert not by["bad.log"]["out_log"]
+    for name in ("a.log", "b.log", "c.log"):
+        row = by[name]
+        assert row["status"] == "ok" and row["error"] == ""
+        assert Path(row["out_log"]).read_bytes() == replay_bytes(tmp_path, row["path"])
+        assert row["has_truth"] and 0.0 < row["T_c_nrmse_shift"] < 0.2
+        assert row["frames_in"] > row["rx_frames"] == row["frames_input"] > 1000     # + the SimTruth frames
+        assert row["frames_rejected"] == 0 and row["rx_ok"] == row["frames_input"]
+        assert 0.5 < row["valid_share"] <= 1.0 and row["estimates"] > 250
+        assert row["T_c_min"] <= row["T_c_mean"] <= row["T_c_max"]
+        assert row["slip_energy_c1_kJ"] is None            # docs/fleet.md, "Slip energy"
+    # CSV = Parquet, row for row
+    with open(out / table.CSV, newline="") as f:
+        crows = list(csv.DictReader(f))
+    assert [c["path"] for c in crows] == [x["path"] for x in rows]
+    assert [float(c["T_c_mean"]) for c in crows if c["T_c_mean"]] == \
+        [x["T_c_mean"] for x in rows if x["T_c_mean"] is not None]
+
+
+def test_same_table_whatever_the_workers_and_resume(logs, tmp_path, cluster):
+    out = str(tmp_path / "out")
+    base = dict(inputs=[str(logs)], out_dir=out, plot=False, progress=False)
+    one = fleet_replay(FleetOptions(workers=1, **base), say=lambda s: None)
+    t1 = (Path(out) / table.CSV).read_bytes()
+    two = fleet_replay(FleetOptions(scheduler=cluster.scheduler_address, rerun=True, **base), say=lambda s: None)
+    assert (one.workers, two.workers) == (1, 2) and two.replayed == 4
+    assert (Path(out) / table.CSV).read_bytes() == t1
+    # a rerun resumes: nothing replayed but the failed log, the same table
+    again = fleet_replay(FleetOptions(scheduler=cluster.scheduler_address, **base), say=lambda s: None)
+    assert (again.resumed, again.replayed, again.failed) == (3, 1, 1)
+    assert (Path(out) / table.CSV).read_bytes() == t1
+    # a log whose content changed is replayed again, the others are kept
+    b = tmp_path / "in"
+    shutil.copytree(logs, b)
+    with open(b / "a.log", "a") as f:
+        f.write("(99.000000) vcan0 7FF#00\n")
+    moved = fleet_replay(FleetOptions(scheduler=cluster.scheduler_address, inputs=[str(b)], out_dir=out,
+                                      plot=False, progress=False), say=lambda s: None)
+    assert (moved.resumed, moved.replayed) == (2, 2)
+    # other settings (a variant) replay everything
+    paper = fleet_replay(FleetOptions(scheduler=cluster.scheduler_address, overrides={"estimator": {"variant": "paper"}},
+                                      **base), say=lambda s: None)
+    assert paper.resumed == 0 and {r["variant"] for r in paper.rows} == {"paper"}
+
+
+def test_manifest_recording_and_per_log_settings(logs, tmp_path, cluster):
+    cal = tmp_path / "cal.toml"
+    cal.write_text((ROOT / "estimator" / "data" / "default_calibration.toml").read_text())
+    man = tmp_path / "fleet.csv"
+    man.write_text("path,car,variant,calibration,recording,scenario\n"
+                   f"{logs / 'a.log'},car-1,,,drive-7,upshift\n"
+                   f"{logs / 'b.log'},car-1,,,drive-7,upshift\n"
+                   f"{logs / 'sub' / 'c.log'},car-2,kalman,cal.toml,,launch\n")
+    out = tmp_path / "out"
+    res = fleet_replay(FleetOptions(inputs=[str(man)], out_dir=str(out), scheduler=cluster.scheduler_address,
+                                    plot=False, progress=False), say=lambda s: None)
+    assert res.failed == 0 and len(res.rows) == 2
+    rec, c = res.rows
+    assert rec["recording"] == "drive-7" and rec["files"] == 2 and rec["car"] == "car-1"
+    assert rec["meta_scenario"] == "upshift"
+    assert Path(rec["out_log"]).read_bytes() == replay_bytes(tmp_path, logs / "a.log", logs / "b.log")
+    assert c["car"] == "car-2" and c["variant"] == "kalman" and c["calibration"] == str(cal)
+    assert Path(c["out_log"]).read_bytes() == replay_bytes(tmp_path, logs / "sub" / "c.log",
+                                                           extra=("--variant", "kalman", "--calibration", str(cal)))
+
+
+def test_bad_manifest_is_one_line(tmp_path, logs):
+    man = tmp_path / "m.csv"
+    man.write_text(f"path,variant\n{logs / 'a.log'},nosuch\n")
+    r = subprocess.run(ESTIMATOR + ["fleet", "replay", str(man), "--out-dir", str(tmp_path / "o")], cwd=ROOT,
+                       env=ENV, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert r.stderr.strip().splitlines()[-1].startswith(f"estimator: error: {man}, line 2: ")
+
+
+def _put_memory(files: dict):
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    for p, data in files.items():
+        with fs.open(p, "wb") as f:
+            f.write(data)
+
+
+def _get_memory(path):
+    import fsspec
+
+    fs = fsspec.filesystem("memory")
+    return fs.cat_file(path) if fs.exists(path) else None
+
+
+def test_fsspec_memory_and_file_urls(logs, tmp_path, cluster):
+    from distributed import Client
+
+    files = {f"/fleet/in/{n}": (logs / n).read_bytes() for n in ("a.log", "b.log")}
+    _put_memory(files)                          # the client lists the inputs ...
+    with Client(cluster) as client:             # ... each worker process reads them from its own memory://
+        client.run(_put_memory, files)
+        res = fleet_replay(FleetOptions(inputs=["memory://fleet/in"], out_dir="memory://fleet/out",
+                                        scheduler=cluster.scheduler_address, plot=False, progress=False),
+                           say=lambda s: None)
+        assert res.failed == 0 and [r["path"] for r in res.rows] == ["memory:///fleet/in/a.log",
+                                                                     "memory:///fleet/in/b.log"]
+        rows = table.read_rows(_get_memory("/fleet/out/fleet.parquet"))
+        assert [r["content_hash"] for r in rows] == [r["content_hash"] for r in res.rows]
+        for r in rows:
+            got = [v for v in client.run(_get_memory, r["out_log"].removeprefix("memory://")).values() if v]
+            assert got == [replay_bytes(tmp_path, logs / Path(r["path"]).name)]
+    out = tmp_path / "out"
+    res2 = fleet_replay(FleetOptions(inputs=[f"file://{logs}/*.log"], out_dir=f"file://{out}",
+                                     scheduler=cluster.scheduler_address, plot=False, progress=False),
+                        say=lambda s: None)
+    ok = [r for r in res2.rows if r["status"] == "ok"]
+    assert [Path(r["path"]).name for r in res2.rows] == ["a.log", "b.log", "bad.log"] and len(ok) == 2
+    assert Path(ok[0]["out_log"]).read_bytes() == replay_bytes(tmp_path, logs / "a.log")
+
+
+def test_missing_extra_says_which_to_install(tmp_path, logs):
+    code = ("import sys; sys.modules['distributed'] = None; from estimator.cli import main; "
+            f"sys.exit(main(['fleet', 'replay', {str(logs)!r}, '--out-dir', {str(tmp_path)!r}]))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("estimator: error: estimator fleet needs the `fleet` extra (distributed missing): "
+                                "pip install 'clutch-torque-estimator[fleet]'")
+
+
+def test_streamed_accuracy_equals_evaluate(logs, monkeypatch):
+    """The table's accuracy columns are evaluate()'s numbers over the whole log, whatever the blocks."""
+    import estimator.service.replay as replay
+    from estimator.evaluate import evaluate
+    from estimator.fleet.summary import LogSummary
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.setup import load_setup
+
+    s = load_setup()
+    for block in (1 << 22, 1 << 12):
+        monkeypatch.setattr(replay, "BLOCK", block)
+        for log in (logs / "a.log", logs / "sub" / "c.log"):
+            ref = replay.run_replay([log], Pipeline.from_setup(s), collect=True)
+            m = evaluate(ref.truth, ref.estimates, lags=False)
+            p = Pipeline.from_setup(s)
+            sm = LogSummary(p)
+            replay.run_replay([log], p, collect=False, sink=sm)
+            sm.finish()
+            col = sm.columns()
+            e = ref.estimates
+            assert col["estimates"] == len(e["t"]) and col["valid_share"] == pytest.approx(e["valid"].mean())
+            assert col["T_c1_mean"] == pytest.approx(e["T_c1"][e["valid"]].mean(), rel=1e-12)
+            assert col["T_o_std"] == pytest.approx(e["T_o"][e["valid"]].std(), rel=1e-9)
+            assert col["truth_valid_share"] == pytest.approx(m["valid_fraction"], rel=1e-12)
+            for sig in ("T_c", "T_c1", "T_c2", "T_o", "T_L"):
+                w = m["signals"][sig]["windows"]
+                for win in ("all", "shift", "steady"):
+                    want = w[win]["nrmse"]
+                    got = col[f"{sig}_nrmse_{win}"]
+                    assert (got is None) == (want is None), (sig, win)
+                    if want is not None:
+                        assert got == pytest.approx(want, rel=1e-9), (log, block, sig, win)
+                assert col[f"{sig}_max_err_all"] == pytest.approx(w["all"]["max_err"], rel=1e-12)
+
+
+def test_json_manifest_and_recording_needs_one_setting(tmp_path, logs):
+    from estimator.fleet.inputs import InputError, read_manifest
+
+    man = tmp_path / "m.json"
+    man.write_text(json.dumps({"logs": [{"path": "x/a.log", "car": "k", "recording": "r"},
+                                        {"path": str(logs / "b.log"), "car": "k", "recording": "r"}]}))
+    (job,) = read_manifest(str(man))
+    assert job.files == (str(tmp_path / "x" / "a.log"), str(logs / "b.log")) and job.recording == "r"
+    man.write_text(json.dumps([{"path": "a.log", "recording": "r", "variant": "paper"},
+                               {"path": "b.log", "recording": "r", "variant": "kalman"}]))
+    with pytest.raises(InputError, match=r"log 2: recording 'r': variant 'kalman' differs"):
+        read_manifest(str(man))
