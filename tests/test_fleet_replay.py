@@ -85,7 +85,6 @@ def test_cli_process_same_bytes_as_replay_one_row_per_log(logs, tmp_path):
         assert row["frames_rejected"] == 0 and row["rx_ok"] == row["frames_input"]
         assert 0.5 < row["valid_share"] <= 1.0 and row["estimates"] > 250
         assert row["T_c_min"] <= row["T_c_mean"] <= row["T_c_max"]
-        assert row["slip_energy_c1_kJ"] is None            # docs/fleet.md, "Slip energy"
     # CSV = Parquet, row for row
     with open(out / table.CSV, newline="") as f:
         crows = list(csv.DictReader(f))

@@ -4,6 +4,6 @@
 
 inputs.py (INPUTS and manifests -> jobs), settings.py (setup + its hash), storage.py (fsspec),
 task.py (one log on a worker), summary.py (streamed statistics and accuracy), table.py (Parquet/CSV),
-run.py (the Dask client), plot.py (the figure), cli.py (the subcommand). docs/fleet.md.
+run.py (the Dask client), plot.py (the figure), cli.py (the subcommand). docs/fleet-replay.md.
 Needs the extra `fleet` (dask, distributed, pyarrow, fsspec); nothing here is imported by the daemon.
 """

@@ -14,7 +14,7 @@ def add_parser(sub) -> None:
     r = fsub.add_parser("replay", help="replay logs, directories, globs or a manifest on a Dask cluster",
                         description="Each log is replayed exactly as `estimator replay LOG --out OUT` would "
                                     "(the same output bytes) on a Dask cluster; one row per log in "
-                                    "DIR/fleet.parquet and DIR/fleet.csv. See docs/fleet.md.")
+                                    "DIR/fleet.parquet and DIR/fleet.csv. See docs/fleet-replay.md.")
     r.add_argument("inputs", nargs="*", metavar="INPUT",
                    help="log files, directories (recursive), globs, manifests (.csv/.json with a path column); "
                         "paths or fsspec URLs (file://, memory://, s3://, ...)")

@@ -1,6 +1,6 @@
 """The fleet's result table: one row per log (or recording), fixed columns, sorted by path; Parquet
 (pyarrow) and CSV, written atomically (a checkpoint while the fleet runs, the final table at the end).
-Column meanings: docs/fleet.md, "The result table"."""
+Column meanings: docs/fleet-replay.md, "The result table"."""
 from __future__ import annotations
 
 import csv
@@ -25,7 +25,7 @@ COLUMNS: list[tuple[str, str]] = [
     ("rx_frames", I)] + [("rx_" + k, I) for k in KIND_NAMES] + [
     ("rx_by_message", S), ("reader_counts", S), ("saturations", S), ("estimates", I), ("valid_share", F)] + [
     (f"{k}_{s}", F) for k in TORQUE_SIGNALS for s in STATS] + [
-    ("slip_energy_c1_kJ", F), ("slip_energy_c2_kJ", F), ("has_truth", B), ("truth_valid_share", F)] + [
+    ("has_truth", B), ("truth_valid_share", F)] + [
     (f"{k}_{m}", F) for k in TORQUE_SIGNALS
     for m in [f"nrmse_{w}" for w in ACC_WINDOWS] + ["rmse_all", "max_err_all"]]
 NAMES = [c for c, _ in COLUMNS]
@@ -107,7 +107,7 @@ def read_rows(data: bytes) -> list[dict]:
 
 def timings_bytes(timings: list[dict]) -> bytes:
     buf = io.StringIO()
-    keys = ["path", "worker", "pid", "start", "stop", "cpu", "skipped"]
+    keys = ["path", "worker", "pid", "start", "stop", "cpu", "rss_mb", "skipped"]
     w = csv.DictWriter(buf, fieldnames=keys, lineterminator="\n", extrasaction="ignore")
     w.writeheader()
     for t in sorted(timings, key=lambda t: t.get("start", 0.0)):

@@ -94,7 +94,7 @@ def run_job(job: Job, spec: SetupSpec, settings: str, out_dir: str | None, done=
     finally:
         for s in staged:
             s.close()
-    timing.update(stop=time.time(), cpu=time.process_time() - c0)
+    timing.update(stop=time.time(), cpu=time.process_time() - c0, rss_mb=_peak_rss_mb())
     return {"row": row, "timing": timing}
 
 
@@ -148,7 +148,13 @@ def _replay(job: Job, spec: SetupSpec, paths: list[str], dest: str | None, row: 
         row["note"] = "no frames"
     elif res.inputs == 0:
         row["note"] = f"no input of the signal map {pipe.inputs.smap.name}"
-    row["slip_energy_c1_kJ"] = row["slip_energy_c2_kJ"] = None     # docs/fleet.md, "Slip energy"
+
+
+def _peak_rss_mb() -> float:
+    """This worker process's peak resident memory so far (MiB): flat over a fleet = bounded per log."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def _worker_name() -> str:
