@@ -20,6 +20,7 @@ form cannot give: the lags (a cross-correlation over the whole window), left out
 from __future__ import annotations
 
 import math
+from operator import itemgetter
 
 import numpy as np
 
@@ -38,16 +39,24 @@ ACC_WINDOWS = ("all", "shift", "steady")
 STATS = ("mean", "std", "min", "max")
 
 
-def _rows(frames, aid: int, length: int) -> np.ndarray:
-    """The data of the frames of one ID as an (n, length) uint8 array (shorter frames left out)."""
-    sel = [d for _t, i, _e, d in frames if i == aid and len(d) >= length]
+def _of_id(frames, aid: int, length: int) -> tuple[np.ndarray, np.ndarray]:
+    """Times (int64 us) and data ((n, length) uint8) of the frames of one ID (shorter frames left out):
+    one pass over the block; `_pair` counts frames by the same rule."""
+    sel = [f for f in frames if f[1] == aid]
+    data = list(map(_DATA, sel))
+    lens = set(map(len, data))
+    if lens and min(lens) < length:
+        sel = [f for f in sel if len(f[3]) >= length]
+        data = [d[:length] for d in map(_DATA, sel)]
+    elif len(lens) > 1:
+        data = [d[:length] for d in data]
     if not sel:
-        return np.zeros((0, length), dtype=np.uint8)
-    return np.frombuffer(b"".join(d[:length] for d in sel), dtype=np.uint8).reshape(len(sel), length)
+        return np.zeros(0, dtype=np.int64), np.zeros((0, length), dtype=np.uint8)
+    rows = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(sel), length)
+    return np.fromiter(map(_TIME, sel), dtype=np.int64, count=len(sel)), rows
 
 
-def _times(frames, aid: int, length: int) -> np.ndarray:
-    return np.array([t for t, i, _e, d in frames if i == aid and len(d) >= length], dtype=np.int64)
+_TIME, _DATA = itemgetter(0), itemgetter(3)
 
 
 class _Moments:
@@ -252,10 +261,10 @@ class LogSummary:
         self.acc.score()
 
     def _estimates(self, frames: list) -> None:
-        c_rows, o_rows = _rows(frames, self.cid, self.clen), _rows(frames, self.oid, self.olen)
+        t, c_rows = _of_id(frames, self.cid, self.clen)
         if c_rows.shape[0] == 0:
             return
-        t = _times(frames, self.cid, self.clen)
+        _t, o_rows = _of_id(frames, self.oid, self.olen)
         c = self.codec.decode_many(CLUTCH_MSG, c_rows)
         o = self.codec.decode_many(OUTPUT_MSG, o_rows)
         if c_rows.shape[0] != o_rows.shape[0] or not np.array_equal(c["ClutchEstStep"], o["OutputEstStep"]):
