@@ -94,17 +94,33 @@ def sequential(logs: list[Path], out_dir: Path) -> dict:
     return {"wall": wall, "cpu": cpu, "rows": rows, "log_s": sum(r["duration_s"] for r in rows)}
 
 
+def tree_cpu() -> float:
+    """CPU seconds of this process (client + LocalCluster's scheduler thread) and all its children
+    (nannies, workers) so far."""
+    import psutil
+
+    me = psutil.Process()
+    total = sum(me.cpu_times()[:2])
+    for c in me.children(recursive=True):
+        try:
+            total += sum(c.cpu_times()[:2])
+        except psutil.Error:
+            pass
+    return total
+
+
 def parallel(logs: list[Path], out_dir: Path, address: str) -> dict:
     from estimator.fleet.run import FleetOptions, fleet_replay
 
     shutil.rmtree(out_dir, ignore_errors=True)
+    cpu0 = tree_cpu()
     res = fleet_replay(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir), scheduler=address,
                                     rerun=True, plot=False, progress=False), say=lambda s: None)
     if res.failed:
         bad = [r for r in res.rows if r["status"] != "ok"][0]
         raise SystemExit(f"parallel: {bad['path']}: {bad['error']}")
     busy = sum(t["stop"] - t["start"] for t in res.timings)
-    return {"wall": res.wall_s, "startup": res.startup_s, "warmup": res.warmup_s, "rows": res.rows,
+    return {"wall": res.wall_s, "tree_cpu": tree_cpu() - cpu0, "startup": res.startup_s, "warmup": res.warmup_s, "rows": res.rows,
             "busy": busy, "cpu": sum(t["cpu"] for t in res.timings),
             "rss_mb": max(t.get("rss_mb") or 0.0 for t in res.timings),
             "log_s": sum(r["duration_s"] for r in res.rows), "workers": res.workers}
@@ -255,6 +271,10 @@ def main(argv=None) -> int:
     print(f"CPU: sequential {s_best['cpu'] / s_best['wall'] * 100:.0f} % of its wall; workers "
           f"{p_best['cpu'] / (a.workers * p_best['wall']) * 100:.0f} % of theirs "
           f"(the rest: waiting for a core on a shared machine, or for the scheduler)")
+    cpu_eff = s_best["cpu"] / p_best["tree_cpu"]
+    print(f"CPU efficiency (load-independent): sequential tasks' CPU {s_best['cpu']:.2f} s / all CPU of the "
+          f"parallel run {p_best['tree_cpu']:.2f} s (workers' tasks {p_best['cpu']:.2f} s + nannies, scheduler, "
+          f"client) = {cpu_eff:.3f}; on an idle machine the wall efficiency can be at most about this")
     print(f"per-log cost: {per_log_hour:.2f} s of one worker per hour of log; worker idle per task in the fleet "
           f"{idle * 1e3:.1f} ms; scheduler {ov['per_task_bulk_s'] * 1e3:.2f} ms per task in bulk "
           f"({ov['tasks']} no-op tasks), {ov['round_trip_s'] * 1e3:.2f} ms one task round trip; "
@@ -269,7 +289,7 @@ def main(argv=None) -> int:
     if a.json:
         doc = {"logs": a.logs, "minutes": a.minutes, "workers": a.workers, "log_s": log_s, "frames": frames,
                "sequential_wall": [s["wall"] for s in seqs], "parallel_wall": [p["wall"] for p in pars],
-               "efficiency": effs, "speed": speed_par, "per_log_hour_s": per_log_hour, "idle_per_task_s": idle,
+               "efficiency": effs, "cpu_efficiency": cpu_eff, "speed": speed_par, "per_log_hour_s": per_log_hour, "idle_per_task_s": idle,
                "scheduler": ov, "rss_mb": p_best["rss_mb"], "startup_s": p_best["startup"],
                "cli": cli, "replay_loop": loop, "load": os.getloadavg()}
         a.json.write_text(json.dumps(doc, indent=1, default=str))

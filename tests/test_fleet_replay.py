@@ -247,3 +247,17 @@ def test_json_manifest_and_recording_needs_one_setting(tmp_path, logs):
                                {"path": "b.log", "recording": "r", "variant": "kalman"}]))
     with pytest.raises(InputError, match=r"log 2: recording 'r': variant 'kalman' differs"):
         read_manifest(str(man))
+
+
+def test_unwritable_out_dir_and_unreachable_scheduler_are_one_line(logs, tmp_path):
+    from estimator.errors import EXIT_CONFIG, EXIT_LOG, EstimatorError
+
+    (tmp_path / "file").write_text("a file, not a directory\n")
+    with pytest.raises(EstimatorError, match=r"^cannot write .*file/out: ") as e:
+        fleet_replay(FleetOptions(inputs=[str(logs / "a.log")], out_dir=str(tmp_path / "file" / "out"),
+                                  progress=False), say=lambda s: None)
+    assert e.value.exit_code == EXIT_LOG
+    with pytest.raises(EstimatorError, match=r"^cannot connect to the Dask scheduler at tcp://127.0.0.1:9: ") as e:
+        fleet_replay(FleetOptions(inputs=[str(logs / "a.log")], out_dir=str(tmp_path / "o"),
+                                  scheduler="tcp://127.0.0.1:9", progress=False), say=lambda s: None)
+    assert e.value.exit_code == EXIT_CONFIG

@@ -16,13 +16,17 @@ import os
 import signal
 import sys
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
+from estimator.errors import EXIT_LOG, EstimatorError
 from estimator.fleet import table
 from estimator.fleet.inputs import InputError, Job, expand, normalize
 from estimator.fleet.settings import SetupSpec, code_identity, settings_hash
 from estimator.fleet.task import base_row, run_job
 
+#: how long --scheduler ADDRESS may take to answer
+CONNECT_TIMEOUT = "10s"
 EXTRA = "pip install 'clutch-torque-estimator[fleet]'"
 log = logging.getLogger("estimator.fleet")
 
@@ -118,7 +122,10 @@ class _Cluster:
         from distributed import Client, LocalCluster
 
         if self.address:
-            self.client = Client(self.address, timeout="30s")
+            try:
+                self.client = Client(self.address, timeout=CONNECT_TIMEOUT)
+            except OSError as e:                # refused, unreachable, timed out (TimeoutError)
+                raise InputError(f"cannot connect to the Dask scheduler at {self.address}: {e}") from None
             if self.n:
                 self.client.wait_for_workers(self.n, timeout=300)
         else:
@@ -171,7 +178,8 @@ def fleet_replay(opts: FleetOptions, say=None) -> FleetResult:
         say(f"estimator fleet replay: note: {n}")
     from estimator.fleet import storage
 
-    storage.makedirs(opts.out_dir)
+    with _writing(opts.out_dir):
+        storage.makedirs(opts.out_dir)
     tpath = storage.join(opts.out_dir, table.TABLE)
     prior: dict = {}
     if not opts.rerun:
@@ -204,8 +212,19 @@ def fleet_replay(opts: FleetOptions, say=None) -> FleetResult:
         _run(client, work, opts, prior, res, say, tpath)
         res.wall_s = time.perf_counter() - t0
     res.rows = table.sort_rows(res.rows)
-    _write(res, opts, tpath)
+    with _writing(opts.out_dir):
+        _write(res, opts, tpath)
     return res
+
+
+@contextmanager
+def _writing(out_dir: str):
+    """An out directory that cannot be written is the command's one-line error (exit 3)."""
+    try:
+        yield
+    except OSError as e:
+        where = getattr(e, "filename", None) or out_dir
+        raise EstimatorError(f"cannot write {where}: {e.strerror or e}", code=EXIT_LOG) from None
 
 
 def _run(client, work, opts, prior, res, say, tpath) -> None:
@@ -238,12 +257,14 @@ def _run(client, work, opts, prior, res, say, tpath) -> None:
                 wall = time.perf_counter() - t0
                 b.describe(f"fleet replay ({covered / wall:,.0f}x real time)" if wall > 0 else "fleet replay")
                 if time.monotonic() - last > opts.checkpoint_s:
-                    _checkpoint(res, prior, tpath)
+                    with _writing(opts.out_dir):
+                        _checkpoint(res, prior, tpath)
                     last = time.monotonic()
     except KeyboardInterrupt:
         for f in futs:
             f.cancel()
-        _checkpoint(res, prior, tpath)
+        with _writing(opts.out_dir):
+            _checkpoint(res, prior, tpath)
         say(f"estimator fleet replay: interrupted; {len(res.rows)} rows kept in {tpath} (a rerun resumes)")
         raise
     finally:
