@@ -278,18 +278,23 @@ def main(argv=None) -> int:
     print(f"per-log cost: {per_log_hour:.2f} s of one worker per hour of log; worker idle per task in the fleet "
           f"{idle * 1e3:.1f} ms; scheduler {ov['per_task_bulk_s'] * 1e3:.2f} ms per task in bulk "
           f"({ov['tasks']} no-op tasks), {ov['round_trip_s'] * 1e3:.2f} ms one task round trip; "
-          f"worker start + import {p_best['startup']:.2f} s (import {p_best['warmup']:.2f} s)")
+          f"first run's worker warm-up (import of the replay) {pars[0]['warmup']:.2f} s")
     print(f"worker peak RSS: {p_best['rss_mb']:.0f} MiB (logs of {size / a.logs / 1e6:.1f} MB each)")
-    start = cli["startup"] if cli and cli["startup"] is not None else p_best["startup"]
-    print("scaling model, 10,000 one-hour logs (per-log cost and overheads above; docs/fleet-replay.md):")
+    start = cli["startup"] if cli and cli["startup"] is not None else pars[0]["startup"]
+    cpu_hour = s_best["cpu"] / (log_s / 3600)                  # CPU s per hour of log: an idle core's wall
+    print(f"scaling model, 10,000 one-hour logs (docs/fleet-replay.md, \"Scaling model\"), cluster start "
+          f"{start:.1f} s; per log-hour: {per_log_hour:.1f} s as measured here (wall, this load) | "
+          f"{cpu_hour:.1f} s on an idle core (CPU):")
     for n in (2, 16, 64, 256, 1024):
         t = model(per_log_hour + idle, ov["per_task_bulk_s"], start, 10_000, 1.0, n)
-        print(f"  {n:5d} workers: {t / 3600:7.2f} h  ({10_000 * 3600 / t:,.0f}x real time)")
+        ti = model(cpu_hour, ov["per_task_bulk_s"], start, 10_000, 1.0, n)
+        print(f"  {n:5d} workers: {t / 3600:7.2f} h ({10_000 * 3600 / t:9,.0f}x real time) | "
+              f"{ti / 3600:7.2f} h ({10_000 * 3600 / ti:9,.0f}x)")
     print(f"load average {_load()}")
     if a.json:
         doc = {"logs": a.logs, "minutes": a.minutes, "workers": a.workers, "log_s": log_s, "frames": frames,
                "sequential_wall": [s["wall"] for s in seqs], "parallel_wall": [p["wall"] for p in pars],
-               "efficiency": effs, "cpu_efficiency": cpu_eff, "speed": speed_par, "per_log_hour_s": per_log_hour, "idle_per_task_s": idle,
+               "efficiency": effs, "cpu_efficiency": cpu_eff, "speed": speed_par, "per_log_hour_s": per_log_hour, "cpu_per_log_hour_s": s_best["cpu"] / (log_s / 3600), "idle_per_task_s": idle,
                "scheduler": ov, "rss_mb": p_best["rss_mb"], "startup_s": p_best["startup"],
                "cli": cli, "replay_loop": loop, "load": os.getloadavg()}
         a.json.write_text(json.dumps(doc, indent=1, default=str))

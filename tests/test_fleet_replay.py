@@ -261,3 +261,30 @@ def test_unwritable_out_dir_and_unreachable_scheduler_are_one_line(logs, tmp_pat
         fleet_replay(FleetOptions(inputs=[str(logs / "a.log")], out_dir=str(tmp_path / "o"),
                                   scheduler="tcp://127.0.0.1:9", progress=False), say=lambda s: None)
     assert e.value.exit_code == EXIT_CONFIG
+
+
+def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
+    """Bounded memory per worker: over a 40 s drive with truth, replayed in 16 KiB blocks, the streamed
+    accuracy never holds more than a few seconds of estimates and truth, however long the log."""
+    import estimator.service.replay as replay
+    from estimator.fleet.summary import LogSummary
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.setup import load_setup
+
+    log = tmp_path / "city.log"
+    assert sim_main(["--scenario", "city-cycle", "--duration", "40", "--log", str(log)]) == 0
+    monkeypatch.setattr(replay, "BLOCK", 1 << 14)
+    p = Pipeline.from_setup(load_setup())
+    sm = LogSummary(p)
+    held = []
+
+    def sink(frames):
+        sm(frames)
+        held.append(max(sm.acc.est_t.size, sm.acc.ct.size, sm.acc.dt_.size))
+
+    replay.run_replay([log], p, collect=False, sink=sink)
+    sm.finish()
+    n = sm.columns()["estimates"]
+    assert n > 3900 and sm.acc.n_clutch > 3900 and len(held) > 50       # 40 s at 100 Hz, many blocks
+    assert max(held) < 400                                              # < 4 s of 100 Hz samples
+    assert sm.columns()["T_c_nrmse_shift"] is not None

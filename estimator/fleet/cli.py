@@ -57,6 +57,10 @@ def cmd_fleet(a) -> int:
     return EXIT_OK
 
 
+def _span(s: float) -> str:
+    return f"{s:.1f} s" if s < 60 else f"{s / 60:.1f} min" if s < 3600 else f"{s / 3600:.2f} h"
+
+
 def _pct(x) -> str:
     return "-" if x is None else f"{x * 100:.1f} %"
 
@@ -64,11 +68,11 @@ def _pct(x) -> str:
 def summary(res) -> str:
     rows = res.rows
     ok = [r for r in rows if r.get("status") == "ok"]
-    hours = sum(r.get("duration_s") or 0.0 for r in ok) / 3600
+    covered = sum(r.get("duration_s") or 0.0 for r in ok)
     frames = sum(r.get("frames_in") or 0 for r in ok)
-    speed = hours * 3600 / res.wall_s if res.wall_s > 0 else 0.0
+    speed = covered / res.wall_s if res.wall_s > 0 else 0.0
     lines = [f"estimator fleet replay: {len(rows)} logs ({res.replayed - res.failed} replayed, {res.resumed} "
-             f"resumed, {res.failed} failed) on {res.workers} workers: {hours:.2f} h of log, {frames:,} frames "
+             f"resumed, {res.failed} failed) on {res.workers} workers: {_span(covered)} of log, {frames:,} frames "
              f"in {res.wall_s:.1f} s wall = {speed:,.0f}x real time aggregate (+ {res.startup_s:.1f} s cluster start"
              + (f", worker import {res.warmup_s:.2f} s)" if res.warmup_s is not None else ")")]
     vs = [r["valid_share"] for r in ok if r.get("valid_share") is not None]
