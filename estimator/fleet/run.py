@@ -27,6 +27,8 @@ from estimator.fleet.task import base_row, run_job
 
 #: how long --scheduler ADDRESS may take to answer
 CONNECT_TIMEOUT = "10s"
+#: how long --scheduler ADDRESS --workers N waits for N workers (s)
+WORKERS_TIMEOUT = 300
 EXTRA = "pip install 'clutch-torque-estimator[fleet]'"
 log = logging.getLogger("estimator.fleet")
 
@@ -127,7 +129,13 @@ class _Cluster:
             except OSError as e:                # refused, unreachable, timed out (TimeoutError)
                 raise InputError(f"cannot connect to the Dask scheduler at {self.address}: {e}") from None
             if self.n:
-                self.client.wait_for_workers(self.n, timeout=300)
+                try:
+                    self.client.wait_for_workers(self.n, timeout=WORKERS_TIMEOUT)
+                except TimeoutError:
+                    have = len(self.client.scheduler_info().get("workers", {}))
+                    self.client.close()
+                    raise InputError(f"the Dask cluster at {self.address} has {have} workers, not the {self.n} "
+                                     f"asked for with --workers, after {WORKERS_TIMEOUT} s") from None
         else:
             n = self.n or os.cpu_count() or 1
             # any free port (the scheduler's HTTP server; the dashboard there needs bokeh)
