@@ -221,7 +221,7 @@ def main(argv=None) -> int:
     size = sum(p.stat().st_size for p in logs)
     work = Path(tempfile.mkdtemp(prefix="cte-fleet-bench-"))
     seqs, pars = [], []
-    with LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True, dashboard_address=None,
+    with LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True, dashboard_address=":0",
                       silence_logs=logging.ERROR) as cluster:
         for i in range(a.repeat):
             s = sequential(logs, work / "seq")
