@@ -176,8 +176,8 @@ class _Output:
     """Where the kernel's output frames go: the log (candump text or a python-can writer) and the
     collectors, block by block."""
 
-    def __init__(self, out_path, est, res):
-        self.est, self.res = est, res
+    def __init__(self, out_path, est, res, sink=None):
+        self.est, self.res, self.sink = est, res, sink
         self.channel = None
         self.signer = None
         self.f = self.writer = None
@@ -227,6 +227,8 @@ class _Output:
             feed = self.est.feed_frame
             for t_us, aid, _ext, data in frames:
                 feed(t_us / 1e6, aid, data)
+        if self.sink is not None:
+            self.sink(frames)
 
     def close(self) -> None:
         """Close the output (its last buffered writes: a full disk shows here); raises _WriteError."""
@@ -261,11 +263,13 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None, signer=None) -> ReplayResult:
+               collect: bool = True, progress=None, signer=None, sink=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
     `progress(done_bytes, total_bytes)` is called after each block of a log, if given. `signer`
-    (estimator.service.secoc.Signer): an EstimatorAuth frame after each of our frames."""
+    (estimator.service.secoc.Signer): an EstimatorAuth frame after each of our frames. `sink(frames)`, if
+    given, is called with each block of output frames as they are written ((t_us, id, is_extended, data)
+    tuples; bounded-memory summaries, estimator/fleet)."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     core = pipeline.core
@@ -274,7 +278,7 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
     truth = TruthCollector(codec) if collect else None
     if truth is not None and truth.ids:
         pipeline.tap(truth.ids)
-    out = _Output(out_path, est, res)
+    out = _Output(out_path, est, res, sink)
     out.channel = out_channel
     out.signer = signer
     rx0 = pipeline.n_frames_rx
