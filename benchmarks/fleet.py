@@ -32,7 +32,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import harness  # noqa: E402
+from benchmarks import fleet_bounds, harness  # noqa: E402
 
 VARIANTS = ("paper", "improved", "kalman")
 SIGNALS = ("T_c", "T_c1", "T_c2", "T_o", "T_L")
@@ -80,7 +80,8 @@ def write_drive_log(car_seed: int, cls: str, path) -> dict:
     n = harness.write_bus_log(res, car.profile, sensor_seed(car_seed, cls), path)
     return {"car": car_seed, "class": cls, "scenario": sc.name, "duration": float(res.t[-1]), "frames": n,
             "plant_problems": problems, "grade": float(sc.grade[0][1]), "twist0": float(sc.twist0),
-            "stamp_jitter_s": car.profile.stamp_jitter}
+            "stamp_jitter_s": car.profile.stamp_jitter,
+            "truth_diag": fleet_bounds.truth_shift_energies(res)}      # issue 13: clutch diagnostics
 
 
 def score(truth: dict, est: dict) -> dict:
@@ -104,8 +105,10 @@ def run_job(job: dict) -> list[dict]:
         for v in job["variants"]:
             t1 = time.perf_counter()
             try:
-                est, truth = harness.replay_service(log, v, job.get("kalman_tuning") if v == "kalman" else None)
-                row = {**info, "variant": v, **score(truth, est), "error": None}
+                est, truth, extras = fleet_bounds.replay_with_extras(      # issue 13: + bounds, diagnostics
+                    log, v, job.get("kalman_tuning") if v == "kalman" else None)
+                row = {**info, "variant": v, **score(truth, est), "error": None,
+                       **fleet_bounds.score_extras(truth, est, extras, info["truth_diag"])}
             except Exception as exc:  # a broken run is a row with an error, not a dead benchmark
                 row = {**info, "variant": v, "metrics": None, "valid_shares": [], "confidently_wrong": [],
                        "error": f"{type(exc).__name__}: {exc}"}
@@ -168,6 +171,7 @@ def aggregate(rows: list[dict], classes, variants) -> dict:
                           "below_goal": int(sum(1 for x in shares if x < VALID_SHARE_GOAL))},
                 "cw": {s: sum(1 for iv in cw if iv["signal"] == s) for s in SIGNALS},
                 "cw_runs": sum(1 for r in rs if any(iv["signal"] in GOAL_SIGNALS for iv in r["confidently_wrong"])),
+                "extras": fleet_bounds.aggregate_extras(rs),          # issue 13: bounds, diagnostics
             }
     return out
 
@@ -396,6 +400,14 @@ def main(argv=None) -> int:
           "median / p90 / worst over the runs; valid share of each shift window after the first second "
           "(min / median); confidently-wrong intervals.\n")
     print(format_table(agg, classes, variants))
+    print("\n## Bounds (issue 13 item 2): share of truth inside the 95 % bound / mean ± half-width 1.96 sigma "
+          "as % of peak, shift window, pooled over the valid instants of the runs (goal 90-98 %)\n")
+    print(fleet_bounds.format_bounds(agg, classes, variants))
+    print("\n## Bounds, whole drive\n")
+    print(fleet_bounds.format_bounds(agg, classes, variants, "all"))
+    print("\n## Clutch diagnostics (issue 13 item 4): slip energy per shift event (E_1 + E_2) vs the plant's truth, "
+          "peak thermal load index\n")
+    print(fleet_bounds.format_diag(agg, classes, variants))
     print("\n## Goals of issue 11 item 5\n")
     print(format_goals(gs))
     wc = {v: worst_cases(rows, 40, v) for v in variants}

@@ -32,6 +32,8 @@ KERNEL_MODULES = (
     "estimator.kernel.observers.improved",
     "estimator.kernel.observers.kalman",
     "estimator.kernel.core",
+    "estimator.kernel.diagnostics",
+    "estimator.kernel.bounds",
     "estimator.kernel.outputs",
     "estimator.kernel.pipeline",
     "estimator.service.io.candump_scan",

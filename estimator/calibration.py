@@ -76,7 +76,7 @@ _BOOL = functools.partial(Key, kind="bool")
 #: physical range of every key: generous enough for any road vehicle with a DCT / converter, narrow
 #: enough that no value inside makes the observers divide by ~0 or overflow.
 CAR_SECTIONS = ("driveline", "vehicle", "torque_converter")
-GAIN_SECTIONS = ("uio", "smo", "improved", "validity")
+GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "diagnostics", "bounds")
 SCHEMA: dict[str, tuple[Key, ...]] = {
     "driveline": (
         _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
@@ -113,6 +113,22 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
     ),
     "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
+    # clutch diagnostics (issue 13 item 4; estimator/kernel/diagnostics.py)
+    "diagnostics": (
+        _k("slip_min", 0.0, 100.0, "rad/s"), _k("max_gap", 0.001, 10.0, "s"),
+        _k("shift_end_power", 0.0, 1e6, "W"), _k("shift_end_hold", 0.0, 10.0, "s"),
+        _k("shift_max_duration", 0.1, 60.0, "s"), _k("heat_capacity", 1.0, 1e6, "J/K"),
+        _k("thermal_time_constant", 0.1, 1e5, "s"), _k("thermal_reference", 1.0, 1000.0, "K"),
+        _k("thermal_settle", 0.0, 1e5, "s"),
+    ),
+    # 1-sigma bounds of the estimates (issue 13 item 2; estimator/kernel/bounds.py)
+    "bounds": (
+        _k("floor_clutch", 0.0, 1e4, "N m"), _k("rel_clutch", 0.0, 10.0), _k("lag_clutch", 0.0, 10.0, "s"),
+        _k("rel_split", 0.0, 10.0),
+        _k("floor_output", 0.0, 1e5, "N m"), _k("rel_output", 0.0, 10.0), _k("lag_output", 0.0, 10.0, "s"),
+        _k("floor_load", 0.0, 1e5, "N m"), _k("rel_load", 0.0, 10.0), _k("lag_load", 0.0, 10.0, "s"),
+        _k("rate_decay", 0.001, 100.0, "s"),
+    ),
 }
 #: other tables a calibration may carry, read by their own modules (kept in ``Calibration.extra``)
 EXTRA_SECTIONS = ("kalman",)
@@ -164,6 +180,8 @@ class Calibration:
     smo: Section
     improved: Section
     validity: Section
+    diagnostics: Section
+    bounds: Section
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"

@@ -66,6 +66,8 @@ VARIANT_CODES = {"paper": 0, "improved": 1, "kalman": 2}
 
 # ---- our messages (output DBC)
 CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG = "ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus"
+#: optional messages of issue 13 (sent when the output DBC has them; IDs from it)
+BOUNDS_MSG, DIAG_MSG = "TorqueEstBounds", "ClutchDiagnostics"
 
 # ---- frame flags (input frames of the kernel)
 F_EXTENDED = 1

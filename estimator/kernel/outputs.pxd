@@ -1,5 +1,7 @@
 cimport cython
 from dbc.layout cimport MessageLayout, SignalLayout, encode
+from estimator.kernel.diagnostics cimport ClutchDiagnostics
+from estimator.kernel.bounds cimport EstimateBounds
 
 cdef class OurMessage:
     cdef public MessageLayout layout
@@ -17,11 +19,16 @@ cdef class OutputFrames:
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
     cdef public object s_drop
+    cdef public OurMessage bounds, diag
+    cdef public SignalLayout b_step, b_T_c, b_T_c1, b_T_c2, b_T_o, b_T_L
+    cdef public SignalLayout d_e_ok, d_th_ok, d_count, d_E1, d_E2, d_th1, d_th2
     cdef public list frames
     cdef public long long n_tx
     cpdef void estimate(self, long long t_us, int valid, int step, double T_c, double T_c1, double T_c2,
                         double T_o, double T_L)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)
+    cpdef void bounds_frame(self, long long t_us, int step, EstimateBounds b)
+    cpdef void diag_frame(self, long long t_us, ClutchDiagnostics d)
     cdef void _emit(self, OurMessage m, long long t_us)
     cpdef list take(self)

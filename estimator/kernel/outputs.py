@@ -16,7 +16,9 @@ from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (outputs.pxd)
     from dbc.layout import encode
-from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.bounds import EstimateBounds
+from estimator.kernel.diagnostics import ClutchDiagnostics
 
 
 class OurMessage:
@@ -46,10 +48,26 @@ class OurMessage:
         return bytes(self.buf[:self.layout.length])
 
 
+def extra_ids(codec, out_codec, tx_ids) -> dict:
+    """{name: ID} of the optional messages (issue 13) the output DBC has, except one whose ID is one of our
+    configured IDs or a different message of the input DBC (never collide with the car's own frames)."""
+    out = {}
+    for name in (BOUNDS_MSG, DIAG_MSG):
+        if name not in out_codec:
+            continue
+        fid = out_codec.message(name).frame_id
+        if fid in tx_ids or (codec is not out_codec and fid in codec and codec.message(fid).name != name):
+            continue
+        out[name] = fid
+    return out
+
+
 class OutputFrames:
     """Encoder + collector of the pipeline's output frames."""
 
-    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int):
+    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int, extra_ids=None):
+        """`extra_ids`: {message name: ID} of the optional messages to send (TorqueEstBounds,
+        ClutchDiagnostics: issue 13); one the output DBC lacks is not sent."""
         self.clutch = OurMessage(codec, CLUTCH_MSG, clutch_id)
         self.output = OurMessage(codec, OUTPUT_MSG, output_id)
         self.status = OurMessage(codec, STATUS_MSG, status_id)
@@ -63,6 +81,20 @@ class OutputFrames:
         self.s_mask, self.s_e2e = s.signal("InputTimeoutMask"), s.signal("E2EErrorCount")
         self.s_dbc, self.s_cal = s.signal("DbcHash"), s.signal("CalibrationHash")
         self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
+        # ---- optional messages (issue 13): None when not sent
+        extra_ids = extra_ids or {}
+        self.bounds = self.diag = None
+        if BOUNDS_MSG in extra_ids and BOUNDS_MSG in codec:
+            b = self.bounds = OurMessage(codec, BOUNDS_MSG, extra_ids[BOUNDS_MSG])
+            self.b_step, self.b_T_c = b.signal("BoundsStep"), b.signal("ClutchTorqueLumpedSigma")
+            self.b_T_c1, self.b_T_c2 = b.signal("Clutch1TorqueSigma"), b.signal("Clutch2TorqueSigma")
+            self.b_T_o, self.b_T_L = b.signal("OutputShaftTorqueSigma"), b.signal("LoadTorqueSigma")
+        if DIAG_MSG in extra_ids and DIAG_MSG in codec:
+            g = self.diag = OurMessage(codec, DIAG_MSG, extra_ids[DIAG_MSG])
+            self.d_e_ok, self.d_th_ok = g.signal("ShiftEnergyValid"), g.signal("ThermalLoadValid")
+            self.d_count = g.signal("ShiftCount")
+            self.d_E1, self.d_E2 = g.signal("Clutch1ShiftSlipEnergy"), g.signal("Clutch2ShiftSlipEnergy")
+            self.d_th1, self.d_th2 = g.signal("Clutch1ThermalLoad"), g.signal("Clutch2ThermalLoad")
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
@@ -92,6 +124,31 @@ class OutputFrames:
             self.s_drop.value = rx_dropped if rx_dropped < 127 else 127
         self._emit(self.status, t_us)
 
+    def bounds_frame(self, t_us: int, step: int, b: EstimateBounds) -> None:
+        """1-sigma bounds of the estimate of step `step` (N m; saturating at the DBC limits)."""
+        if self.bounds is None:
+            return
+        self.b_step.value = step
+        self.b_T_c.value = b.sigma_c
+        self.b_T_c1.value = b.sigma_c1
+        self.b_T_c2.value = b.sigma_c2
+        self.b_T_o.value = b.sigma_o
+        self.b_T_L.value = b.sigma_L
+        self._emit(self.bounds, t_us)
+
+    def diag_frame(self, t_us: int, d: ClutchDiagnostics) -> None:
+        """Clutch diagnostics: the last completed shift's slip energies (kJ), shift count, thermal load."""
+        if self.diag is None:
+            return
+        self.d_e_ok.value = 1 if d.has_shift and d.last_shift_ok else 0
+        self.d_th_ok.value = 1 if d.thermal_valid() else 0
+        self.d_count.value = d.shift_count & 0xFF
+        self.d_E1.value = d.last_E1 * 1e-3
+        self.d_E2.value = d.last_E2 * 1e-3
+        self.d_th1.value = d.load1()
+        self.d_th2.value = d.load2()
+        self._emit(self.diag, t_us)
+
     def _emit(self, m: OurMessage, t_us: int) -> None:
         self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
         self.n_tx += 1
@@ -104,17 +161,26 @@ class OutputFrames:
 
     @property
     def counters(self) -> dict[str, int]:
-        return {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
+        out = {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
+        for m in (self.bounds, self.diag):
+            if m is not None:
+                out[m.name] = m.counter
+        return out
 
     @counters.setter
     def counters(self, values: dict) -> None:
         self.clutch.counter = values.get(CLUTCH_MSG, 0) & 0x0F
         self.output.counter = values.get(OUTPUT_MSG, 0) & 0x0F
         self.status.counter = values.get(STATUS_MSG, 0) & 0x0F
+        for m in (self.bounds, self.diag):
+            if m is not None:
+                m.counter = values.get(m.name, 0) & 0x0F
 
     def saturations(self) -> dict[str, int]:
         out = {}
-        for m in (self.clutch, self.output, self.status):
+        for m in (self.clutch, self.output, self.status, self.bounds, self.diag):
+            if m is None:
+                continue
             for s in m.layout.payload:
                 if s.saturations:
                     out[s.name] = s.saturations

@@ -5,6 +5,8 @@ from estimator.kernel._contract cimport *
 from estimator.kernel.core cimport EstimatorCore
 from estimator.kernel.inputs cimport InputMessage, InputStage
 from estimator.kernel.outputs cimport OutputFrames
+from estimator.kernel.diagnostics cimport ClutchDiagnostics
+from estimator.kernel.bounds cimport EstimateBounds
 
 cdef class Pipeline:
     cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer
@@ -14,7 +16,9 @@ cdef class Pipeline:
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
-    cdef public long clutch_id, output_id, status_id
+    cdef public long clutch_id, output_id, status_id, bounds_id, diag_id
+    cdef public ClutchDiagnostics diag
+    cdef public EstimateBounds bounds
     cdef public OutputFrames out
     cdef public bint every_input, has_estimate, ever_valid, silent, has_last, has_last_input, has_sent
     cdef public bint has_end, has_base

@@ -47,7 +47,9 @@ from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG
                                        VARIANT_CODES)
 from estimator.kernel.core import EstimatorCore
 from estimator.kernel.inputs import InputMessage, InputStage
-from estimator.kernel.outputs import OutputFrames
+from estimator.kernel.bounds import EstimateBounds             # issue 13 (bounds)
+from estimator.kernel.diagnostics import ClutchDiagnostics     # issue 13 (diagnostics)
+from estimator.kernel.outputs import OutputFrames, extra_ids
 
 __all__ = ["Pipeline", "STATE_NAMES", "VARIANT_CODES", "CLUTCH_MSG", "OUTPUT_MSG", "STATUS_MSG", "file_hash8"]
 
@@ -86,7 +88,12 @@ class Pipeline:
         tx = config.tx
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
         self.clutch_id, self.output_id, self.status_id = tx.clutch_id, tx.output_id, tx.status_id
-        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id)
+        # ---- issue 13: optional bound + clutch-diagnostic messages (IDs from the output DBC)
+        extra = extra_ids(codec, out_codec, (tx.clutch_id, tx.output_id, tx.status_id))
+        self.bounds_id, self.diag_id = extra.get("TorqueEstBounds", -1), extra.get("ClutchDiagnostics", -1)
+        self.diag = ClutchDiagnostics.from_calibration(calibration)
+        self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
+        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra)
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us
@@ -263,7 +270,8 @@ class Pipeline:
     def take_raw(self, t_us: int, aid: int, flags: int, data, n: int) -> None:
         """One received frame (stamp in whole µs, flags F_*, n data bytes); output frames go to `out`."""
         self.n_frames_rx += 1
-        if aid == self.clutch_id or aid == self.output_id or aid == self.status_id:
+        if aid == self.clutch_id or aid == self.output_id or aid == self.status_id or aid == self.bounds_id \
+                or aid == self.diag_id:
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1
@@ -386,6 +394,7 @@ class Pipeline:
             return False
         self.n_steps += n
         self.has_estimate = True
+        self.diag.update_from(self.core, self._valid())      # issue 13: clutch diagnostics
         if self.core.last_valid:
             self.ever_valid = True
         return True
@@ -463,6 +472,10 @@ class Pipeline:
         # out-of-range values saturate at the DBC limits (counted: saturations())
         self.out.estimate(t_us, valid, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L)
         self.n_frames_tx += 2
+        if self.out.bounds is not None:     # issue 13: the 1-sigma bounds of the same step
+            self.bounds.update_from(c, valid == 1)
+            self.out.bounds_frame(t_us, c.last_k & 0xFF, self.bounds)
+            self.n_frames_tx += 1
 
     def _status_frame(self, t_us: int) -> None:
         e2e = self.inputs.e2e_total()
@@ -470,6 +483,9 @@ class Pipeline:
         self.out.status_frame(t_us, self.state, self.variant_code, self.timeout_mask & 0xFF,
                               e2e if e2e < 65535 else 65535, self.dbc_hash, self.cal_hash, self.rx_dropped)
         self.n_frames_tx += 1
+        if self.out.diag is not None:       # issue 13: clutch diagnostics with the status
+            self.out.diag_frame(t_us, self.diag)
+            self.n_frames_tx += 1
 
 
 def measurement_name(i: int) -> str:
