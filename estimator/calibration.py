@@ -124,7 +124,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
     # 1-sigma bounds of the estimates (issue 13 item 2; estimator/kernel/bounds.py)
     "bounds": (
         _k("floor_clutch", 0.0, 1e4, "N m"), _k("rel_clutch", 0.0, 10.0), _k("lag_clutch", 0.0, 10.0, "s"),
-        _k("rel_split", 0.0, 10.0),
+        _k("rel_clutches", 0.0, 10.0), _k("lag_clutches", 0.0, 10.0, "s"), _k("rel_split", 0.0, 10.0),
         _k("floor_output", 0.0, 1e5, "N m"), _k("rel_output", 0.0, 10.0), _k("lag_output", 0.0, 10.0, "s"),
         _k("floor_load", 0.0, 1e5, "N m"), _k("rel_load", 0.0, 10.0), _k("lag_load", 0.0, 10.0, "s"),
         _k("rate_decay", 0.001, 100.0, "s"),

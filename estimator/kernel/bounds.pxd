@@ -4,7 +4,7 @@ from estimator.kernel._contract cimport *
 from estimator.kernel.core cimport EstimatorCore
 
 cdef class EstimateBounds:
-    cdef public double s0_c, rel_c, lag_c, rel_split, s0_o, rel_o, lag_o, s0_L, rel_L, lag_L, rate_decay
+    cdef public double s0_c, rel_c, lag_c, rel_k, lag_k, rel_split, s0_o, rel_o, lag_o, s0_L, rel_L, lag_L, rate_decay
     cdef public double k_o, b_o
     cdef public int n_gears
     cdef public bint kalman, has_last

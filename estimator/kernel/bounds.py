@@ -7,6 +7,8 @@ of each estimate x (T_c, T_c1, T_c2, T_o, T_L) is modelled as the sum of three i
 
     sigma_x^2 = s0_x^2 + (rel_x * x)^2 + (lag_x * R_x)^2   [+ (rel_split * T_c)^2 for T_c1, T_c2 in a shift]
 
+(T_c1 and T_c2 share rel_x, lag_x of their own: ``rel_clutches``, ``lag_clutches``; T_c ``rel_clutch``, ...)
+
 * ``s0_x`` — floor: sensor resolution/noise through the observer and the bus resolution (N m);
 * ``rel_x * x`` — parameter tolerance: an error of the model's gain (converter capacity fused with the
   ECU torque for T_c; shaft stiffness for T_o; road-load model for T_L) scales with the torque;
@@ -44,7 +46,7 @@ class EstimateBounds:
     def __init__(self, cal, variant: str):
         b = cal.bounds
         self.s0_c, self.rel_c, self.lag_c = b.floor_clutch, b.rel_clutch, b.lag_clutch
-        self.rel_split = b.rel_split
+        self.rel_k, self.lag_k, self.rel_split = b.rel_clutches, b.lag_clutches, b.rel_split
         self.s0_o, self.rel_o, self.lag_o = b.floor_output, b.rel_output, b.lag_output
         self.s0_L, self.rel_L, self.lag_L = b.floor_load, b.rel_load, b.lag_load
         self.rate_decay = b.rate_decay
@@ -107,8 +109,8 @@ class EstimateBounds:
             self._kalman(observer, split2)
             return
         self.sigma_c = sqrt(s0c2 + (self.rel_c * T_c) ** 2 + (self.lag_c * self.r_c) ** 2)
-        self.sigma_c1 = sqrt(s0c2 + (self.rel_c * T_c1) ** 2 + (self.lag_c * self.r_c1) ** 2 + split2)
-        self.sigma_c2 = sqrt(s0c2 + (self.rel_c * T_c2) ** 2 + (self.lag_c * self.r_c2) ** 2 + split2)
+        self.sigma_c1 = sqrt(s0c2 + (self.rel_k * T_c1) ** 2 + (self.lag_k * self.r_c1) ** 2 + split2)
+        self.sigma_c2 = sqrt(s0c2 + (self.rel_k * T_c2) ** 2 + (self.lag_k * self.r_c2) ** 2 + split2)
         self.sigma_o = sqrt(self.s0_o * self.s0_o + (self.rel_o * T_o) ** 2 + (self.lag_o * self.r_o) ** 2)
         self.sigma_L = sqrt(self.s0_L * self.s0_L + (self.rel_L * T_L) ** 2 + (self.lag_L * self.r_L) ** 2)
 

@@ -17,7 +17,7 @@ cdef class ClutchDiagnostics:
     @cython.locals(p=double)
     cpdef double power(self, double T, double slip)
     @cython.locals(ok=bint, P1=double, P2=double, h=double, observed=bint, m1=double, m2=double, e1=double,
-                   e2=double, a=double, r=double, n=int, shifting=bint)
+                   e2=double, a=double, r=double, n=int, shifting=bint, engaged=bint, P_on=double)
     cpdef void update(self, double t, bint valid, double T_c1, double T_c2, double slip1, double slip2,
                       double g_a, double g_t)
     cdef void _close(self, double t)

@@ -10,9 +10,10 @@ gears, and whether that estimate is valid. docs/observers.md "Clutch diagnostics
 * Between two updates (at t_a, t_b) P_k is integrated by the trapezoid rule when both ends are valid and
   t_b - t_a <= max_gap; otherwise the interval counts as "not observed" (P = 0: the clutch only cools,
   and the open shift event and the thermal index lose their validity).
-* Shift event: opens when GearTarget != GearActual (both 1..N), closes when they agree again and both
-  slip powers have stayed below p_end for end_hold (the on-coming clutch may still slip after the TCU
-  reports the new gear), or max_event after opening. Its energies E_1, E_2 (J) are latched as "the last
+* Shift event: opens when GearTarget != GearActual (both 1..N), closes when they agree again and the
+  slip power of the clutch of the engaged gear has stayed below p_end for end_hold (the on-coming clutch
+  may still slip after the TCU reports the new gear; the released one's drag goes on), or max_event
+  after opening. Its energies E_1, E_2 (J) are latched as "the last
   shift", with the shift count (mod 256) and whether every interval of it was observed.
 * Thermal model of each clutch pack, first order (heat capacity C_th, time constant tau_th towards the
   oil): C dtheta/dt = P - C theta / tau, exact for a constant power over an interval:
@@ -127,7 +128,13 @@ class ClutchDiagnostics:
             self.E2 += e2
             if not observed:
                 self.ev_ok = False
-            if shifting or P1 >= self.p_end or P2 >= self.p_end:
+            # the carrying clutch (of the gear now engaged: odd gears on clutch 1) must have stopped slipping;
+            # the released one's drag (a few N m at hundreds of rad/s, ~1 kW) keeps going and is no shift
+            engaged = 1.0 <= g_a <= n
+            P_on = 0.0
+            if engaged:
+                P_on = P1 if cython.cast(cython.longlong, g_a) % 2 == 1 else P2
+            if shifting or not engaged or P_on >= self.p_end:
                 self.t_quiet = t
             if t - self.t_quiet >= self.end_hold or t - self.t_open >= self.max_event:
                 self._close(t)

@@ -49,9 +49,14 @@ class OurMessage:
 
 
 def extra_ids(codec, out_codec, tx_ids) -> dict:
-    """{name: ID} of the optional messages (issue 13) the output DBC has, except one whose ID is one of our
-    configured IDs or a different message of the input DBC (never collide with the car's own frames)."""
+    """{name: ID} of the optional messages (issue 13) the output DBC has, when the configured IDs of our
+    three messages (`tx_ids`, in CLUTCH, OUTPUT, STATUS order) are the output DBC's own (a bus that moved
+    them has its own ID plan: the optional IDs may not be free there), except one whose ID is a different
+    message of the input DBC (never collide with the car's own frames)."""
     out = {}
+    for name, fid in zip((CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG), tx_ids):
+        if name not in out_codec or out_codec.message(name).frame_id != fid:
+            return out
     for name in (BOUNDS_MSG, DIAG_MSG):
         if name not in out_codec:
             continue
