@@ -461,6 +461,15 @@ def cmd_demo(a) -> int:
     return EXIT_OK
 
 
+def _optional_tx_ids(c) -> dict:
+    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py)."""
+    from dbc.codec import Codec
+    from estimator.kernel.outputs import extra_ids
+
+    oc = Codec(c.files.output_dbc or None)
+    return extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+
+
 def cmd_verify(a) -> int:
     from estimator.config import load_config
     from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
@@ -469,6 +478,7 @@ def cmd_verify(a) -> int:
     _setup_logging(a.log_level or "warning")
     c = load_config(a.config)
     tx = {CLUTCH_MSG: c.tx.clutch_id, OUTPUT_MSG: c.tx.output_id, STATUS_MSG: c.tx.status_id}
+    tx.update(_optional_tx_ids(c))        # issue 13: TorqueEstBounds, ClutchDiagnostics (signed as well)
     key = read_key(a.secoc_key)
     failed = 0
     for path in a.logs:

@@ -91,6 +91,7 @@ class Pipeline:
         # ---- issue 13: optional bound + clutch-diagnostic messages (IDs from the output DBC)
         extra = extra_ids(codec, out_codec, (tx.clutch_id, tx.output_id, tx.status_id))
         self.bounds_id, self.diag_id = extra.get("TorqueEstBounds", -1), extra.get("ClutchDiagnostics", -1)
+        self.tx_ids.update(extra)          # (SecOC signs them too: estimator/service/secoc.py LINK_NAMES)
         self.diag = ClutchDiagnostics.from_calibration(calibration)
         self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
         self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra)

@@ -89,6 +89,10 @@ class Mac:
         return int.from_bytes(c.finalize()[:MAC_BITS // 8], "big")
 
 
+#: AuthLink value of each of our messages (the optional ones of issue 13 when the pipeline sends them)
+LINK_NAMES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus", "TorqueEstBounds", "ClutchDiagnostics")
+
+
 def auth_payload(link: int, fv: int, mac: int) -> bytes:
     """EstimatorAuth's 8 bytes (little-endian signals, as the DBC lays them out)."""
     return (link | (fv & ((1 << FV_TX_BITS) - 1)) << 8 | mac << 32).to_bytes(8, "little")
@@ -132,10 +136,8 @@ class Signer:
 
     def __init__(self, key: bytes, tx_ids: dict[str, int], auth_id: int, fv_start: int = 1,
                  store: FreshnessStore | None = None):
-        from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
-
         self.mac = Mac(key)
-        self.links = {tx_ids[CLUTCH_MSG]: 0, tx_ids[OUTPUT_MSG]: 1, tx_ids[STATUS_MSG]: 2}
+        self.links = {tx_ids[n]: i for i, n in enumerate(LINK_NAMES) if n in tx_ids}
         self.auth_id = auth_id
         self.store = store
         self.fv = max(fv_start, store.next) if store is not None else fv_start
@@ -214,11 +216,10 @@ class Verifier:
     previous auth frame), rebuilds the full FV from the last accepted value, checks the MAC. Pure."""
 
     def __init__(self, key: bytes, tx_ids: dict[str, int], auth_id: int, fv_start: int = 1):
-        from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
-
         self.mac = Mac(key)
-        self.ids = (tx_ids[CLUTCH_MSG], tx_ids[OUTPUT_MSG], tx_ids[STATUS_MSG])
-        self.names = (CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG)
+        self.names = tuple(n for n in LINK_NAMES if n in tx_ids)
+        self.link_id = {i: tx_ids[n] for i, n in enumerate(LINK_NAMES) if n in tx_ids}   # AuthLink -> ID
+        self.ids = frozenset(self.link_id.values())
         self.auth_id = auth_id
         self.last = fv_start - 1            # the last accepted FV
         self.pending: dict[int, bytes] = {}
@@ -240,16 +241,16 @@ class Verifier:
         if aid != self.auth_id:
             return
         link, low, mac = parse_auth(data)
-        if link > 2 or self.ids[link] not in self.pending:
+        if link not in self.link_id or self.link_id[link] not in self.pending:
             self.res.orphan += 1
             return
-        aid_a = self.ids[link]
+        aid_a = self.link_id[link]
         payload = self.pending.pop(aid_a)
         fv = self.full_fv(low)
         if self.mac(aid_a, payload, fv) == mac:
             self.last = fv
             self.res.verified += 1
-            self.res.by_message[self.names[link]] += 1
+            self.res.by_message[LINK_NAMES[link]] += 1
         else:
             self.res.bad_mac += 1
 
