@@ -9,11 +9,11 @@ from estimator.kernel.diagnostics cimport ClutchDiagnostics
 from estimator.kernel.bounds cimport EstimateBounds
 
 cdef class Pipeline:
-    cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer
+    cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer, bus
     cdef public double frame_t
     cdef public bint has_frame
     cdef public str variant
-    cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask
+    cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
     cdef public long clutch_id, output_id, status_id, bounds_id, diag_id
