@@ -30,6 +30,9 @@ def test_every_message_protected_equal_to_cantools():
     rng = random.Random(2)
     n_e2e = 0
     for spec in codec.messages:
+        if spec.name == "EstimatorAuth":     # the SecOC PDU: its MAC is its protection (docs/dbc.md)
+            assert spec.e2e is None
+            continue
         assert spec.e2e is not None, f"{spec.name} carries no E2E protection"
         n_e2e += 1
         for _ in range(200):
@@ -55,7 +58,7 @@ def test_data_id_list_expansion():
 def test_data_ids_distinct_per_counter_across_messages():
     codec = Codec()
     for c in range(16):
-        ids = [m.e2e.ids[c] for m in codec.messages]
+        ids = [m.e2e.ids[c] for m in codec.messages if m.e2e is not None]
         assert len(set(ids)) == len(ids), f"two messages share a data-ID byte at counter {c}"
 
 
