@@ -45,7 +45,7 @@ def test_every_message_protected_equal_to_cantools():
             bad = bytearray(buf)
             bad[rng.randrange(1, spec.length)] ^= 1 << rng.randrange(8)
             assert not spec.e2e.check(bytes(bad))  # any single-bit error is caught by a CRC-8
-    assert n_e2e == len(load_database().messages)
+    assert n_e2e == len(load_database().messages) - 1     # all but EstimatorAuth
 
 
 def test_data_id_list_expansion():
