@@ -21,6 +21,7 @@ from pathlib import Path
 KERNEL_MODULES = (
     "dbc.layout",
     "estimator.kernel.checks",
+    "estimator.kernel.plausibility",
     "estimator.kernel.inputs",
     "estimator.kernel.observers.base",
     "estimator.kernel.observers.turbine",

@@ -76,7 +76,7 @@ _BOOL = functools.partial(Key, kind="bool")
 #: physical range of every key: generous enough for any road vehicle with a DCT / converter, narrow
 #: enough that no value inside makes the observers divide by ~0 or overflow.
 CAR_SECTIONS = ("driveline", "vehicle", "torque_converter")
-GAIN_SECTIONS = ("uio", "smo", "improved", "validity")
+GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "plausibility")
 SCHEMA: dict[str, tuple[Key, ...]] = {
     "driveline": (
         _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
@@ -113,6 +113,16 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
     ),
     "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
+    "plausibility": (     # estimator/kernel/plausibility.py, docs/dbc.md "Plausibility"; 0 = check off
+        _k("max_rate_powertrain", 0.0, 1e6, "rad/s^2"), _k("max_rate_input_shafts", 0.0, 1e7, "rad/s^2"),
+        _k("max_rate_wheels", 0.0, 1e5, "m/s^2"),
+        _k("frozen_time", 0.0, 60.0, "s"), _k("frozen_move_powertrain", 0.0, 1000.0, "rad/s"),
+        _k("frozen_move_wheels", 0.0, 100.0, "m/s"), _k("still_powertrain", 0.0, 1000.0, "rad/s"),
+        _k("still_wheels", 0.0, 100.0, "m/s"), _k("debounce", 0.0, 60.0, "s"), _k("lock_settle", 0.0, 60.0, "s"),
+        _k("lock_min_speed", 0.0, 2000.0, "rad/s"), _k("lock_tolerance", 0.0, 2000.0, "rad/s"),
+        _k("ratio_min_speed", 0.0, 2000.0, "rad/s"), _k("ratio_tolerance", 0.0, 1.0),
+        _k("wheel_min_speed", 0.0, 100.0, "m/s"), _k("wheel_tolerance", 0.0, 1.0),
+    ),
 }
 #: other tables a calibration may carry, read by their own modules (kept in ``Calibration.extra``)
 EXTRA_SECTIONS = ("kalman",)
@@ -164,6 +174,7 @@ class Calibration:
     smo: Section
     improved: Section
     validity: Section
+    plausibility: Section
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"

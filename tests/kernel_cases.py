@@ -66,7 +66,7 @@ def faulty(path: Path, seed: int) -> Path:
             for _ in range(3):
                 out.append((t, ch, ident, bytearray(b)))  # stuck sender
         elif r < 0.013 and ident == "100" and len(b) == 8:
-            b[6] = 0xFF                                  # AcceleratorPedal 102 %: out of its DBC range
+            b[6] = 0xFD                                  # AcceleratorPedal 101.2 %: out of its DBC range
             fix_crc(ident, b)
         elif r < 0.013 and ident == "111" and len(b) == 8:
             if r < 0.012:

@@ -67,7 +67,8 @@ def test_the_faults_really_happen(cases, tmp_path):
     case = next(c for c in cases if c["name"] == "faulty")
     got = K.run_case(case, tmp_path / "f.log")
     c = got["counts"]
-    for kind in ("crc", "dlc", "counter_repeated", "counter_skipped", "counter_sequence", "range", "timeout"):
+    for kind in ("crc", "dlc", "counter_repeated", "counter_skipped", "counter_sequence", "range", "timeout",
+                 "not_available"):
         assert c[kind] > 0, kind
     s = got["stats"]
     assert s["late_frames"] > 0 and s["frames_own"] > 0 and s["resumes"] > 0 and s["frames_ignored"] > 0

@@ -26,6 +26,7 @@ cdef class MessageCheck:
     cdef long long _signal_counter(self)
     @cython.locals(last=int, silent=bint, kind=int, delta=int)
     cdef int _alive(self, int c, double t)
+    cpdef void not_data(self, int kind)
     cdef int _reject(self, int kind)
     cdef bint _silent_before(self, double t)
     cpdef bint poll_timeout(self, double now)

@@ -18,7 +18,8 @@ checks"):
    The first frame, and the first frame after a timeout, only (re)synchronise the counter — except that
    an unchanged counter is never new data, so a frozen sender stays rejected (and times out).
 4. Range, per signal: a value outside its DBC [min, max] or equal to a DBC choice named invalid/SNA/error
-   is invalid; the frame's other signals stay valid. Counted once per signal in ``range``.
+   is invalid; the frame's other signals stay valid. Counted once per signal in ``range``, except a DBC
+   choice (a not-available pattern), which the plausibility of the measurement counts (plausibility.py).
 5. Timeout: the message's last accepted frame is older than its timeout (timeout factor x cycle time, or
    the signal map's cycle time). Evaluated from frame stamps too, so counts do not depend on how often the
    caller polls (live and replay count the same). Each transition into timeout counts ``timeout``.
@@ -151,9 +152,10 @@ class MessageCheck:
                     self.bad = []
                 self.bad.append(s)
                 bad += 1
+                if s.invalid and s.value in s.invalid:      # a not-available pattern (DBC value table):
+                    continue                                # counted by the plausibility of its measurement
+                self.counts[K_RANGE] += 1
                 self.range_by_signal[s.name] = self.range_by_signal.get(s.name, 0) + 1
-        if bad:
-            self.counts[K_RANGE] += bad
         return bad
 
     def _signal_counter(self) -> int:
@@ -192,6 +194,10 @@ class MessageCheck:
         self.last_counter = c
         self.same_count = 1
         return kind
+
+    def not_data(self, kind: int) -> None:
+        """A remote or error frame on this ID (K_REMOTE / K_ERROR_FRAME): counted, no data, no E2E error."""
+        self.counts[kind] += 1
 
     def _reject(self, kind: int) -> int:
         self.counts[kind] += 1

@@ -53,6 +53,15 @@ KIND_NAMES = ("ok", "ignored", "remote", "error_frame", "dlc", "crc", "counter_r
 #: kinds in the status frame's E2EErrorCount (K_DLC .. K_COUNTER_SEQUENCE, contiguous: checks.py relies on it)
 E2E_KINDS = ("dlc", "crc", "counter_repeated", "counter_skipped", "counter_stuck", "counter_sequence")
 
+# ---- plausibility kinds of a mapped measurement (estimator/kernel/plausibility.py; docs/dbc.md "Plausibility")
+P_NOT_AVAILABLE = 0  # a not-available / error pattern (DBC value table, signal map `invalid`)
+P_RATE = 1           # changed faster than physically possible
+P_INCONSISTENT = 2   # disagrees with the other speeds (clutch lock, gear ratio, wheels)
+P_FROZEN = 3         # bit-identical while its partner signal moves
+N_PLAUS = 4
+PLAUS_NAMES = ("not_available", "rate", "inconsistent", "frozen")
+N_CROSS = 3          # cross-signal checks: clutch lock, gear ratio, output vs wheels
+
 # ---- EstimatorStatus.EstimatorState
 STATE_INIT = 0
 STATE_OK = 1
@@ -66,6 +75,7 @@ VARIANT_CODES = {"paper": 0, "improved": 1, "kalman": 2}
 
 # ---- our messages (output DBC)
 CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG = "ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus"
+PLAUS_MSG = "EstimatorPlausibility"     # optional in an output DBC (sent with every status frame)
 
 # ---- frame flags (input frames of the kernel)
 F_EXTENDED = 1

@@ -7,8 +7,10 @@ deterministic, counted.
     stage.on_frame(arbitration_id, data, t)           # Python: [(measurement, SI value | None)] | None
     stage.timeouts(now) -> (InputTimeoutMask, [measurements whose message just timed out])
 
-A sample with ok = False marks its measurement invalid (a signal out of range or flagged invalid by the
-DBC). Samples of one frame come in the signal map's order, the invalid ones last.
+A sample with ok = False marks its measurement invalid (a signal out of range, a not-available pattern of
+the DBC's value table or the signal map, or a value the plausibility checks reject: plausibility.py).
+Samples of one frame come in the signal map's order, the invalid ones last. Remote and error frames on an
+input ID carry no data: `not_data` counts them (``remote`` / ``error_frame``), never as a DLC error.
 """
 from __future__ import annotations
 
@@ -27,6 +29,7 @@ if not cython.compiled:                # compiled: cimported C functions (inputs
     from dbc.layout import round_half_even
 from estimator.kernel.checks import MessageCheck
 from estimator.kernel.contract import E2E_KINDS, KIND_NAMES, MEASUREMENT_INDEX, MEASUREMENT_NAMES
+from estimator.kernel.plausibility import Plausibility
 
 # InputTimeoutMask bit per message (DBC comment of EstimatorStatus.InputTimeoutMask); messages of a
 # foreign DBC get the next free bits in signal-map order.
@@ -66,9 +69,11 @@ class InputMessage:
 
 class InputStage:
     def __init__(self, codec, smap, *, no_e2e: bool = False, timeout_factor: float = 3.0,
-                 max_delta: int | None = None):
+                 max_delta: int | None = None, calibration=None):
         """`smap`: a `signal_map.SignalMap` whose messages exist in `codec`'s DBC (check_signal_map);
-        `max_delta`: the largest counter gap accepted as lost frames (default ceil(timeout_factor), >= 2)."""
+        `max_delta`: the largest counter gap accepted as lost frames (default ceil(timeout_factor), >= 2);
+        `calibration`: the thresholds and car data of the plausibility checks (None: only the
+        not-available patterns are checked)."""
         if timeout_factor <= 0:
             raise ValueError(f"timeout_factor must be > 0, got {timeout_factor}")
         if max_delta is None:
@@ -106,6 +111,9 @@ class InputStage:
                     self.required_mask |= 1 << bit
             self.messages.append(m)
             self.by_id[spec.frame_id] = m
+        mapped = sorted({e.meas for m in self.messages for e in m.entries})
+        stale = calibration.validity.timeout if calibration is not None else 0.1
+        self.plaus = Plausibility(calibration, mapped, stale)
         self.input_ids = frozenset(self.by_id)
         self.extended = {i: m.extended for i, m in self.by_id.items()}
         self.bits = {m.name: m.bit for m in self.messages}
@@ -120,14 +128,16 @@ class InputStage:
             self.sample_val = [0.0] * MAX_SAMPLES
             self.sample_ok = [False] * MAX_SAMPLES
             self.invalid_meas = [0] * MAX_SAMPLES
+            self.pend = [0] * MAX_SAMPLES
 
     @classmethod
-    def from_config(cls, config, codec, smap=None) -> "InputStage":
+    def from_config(cls, config, codec, smap=None, calibration=None) -> "InputStage":
         if smap is None:
             from estimator.service.signal_map import load_signal_map
 
             smap = load_signal_map(config.files.signal_map or None)
-        return cls(codec, smap, no_e2e=not config.estimator.e2e, timeout_factor=config.timeouts.factor)
+        return cls(codec, smap, no_e2e=not config.estimator.e2e, timeout_factor=config.timeouts.factor,
+                   calibration=calibration)
 
     # ------------------------------------------------------------------------------------ frames
     def is_input(self, arbitration_id: int) -> bool:
@@ -135,7 +145,7 @@ class InputStage:
 
     def take(self, m: InputMessage, data, n: int, t: float) -> int:
         """Check and map one frame of input message `m`: -1 if rejected, else the number of samples
-        written to sample_meas / sample_val / sample_ok."""
+        written to sample_meas / sample_val / sample_ok (plausible ones first, then the invalid ones)."""
         self.frames += 1
         chk = m.check
         kind = chk.check(t, data, n)
@@ -144,37 +154,64 @@ class InputStage:
             self.last_error = f"{m.name}: {KIND_NAMES[kind]}"
             return -1
         bad = chk.range_check()
+        plaus = self.plaus
         k = 0
+        n_pend = 0
         for e in m.entries:
             s = e.signal
             if not s.present:
+                if bad and s in chk.bad:        # out of range, or a DBC not-available pattern
+                    if s.invalid and s.value in s.invalid:
+                        plaus.not_available(e.meas, t)
+                    self.pend[n_pend] = e.meas
+                    n_pend += 1
                 continue
             v = s.value
-            if e.invalid and round(v, 6) in e.invalid:
+            if e.invalid and round(v, 6) in e.invalid:      # the signal map's not-available values
+                plaus.not_available(e.meas, t)
+                self.pend[n_pend] = e.meas
+                n_pend += 1
                 continue
             if e.is_int:
                 iv = round_half_even(e.factor * v + e.offset)
                 if e.remap is not None:
                     iv = e.remap.get(iv, iv)
-                self.sample_val[k] = iv
+                x = iv
             else:
-                self.sample_val[k] = e.factor * v + e.offset
+                x = e.factor * v + e.offset
+            if plaus.sample(e.meas, t, x) >= 0:             # rate, frozen or inconsistent
+                self.pend[n_pend] = e.meas
+                n_pend += 1
+                continue
+            self.sample_val[k] = x
             self.sample_meas[k] = e.meas
             self.sample_ok[k] = True
             k += 1
+        nx = plaus.cross(t)                 # measurements (of any message) that turned inconsistent
+        for j in range(nx):
+            if n_pend < MAX_SAMPLES:
+                self.pend[n_pend] = plaus.newly[j]
+                n_pend += 1
         if bad:
             if kind == K_OK:
                 self.last_kind = K_RANGE
             self.last_error = (f"{m.name}: {KIND_NAMES[kind] if kind != K_OK else 'range'} "
                                f"({', '.join(sorted(s.name for s in chk.bad))})")
-            for e in m.entries:
-                if e.signal in chk.bad:
-                    self.sample_meas[k] = e.meas
-                    self.sample_val[k] = 0.0
-                    self.sample_ok[k] = False
-                    k += 1
+        for j in range(n_pend):
+            if k < MAX_SAMPLES:
+                self.sample_meas[k] = self.pend[j]
+                self.sample_val[k] = 0.0
+                self.sample_ok[k] = False
+                k += 1
         m.was_timed_out = False
         return k
+
+    def not_data(self, m: InputMessage, kind: int) -> None:
+        """A remote or error frame on input message `m`'s ID (K_REMOTE / K_ERROR_FRAME): counted, no data."""
+        self.frames += 1
+        m.check.not_data(kind)
+        self.last_kind = kind
+        self.last_error = f"{m.name}: {KIND_NAMES[kind]}"
 
     @property
     def last_verdict(self) -> str:
@@ -230,6 +267,7 @@ class InputStage:
         for m in self.messages:
             m.check.restart_time()
             m.was_timed_out = True
+        self.plaus.restart()
 
     # ------------------------------------------------------------------------------------ counts
     @property
@@ -248,6 +286,7 @@ class InputStage:
         out = {"frames": self.frames}
         for k, name in enumerate(KIND_NAMES):
             out[name] = sum(m.check.count(k) for m in self.messages)
+        out.update(self.plaus.totals())
         return out
 
     def counts_by_message(self) -> dict[str, dict[str, int]]:
@@ -260,6 +299,21 @@ class InputStage:
             for name, n in m.check.range_by_signal.items():
                 out[name] = out.get(name, 0) + n
         return out
+
+    def implausible_mask(self) -> int:
+        """Bit per input message (InputTimeoutMask's bits) with a measurement implausible now."""
+        mask = 0
+        for m in self.messages:
+            for e in m.entries:
+                if self.plaus.implausible(e.meas):
+                    mask |= 1 << m.bit
+                    break
+        return mask
+
+    def plausibility_counts(self) -> dict:
+        """Onsets per kind, per measurement and per cross check (plausibility.py)."""
+        return {"total": self.plaus.totals(), "by_measurement": self.plaus.by_measurement(),
+                "by_check": self.plaus.by_check()}
 
     def error_counts(self) -> dict[str, int]:
         skip = {"frames", "ok", "ignored"}

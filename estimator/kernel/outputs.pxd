@@ -13,7 +13,8 @@ cdef class OurMessage:
     cpdef bytes frame(self)
 
 cdef class OutputFrames:
-    cdef public OurMessage clutch, output, status
+    cdef public OurMessage clutch, output, status, plaus
+    cdef public SignalLayout p_mask, p_na, p_rate, p_incons, p_frozen
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
     cdef public object s_drop
@@ -23,5 +24,7 @@ cdef class OutputFrames:
                         double T_o, double T_L)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)
+    cpdef void plausibility_frame(self, long long t_us, int mask, long long na, long long rate, long long incons,
+                                  long long frozen)
     cdef void _emit(self, OurMessage m, long long t_us)
     cpdef list take(self)

@@ -16,7 +16,7 @@ from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (outputs.pxd)
     from dbc.layout import encode
-from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, PLAUS_MSG, STATUS_MSG
 
 
 class OurMessage:
@@ -63,6 +63,13 @@ class OutputFrames:
         self.s_mask, self.s_e2e = s.signal("InputTimeoutMask"), s.signal("E2EErrorCount")
         self.s_dbc, self.s_cal = s.signal("DbcHash"), s.signal("CalibrationHash")
         self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
+        # EstimatorPlausibility at the output DBC's ID (an older output DBC lacks it: not sent)
+        self.plaus = OurMessage(codec, PLAUS_MSG, codec.message(PLAUS_MSG).frame_id) if PLAUS_MSG in codec else None
+        if self.plaus is not None:
+            pm = self.plaus
+            self.p_mask, self.p_na = pm.signal("ImplausibleMask"), pm.signal("NotAvailableCount")
+            self.p_rate, self.p_incons = pm.signal("RateErrorCount"), pm.signal("InconsistentCount")
+            self.p_frozen = pm.signal("FrozenCount")
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
@@ -92,6 +99,15 @@ class OutputFrames:
             self.s_drop.value = rx_dropped if rx_dropped < 127 else 127
         self._emit(self.status, t_us)
 
+    def plausibility_frame(self, t_us: int, mask: int, na: int, rate: int, incons: int, frozen: int) -> None:
+        """EstimatorPlausibility: inputs implausible now (mask), failure onsets by kind (saturating)."""
+        self.p_mask.value = mask
+        self.p_na.value = na if na < 1023 else 1023
+        self.p_rate.value = rate if rate < 1023 else 1023
+        self.p_incons.value = incons if incons < 1023 else 1023
+        self.p_frozen.value = frozen if frozen < 1023 else 1023
+        self._emit(self.plaus, t_us)
+
     def _emit(self, m: OurMessage, t_us: int) -> None:
         self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
         self.n_tx += 1
@@ -104,17 +120,24 @@ class OutputFrames:
 
     @property
     def counters(self) -> dict[str, int]:
-        return {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
+        out = {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
+        if self.plaus is not None:
+            out[PLAUS_MSG] = self.plaus.counter
+        return out
 
     @counters.setter
     def counters(self, values: dict) -> None:
         self.clutch.counter = values.get(CLUTCH_MSG, 0) & 0x0F
         self.output.counter = values.get(OUTPUT_MSG, 0) & 0x0F
         self.status.counter = values.get(STATUS_MSG, 0) & 0x0F
+        if self.plaus is not None:
+            self.plaus.counter = values.get(PLAUS_MSG, 0) & 0x0F
 
     def saturations(self) -> dict[str, int]:
         out = {}
-        for m in (self.clutch, self.output, self.status):
+        for m in (self.clutch, self.output, self.status, self.plaus):
+            if m is None:
+                continue
             for s in m.layout.payload:
                 if s.saturations:
                     out[s.name] = s.saturations

@@ -4,6 +4,7 @@ from dbc.layout cimport round_half_even
 from estimator.kernel._contract cimport *
 from estimator.kernel.core cimport EstimatorCore
 from estimator.kernel.inputs cimport InputMessage, InputStage
+from estimator.kernel.plausibility cimport Plausibility
 from estimator.kernel.outputs cimport OutputFrames
 
 cdef class Pipeline:
@@ -14,7 +15,7 @@ cdef class Pipeline:
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
-    cdef public long clutch_id, output_id, status_id
+    cdef public long clutch_id, output_id, status_id, plaus_id
     cdef public OutputFrames out
     cdef public bint every_input, has_estimate, ever_valid, silent, has_last, has_last_input, has_sent
     cdef public bint has_end, has_base
@@ -52,5 +53,5 @@ cdef class Pipeline:
     @cython.locals(c=EstimatorCore, T_c=double, T_c1=double, T_c2=double, T_o=double, T_L=double,
                    finite=bint, valid=int)
     cdef void _estimate_frames(self, long long t_us, bint force)
-    @cython.locals(e2e=cython.longlong)
+    @cython.locals(e2e=cython.longlong, pl=Plausibility)
     cdef void _status_frame(self, long long t_us)

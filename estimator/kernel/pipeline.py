@@ -39,8 +39,9 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
     from math import isfinite
 
-    from estimator.kernel.contract import (F_ERROR, F_EXTENDED, F_FD, F_REMOTE, STATE_DEGRADED, STATE_FAULT,
-                                           STATE_INIT, STATE_OK, STATE_SILENT)
+    from estimator.kernel.contract import (F_ERROR, F_EXTENDED, F_FD, F_REMOTE, K_ERROR_FRAME, K_REMOTE,
+                                           P_FROZEN, P_INCONSISTENT, P_NOT_AVAILABLE, P_RATE, STATE_DEGRADED,
+                                           STATE_FAULT, STATE_INIT, STATE_OK, STATE_SILENT)
 if not cython.compiled:                # compiled: cimported C functions (pipeline.pxd)
     from dbc.layout import round_half_even
 from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, STATE_NAMES, STATUS_MSG,
@@ -82,11 +83,12 @@ class Pipeline:
         if self.variant not in VARIANT_CODES:
             raise ValueError(f"unknown variant {self.variant!r} (paper, improved, kalman)")
         self.variant_code = VARIANT_CODES[self.variant]
-        self.inputs = InputStage.from_config(config, codec, signal_map)
+        self.inputs = InputStage.from_config(config, codec, signal_map, calibration)
         tx = config.tx
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
         self.clutch_id, self.output_id, self.status_id = tx.clutch_id, tx.output_id, tx.status_id
         self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id)
+        self.plaus_id = self.out.plaus.frame_id if self.out.plaus is not None else -1
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us
@@ -263,7 +265,7 @@ class Pipeline:
     def take_raw(self, t_us: int, aid: int, flags: int, data, n: int) -> None:
         """One received frame (stamp in whole µs, flags F_*, n data bytes); output frames go to `out`."""
         self.n_frames_rx += 1
-        if aid == self.clutch_id or aid == self.output_id or aid == self.status_id:
+        if aid == self.clutch_id or aid == self.output_id or aid == self.status_id or aid == self.plaus_id:
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1
@@ -345,6 +347,10 @@ class Pipeline:
             self.n_frames_ignored += 1     # not ours (11/29-bit IDs are different frames)
             if self.tap_ids and aid in self.tap_ids:
                 self.tapped.append((t, aid, bytes(data[:n])))
+            return
+        if flags & (F_REMOTE | F_ERROR):    # no data: counted as remote / error frame, never as a DLC error
+            self.inputs.not_data(m, K_REMOTE if flags & F_REMOTE else K_ERROR_FRAME)
+            self.n_frames_rejected += 1
             return
         k = self.inputs.take(m, data, n, t)
         if k < 0:
@@ -470,6 +476,11 @@ class Pipeline:
         self.out.status_frame(t_us, self.state, self.variant_code, self.timeout_mask & 0xFF,
                               e2e if e2e < 65535 else 65535, self.dbc_hash, self.cal_hash, self.rx_dropped)
         self.n_frames_tx += 1
+        if self.out.plaus is not None:      # EstimatorPlausibility: failures by kind (docs/dbc.md)
+            pl = self.inputs.plaus
+            self.out.plausibility_frame(t_us, self.inputs.implausible_mask(), pl.total(P_NOT_AVAILABLE),
+                                        pl.total(P_RATE), pl.total(P_INCONSISTENT), pl.total(P_FROZEN))
+            self.n_frames_tx += 1
 
 
 def measurement_name(i: int) -> str:

@@ -21,6 +21,11 @@ capped at MAX_WAIT). SIGHUP -> reload config + calibration; on success a new Pip
 re-converge, estimates invalid meanwhile; alive counters continue); on error the old one keeps running.
 Bus errors (OSError / CanError from recv) -> close, reopen with exponential backoff; the pipeline keeps
 ticking meanwhile so estimates go invalid, and it resumes by itself when frames return.
+
+Bus input never stops the daemon: an unexpected exception while processing one frame or tick (a bug the
+input triggered) is counted (`internal_error`: metrics, the `stopped:` line), logged in one rate-limited
+line (the traceback at debug level), the observers restart (estimates invalid until they re-converge)
+and the loop goes on. Implausible inputs (estimator/kernel/plausibility.py) are logged rate-limited too.
 """
 from __future__ import annotations
 
@@ -516,10 +521,28 @@ class Daemon:
                 if len(batch) != 1 or batch[0] is not msg:
                     mono = time.monotonic()         # read during the drain: none arrived after this
                 for m in batch:
-                    self._process(m, mono)
+                    self._guarded(self._process, m, mono)
         finally:
             self._shutdown()
         return 0
+
+    def _guarded(self, fn, msg: can.Message | None, mono: float) -> None:
+        """fn(msg, mono) or fn(mono): one frame's or tick's processing. An unexpected exception is counted
+        and logged (one rate-limited line), the observers restart, and the daemon goes on."""
+        try:
+            if msg is None:
+                fn(mono)
+            else:
+                fn(msg, mono)
+        except Exception as e:  # noqa: BLE001 - bus input must never stop the daemon
+            what = f"frame 0x{msg.arbitration_id:X}" if msg is not None else "a tick"
+            self._count("internal_error", f"internal error while processing {what}: {type(e).__name__}: {e} "
+                        f"({self.errors.get('internal_error', 0) + 1} since start; observers reset, running on)")
+            log.debug("internal error while processing %s", what, exc_info=True)
+            try:
+                self.pipeline.reset_observers()
+            except Exception:  # noqa: BLE001 - the next frame's processing meets (and counts) it again
+                pass
 
     def _process(self, msg: can.Message, mono: float) -> None:
         if msg.is_error_frame:
@@ -529,6 +552,8 @@ class Daemon:
         if t != msg.timestamp:
             msg.timestamp = t
         rejected = self.pipeline.n_frames_rejected
+        plaus = self.pipeline.inputs.plaus
+        events = plaus.n_events
         out = self.pipeline.on_frame(msg)
         if self.recorder is not None:
             ft = self.pipeline.frame_time
@@ -541,9 +566,15 @@ class Daemon:
         if self.pipeline.n_frames_rejected != rejected:
             self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
                               f"{self.pipeline.inputs.last_error}")
+        if plaus.n_events != events:
+            self.ratelog.warn("implausible", f"implausible input: {plaus.last_text}, treated as stale "
+                              f"(since start: {plaus.totals()})")
         self._send(out)
 
     def _tick(self, mono: float) -> None:
+        self._guarded(self._tick_now, None, mono)
+
+    def _tick_now(self, mono: float) -> None:
         now = self._now(mono)
         if now is not None:
             self._send(self.pipeline.on_tick(now))
@@ -558,5 +589,6 @@ class Daemon:
             self.metrics.close()
             self.metrics = None
         self.ratelog.flush()
-        log.info("stopped: %s", self.status_text())
+        n = self.errors.get("internal_error", 0)
+        log.info("stopped: %s%s", self.status_text(), f" internal_errors={n}" if n else "")
         self.notifier.close()

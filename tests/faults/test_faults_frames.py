@@ -175,8 +175,6 @@ def _remote_on_inputs(drive):
     return out
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12.5: remote frames on input IDs are counted as DLC errors "
-                                       "(E2EErrorCount rises, state degraded); docs say `remote`")
 @pytest.mark.parametrize("engine", ENGINES)
 def test_remote_frames_on_input_ids_are_counted_as_remote(tmp_path, drive, clean, engine):
     r = run_case(tmp_path, _remote_on_inputs(drive), engine)
@@ -207,8 +205,9 @@ def test_output_speed_minus_2000_then_0_during_initialisation(tmp_path, drive, c
     lines = _output_minus_2000_then_0(drive)
     r = run_case(tmp_path, lines, engine, *([] if e2e else ["--no-e2e"]))
     lost = sum(f.can_id == WHEELS for f in drive) - sum(f.can_id == WHEELS for f in lines)
-    assert lost >= 1 and r.input_counts() == ({"timeout": 1, "counter_skipped": 1, "frames_lost": lost} if e2e
-                                              else {"timeout": 1})    # the turbine gap, the wheels' gap
+    # the turbine gap, the wheels' gap; both bad output speeds jump faster than an output shaft can (rate)
+    assert lost >= 1 and r.input_counts() == ({"timeout": 1, "counter_skipped": 1, "frames_lost": lost, "rate": 2}
+                                              if e2e else {"timeout": 1, "rate": 2})
     assert r.valid_share(2.6) == 1.0
 
 
@@ -223,8 +222,6 @@ def _turbine_frozen(drive):
     return [reencode(f, TurbineSpeed=val) if f.can_id == TRANS_SPEEDS and f.t > 1.5 else f for f in drive]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 12.7: implausible values pass as valid (no not-available "
-                                       "patterns, no frozen-value detection)")
 @pytest.mark.parametrize("engine", ENGINES)
 @pytest.mark.parametrize("make,within", [(_turbine_0xffff, 0.05), (_turbine_frozen, 0.5)],
                          ids=["turbine-0xFFFF", "turbine-frozen"])
