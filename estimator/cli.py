@@ -18,8 +18,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from estimator.errors import (EXIT_BUS, EXIT_CONFIG, EXIT_INTERNAL, EXIT_LOG, EXIT_OK,  # noqa: F401
                               EstimatorError)
 
@@ -283,7 +281,7 @@ def _replay_progress(logs, pipe):
 def cmd_replay(a) -> int:
     from estimator.kernel.pipeline import Pipeline
     from estimator.service.outputs import OutputError
-    from estimator.service.replay import LogError, report, run_replay, write_csv
+    from estimator.service.replay import LogError, report, run_replay
 
     s = _load(a)
     _setup_logging(s.config.logging.level if not a.log_level else a.log_level)
@@ -302,8 +300,10 @@ def cmd_replay(a) -> int:
     _checked(plan.directory, a.report, "--report")
     t0 = time.perf_counter()
     try:
-        with _interruptible(plan, "replay"), plan.writing(out) as tmp, _replay_progress(a.logs, pipe):
-            res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel)
+        with _interruptible(plan, "replay"), plan.writing(out) as tmp, plan.writing(csv_path) as tmp_csv, \
+                _replay_progress(a.logs, pipe):    # estimates held only for --report; --csv streams them
+            res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
+                             collect=bool(a.report), csv_path=tmp_csv)
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
@@ -325,8 +325,8 @@ def cmd_replay(a) -> int:
             (f", {st['time_jumps']} time discontinuities" if st["time_jumps"] else "")
         print(f"estimator replay: {res.frames_in} frames ({res.inputs} inputs, {st['frames_rejected']} "
               f"rejected, {st['late_frames']} late{jumps}) over {covered:.3f} s of log -> "
-              f"{res.frames_out} frames out, {len(res.estimates['t'])} estimates "
-              f"({np.mean(res.estimates['valid']) * 100 if len(res.estimates['t']) else 0:.1f} % valid); "
+              f"{res.frames_out} frames out, {pipe.n_estimates} estimates "
+              f"({pipe.n_valid_estimates / pipe.n_estimates * 100 if pipe.n_estimates else 0:.1f} % valid); "
               f"{wall:.2f} s wall = {speed:.0f}x real time", file=sys.stderr)
         errs = pipe.inputs.error_counts()
         if errs:
@@ -334,17 +334,11 @@ def cmd_replay(a) -> int:
     skipped = {k: v for k, v in res.log_stats.items() if v and k not in ("frames", "lines")}
     if skipped:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
-    if csv_path:
-        try:
-            with plan.writing(csv_path) as tmp:
-                write_csv(tmp, res.estimates)
-        except OSError as e:
-            raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
         if res.truth is None:
             print("estimator replay: no SimTruth frames in the log: no accuracy report (`estimator plot` "
                   "still draws the estimates)", file=sys.stderr)
-        elif len(res.estimates["t"]) == 0:
+        elif pipe.n_estimates == 0:
             print("estimator replay: no estimates: no accuracy report", file=sys.stderr)
         else:
             try:

@@ -60,6 +60,7 @@ class TxConfig:
     clutch_id: int
     output_id: int
     status_id: int
+    plausibility_id: int
 
 
 @dataclass(frozen=True)
@@ -198,11 +199,11 @@ def _validate(c: Config) -> None:
             raise ConfigError(f"{name} must be a whole number of microseconds, got {v!r}", field=_field(name))
     if round(c.tx.status_period * 1e6) % round(c.tx.period * 1e6):
         raise ConfigError("tx.status_period must be a multiple of tx.period", field=("tx", "status_period"))
-    ids = (c.tx.clutch_id, c.tx.output_id, c.tx.status_id)
-    for name, v in zip(("tx.clutch_id", "tx.output_id", "tx.status_id"), ids):
+    ids = (c.tx.clutch_id, c.tx.output_id, c.tx.status_id, c.tx.plausibility_id)
+    for name, v in zip(("tx.clutch_id", "tx.output_id", "tx.status_id", "tx.plausibility_id"), ids):
         _between(name, v, 0, 0x1FFFFFFF)
-    if len(set(ids)) != 3:
-        raise ConfigError("tx.clutch_id, tx.output_id and tx.status_id must differ")
+    if len(set(ids)) != 4:
+        raise ConfigError("tx.clutch_id, tx.output_id, tx.status_id and tx.plausibility_id must differ")
     _between("timeouts.factor", c.timeouts.factor, 1.0, 100.0)
     _between("timeouts.silence", c.timeouts.silence, 0.05, 3600.0)
     _between("timeouts.tick_margin", c.timeouts.tick_margin, 0.0, 0.1)

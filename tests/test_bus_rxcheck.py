@@ -86,11 +86,12 @@ def test_dlc():
 
 
 def test_range_per_signal():
-    """AcceleratorPedal raw 255 = 102 % is outside [0, 100]: only that signal is invalid."""
+    """AcceleratorPedal raw 253 = 101.2 % is outside [0, 100]: only that signal is invalid. (254 / 255 are the
+    DBC's error / SNA patterns: not_available, counted by the plausibility checks.)"""
     st = stage()
     spec = CODEC.message("EngineData")
     d = bytearray(data(0))
-    d[6] = 255
+    d[6] = 253
     spec.e2e.protect(d, 0)
     kind, out = verdict(st, 0.0, bytes(d))
     out = dict(out)

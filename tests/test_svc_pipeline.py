@@ -199,10 +199,10 @@ def test_late_frame_is_taken_at_the_last_instant_and_counted():
 
 
 def test_tx_ids_overridable():
-    out = run(make(tx__clutch_id=0x400, tx__output_id=0x18FF0001, tx__status_id=0x402),
+    out = run(make(tx__clutch_id=0x400, tx__output_id=0x18FF0001, tx__status_id=0x402, tx__plausibility_id=0x403),
               [m for m in FRAMES if m.timestamp < 0.5])
     ids = {m.arbitration_id for m in out}
-    assert ids == {0x400, 0x18FF0001, 0x402}
+    assert ids == {0x400, 0x18FF0001, 0x402, 0x403}
     assert all(m.is_extended_id == (m.arbitration_id > 0x7FF) for m in out)
 
 

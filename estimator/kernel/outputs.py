@@ -49,7 +49,7 @@ class OurMessage:
 class OutputFrames:
     """Encoder + collector of the pipeline's output frames."""
 
-    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int):
+    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int, plaus_id: int = -1):
         self.clutch = OurMessage(codec, CLUTCH_MSG, clutch_id)
         self.output = OurMessage(codec, OUTPUT_MSG, output_id)
         self.status = OurMessage(codec, STATUS_MSG, status_id)
@@ -63,8 +63,8 @@ class OutputFrames:
         self.s_mask, self.s_e2e = s.signal("InputTimeoutMask"), s.signal("E2EErrorCount")
         self.s_dbc, self.s_cal = s.signal("DbcHash"), s.signal("CalibrationHash")
         self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
-        # EstimatorPlausibility at the output DBC's ID (an older output DBC lacks it: not sent)
-        self.plaus = OurMessage(codec, PLAUS_MSG, codec.message(PLAUS_MSG).frame_id) if PLAUS_MSG in codec else None
+        # EstimatorPlausibility (an older output DBC lacks it, or no ID given: not sent)
+        self.plaus = OurMessage(codec, PLAUS_MSG, plaus_id) if PLAUS_MSG in codec and plaus_id >= 0 else None
         if self.plaus is not None:
             pm = self.plaus
             self.p_mask, self.p_na = pm.signal("ImplausibleMask"), pm.signal("NotAvailableCount")

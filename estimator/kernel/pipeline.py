@@ -87,7 +87,7 @@ class Pipeline:
         tx = config.tx
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
         self.clutch_id, self.output_id, self.status_id = tx.clutch_id, tx.output_id, tx.status_id
-        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id)
+        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, tx.plausibility_id)
         self.plaus_id = self.out.plaus.frame_id if self.out.plaus is not None else -1
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)

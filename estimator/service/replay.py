@@ -22,6 +22,7 @@ import gzip
 import io
 import logging
 import zlib
+from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -60,18 +61,31 @@ def _read_error(path, e: BaseException) -> str:
 
 
 # ------------------------------------------------------------------------------------ collectors
-class EstimateCollector:
-    """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows."""
+CSV_HEADER = ",".join(EST_FIELDS) + "\r\n"
 
-    def __init__(self, codec, tx_ids: dict[str, int]):
+
+def csv_row(r) -> str:
+    """One estimate row (EST_FIELDS order) as a CSV line: t with µs, step, valid, torques with %g."""
+    return f"{r[0]:.6f},{int(r[1])},{int(r[2])},{r[3]:g},{r[4]:g},{r[5]:g},{r[6]:g},{r[7]:g}\r\n"
+
+
+class EstimateCollector:
+    """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows: kept in compact
+    columns (8 bytes a value: `arrays()`), and/or handed to `sink(row)` as they come (`keep=False`: only
+    that, nothing grows with the log)."""
+
+    def __init__(self, codec, tx_ids: dict[str, int], *, sink=None, keep: bool = True):
         self.codec = codec
         self.clutch_id, self.output_id = tx_ids[CLUTCH_MSG], tx_ids[OUTPUT_MSG]
         self.status_id = tx_ids[STATUS_MSG]
         self._c = codec.message(CLUTCH_MSG)
         self._o = codec.message(OUTPUT_MSG)
         self._s = codec.message(STATUS_MSG)
-        self.rows: list[tuple] = []
-        self.states: list[tuple[float, int]] = []
+        self.sink = sink
+        self.keep = keep
+        self.cols = [array("d") for _ in EST_FIELDS]
+        self.state_t, self.state = array("d"), array("b")
+        self.n = 0
         self._pending = None
 
     def feed_frame(self, t: float, aid: int, data: bytes) -> None:
@@ -83,25 +97,42 @@ class EstimateCollector:
             self._pending = None
             if c["ClutchEstStep"] != o["OutputEstStep"]:
                 return
-            self.rows.append((tc, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
-                              c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
-                              o["OutputShaftTorqueEst"], o["LoadTorqueEst"]))
-        elif aid == self.status_id:
-            self.states.append((t, self.codec.decode_spec(self._s, data)["EstimatorState"]))
+            row = (tc, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
+                   c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
+                   o["OutputShaftTorqueEst"], o["LoadTorqueEst"])
+            self.n += 1
+            if self.sink is not None:
+                self.sink(row)
+            if self.keep:
+                for col, v in zip(self.cols, row):
+                    col.append(v)
+        elif aid == self.status_id and self.keep:
+            self.state_t.append(t)
+            self.state.append(self.codec.decode_spec(self._s, data)["EstimatorState"])
+
+    @property
+    def states(self) -> list[tuple[float, int]]:
+        return list(zip(self.state_t, self.state))
 
     def feed(self, msg) -> None:
         """A can.Message of our output (the live tests' listeners)."""
         self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        a = np.array(self.rows, dtype=float).reshape(-1, len(EST_FIELDS))
-        out = {k: a[:, i] for i, k in enumerate(EST_FIELDS)}
+        out = {k: np.array(col, dtype=float) for k, col in zip(EST_FIELDS, self.cols)}
         out["valid"] = out["valid"].astype(bool)
         return out
 
 
+#: the SimTruth signals the report uses, per message (kept as compact columns)
+_TRUTH_SIGNALS = {TRUTH_CLUTCH: ("TrueShiftPhase", "TrueClutchTorqueLumped", "TrueClutch1Torque",
+                                 "TrueClutch2Torque"),
+                  TRUTH_DRIVELINE: ("TrueOutputShaftTorque", "TrueLoadTorque")}
+
+
 class TruthCollector:
-    """SimTruthClutch + SimTruthDriveline frames -> truth arrays on the SimTruthClutch time base."""
+    """SimTruthClutch + SimTruthDriveline frames -> truth arrays on the SimTruthClutch time base (compact
+    columns of the signals the report uses)."""
 
     def __init__(self, codec):
         self.codec = codec
@@ -109,7 +140,8 @@ class TruthCollector:
         for name in (TRUTH_CLUTCH, TRUTH_DRIVELINE):
             if name in codec:
                 self.ids[codec.message(name).frame_id] = name
-        self.data: dict[str, list] = {TRUTH_CLUTCH: [], TRUTH_DRIVELINE: []}
+        self.data: dict[str, dict[str, array]] = {
+            name: {k: array("d") for k in ("t", *sigs)} for name, sigs in _TRUTH_SIGNALS.items()}
 
     def feed_frame(self, t: float, aid: int, data: bytes) -> bool:
         name = self.ids.get(aid)
@@ -119,28 +151,30 @@ class TruthCollector:
             d = self.codec.decode(aid, data)
         except ValueError:
             return True
-        self.data[name].append((t, d))
+        cols = self.data[name]
+        cols["t"].append(t)
+        for k in _TRUTH_SIGNALS[name]:
+            cols[k].append(d[k])
         return True
 
     def feed(self, msg) -> bool:
         return self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def __bool__(self) -> bool:
-        return len(self.data[TRUTH_CLUTCH]) > 1 and len(self.data[TRUTH_DRIVELINE]) > 1
+        return len(self.data[TRUTH_CLUTCH]["t"]) > 1 and len(self.data[TRUTH_DRIVELINE]["t"]) > 1
 
     def arrays(self) -> dict[str, np.ndarray]:
         c, d = self.data[TRUTH_CLUTCH], self.data[TRUTH_DRIVELINE]
-        t = np.array([x[0] for x in c])
-        td = np.array([x[0] for x in d])
-
-        def col(rows, key):
-            return np.array([x[1][key] for x in rows], dtype=float)
+        t = np.array(c["t"], dtype=float)
+        td = np.array(d["t"], dtype=float)
 
         def on_t(key):  # driveline truth onto the clutch-truth instants (linear)
-            return np.interp(t, td, col(d, key))
+            return np.interp(t, td, np.array(d[key], dtype=float))
 
-        return {"t": t, "phase": col(c, "TrueShiftPhase"), "T_c": col(c, "TrueClutchTorqueLumped"),
-                "T_c1": col(c, "TrueClutch1Torque"), "T_c2": col(c, "TrueClutch2Torque"),
+        return {"t": t, "phase": np.array(c["TrueShiftPhase"], dtype=float),
+                "T_c": np.array(c["TrueClutchTorqueLumped"], dtype=float),
+                "T_c1": np.array(c["TrueClutch1Torque"], dtype=float),
+                "T_c2": np.array(c["TrueClutch2Torque"], dtype=float),
                 "T_o": on_t("TrueOutputShaftTorque"), "T_L": on_t("TrueLoadTorque")}
 
 
@@ -148,9 +182,25 @@ def write_csv(path, est: dict[str, np.ndarray]) -> None:
     """The estimates as CSV (t with µs, step, valid, torques with %g)."""
     rows = zip(*(est[k].tolist() for k in EST_FIELDS))
     with open(path, "w", newline="") as f:
-        f.write(",".join(EST_FIELDS) + "\r\n")
-        f.writelines(f"{r[0]:.6f},{int(r[1])},{int(r[2])},{r[3]:g},{r[4]:g},{r[5]:g},{r[6]:g},{r[7]:g}\r\n"
-                     for r in rows)
+        f.write(CSV_HEADER)
+        f.writelines(csv_row(r) for r in rows)
+
+
+class CsvSink:
+    """Estimate rows written to a CSV file as they come (`replay --csv` without holding them)."""
+
+    def __init__(self, path):
+        try:
+            self.f = open(path, "w", newline="", buffering=1 << 20)
+        except OSError as e:
+            raise LogError(f"cannot write {path}: {e.strerror or e}") from None
+        self.f.write(CSV_HEADER)
+
+    def __call__(self, row) -> None:
+        self.f.write(csv_row(row))
+
+    def close(self) -> None:
+        self.f.close()
 
 
 # ------------------------------------------------------------------------------------- outputs
@@ -162,8 +212,9 @@ class _Output:
     """Where the kernel's output frames go: the log (candump text or a python-can writer) and the
     collectors, block by block."""
 
-    def __init__(self, out_path, est, res):
+    def __init__(self, out_path, est, res, truth=None, pipeline=None):
         self.est, self.res = est, res
+        self.truth, self.pipeline = truth, pipeline     # SimTruth frames the pipeline tapped
         self.channel = None
         self.f = self.writer = None
         self.stdout = out_path == "-"
@@ -186,6 +237,11 @@ class _Output:
                 raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
 
     def frames(self, frames: list) -> None:
+        if self.truth is not None and self.pipeline.tapped:     # decoded block by block, not held as frames
+            feed = self.truth.feed_frame
+            for t, aid, data in self.pipeline.tapped:
+                feed(t, aid, data)
+            self.pipeline.tapped.clear()
         if not frames:
             return
         try:
@@ -244,17 +300,20 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None) -> ReplayResult:
+               collect: bool = True, progress=None, csv_path=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
-    format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for CSV/report.
-    `progress(done_bytes, total_bytes)` is called after each block of a log, if given."""
+    format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for a report
+    (compact columns: they grow with the log); `csv_path`: write the estimates there as they come (held
+    nowhere). Without either, nothing grows with the log. `progress(done_bytes, total_bytes)` is called
+    after each block of a log, if given."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
-    est = EstimateCollector(codec, pipeline.tx_ids) if collect else None
+    sink = CsvSink(csv_path) if csv_path else None
+    est = EstimateCollector(codec, pipeline.tx_ids, sink=sink, keep=collect) if collect or sink else None
     truth = TruthCollector(codec) if collect else None
     if truth is not None and truth.ids:
         pipeline.tap(truth.ids)
-    out = _Output(out_path, est, res)
+    out = _Output(out_path, est, res, truth if truth is not None and truth.ids else None, pipeline)
     out.channel = out_channel
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]
@@ -283,9 +342,11 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
             out.close()             # (after an error: whatever it was, it is the one reported)
         except _WriteError:
             pass
+        if sink is not None:
+            sink.close()
     res.frames_in = pipeline.n_frames_rx - rx0
     res.inputs = pipeline.n_frames_input
-    if est is not None:
+    if est is not None and collect:
         res.estimates = est.arrays()
     if truth is not None:
         for t, aid, data in pipeline.tapped:

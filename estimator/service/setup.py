@@ -29,7 +29,8 @@ class Setup:
 
 
 OUR_MESSAGES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus")
-TX_KEYS = {"clutch_id": "ClutchTorqueEst", "output_id": "OutputTorqueEst", "status_id": "EstimatorStatus"}
+TX_KEYS = {"clutch_id": "ClutchTorqueEst", "output_id": "OutputTorqueEst", "status_id": "EstimatorStatus",
+           "plausibility_id": "EstimatorPlausibility"}
 log = logging.getLogger("estimator.setup")
 
 
