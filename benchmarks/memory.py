@@ -62,13 +62,12 @@ def tiled_log(path: Path, minutes: float, rows, period: int) -> int:
 
 # ----------------------------------------------------------------------------------------- replay
 def peak_rss_mb(cmd: list[str]) -> tuple[float, int, str]:
-    """(peak RSS in MB, exit code, stderr tail) of `cmd` as a process."""
-    p = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                         env={**os.environ, "CTE_NO_PROGRESS": "1"})
-    err = p.stderr.read().decode(errors="replace")
-    _, status, ru = os.wait4(p.pid, 0)
-    p.returncode = os.waitstatus_to_exitcode(status)
-    return ru.ru_maxrss / 1024.0, p.returncode, err.strip().splitlines()[-1] if err.strip() else ""
+    """(peak RSS in MB of that process alone, exit code, stderr tail) of `cmd`, started through
+    bench_longdrive's wrapper (a child's ru_maxrss starts at the RSS of the process that execs it)."""
+    from benchmarks.bench_longdrive import peak_rss
+
+    m = peak_rss(cmd)
+    return m["peak_rss_mb"], m["code"], m["stderr"].splitlines()[-1] if m["stderr"] else ""
 
 
 def replay_section(short: float, long: float, tmp: Path) -> list[dict]:

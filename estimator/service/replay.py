@@ -26,12 +26,15 @@ from array import array
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import numpy as np
 
 from estimator.errors import LogError  # noqa: F401 - one tree (estimator/errors.py); replay's callers catch it
 from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG
 from estimator.kernel.pipeline import Pipeline
+
+if TYPE_CHECKING:  # pragma: no cover
+    import numpy as np
 
 log = logging.getLogger("estimator.replay")
 
@@ -119,6 +122,8 @@ class EstimateCollector:
         self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         out = {k: np.array(col, dtype=float) for k, col in zip(EST_FIELDS, self.cols)}
         out["valid"] = out["valid"].astype(bool)
         return out
@@ -164,6 +169,8 @@ class TruthCollector:
         return len(self.data[TRUTH_CLUTCH]["t"]) > 1 and len(self.data[TRUTH_DRIVELINE]["t"]) > 1
 
     def arrays(self) -> dict[str, np.ndarray]:
+        import numpy as np
+
         c, d = self.data[TRUTH_CLUTCH], self.data[TRUTH_DRIVELINE]
         t = np.array(c["t"], dtype=float)
         td = np.array(d["t"], dtype=float)
@@ -216,6 +223,7 @@ class _Output:
         self.est, self.res = est, res
         self.truth, self.pipeline = truth, pipeline     # SimTruth frames the pipeline tapped
         self.channel = None
+        self.signer = None
         self.f = self.writer = None
         self.stdout = out_path == "-"
         if self.stdout:                 # streamed: candump lines to stdout as they come
@@ -244,6 +252,8 @@ class _Output:
             self.pipeline.tapped.clear()
         if not frames:
             return
+        if self.signer is not None:
+            frames = self.signer.tuples(frames)
         try:
             self._write(frames)
         except OSError as e:
@@ -300,12 +310,13 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None, csv_path=None) -> ReplayResult:
+               collect: bool = True, progress=None, csv_path=None, signer=None) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for a report
     (compact columns: they grow with the log); `csv_path`: write the estimates there as they come (held
     nowhere). Without either, nothing grows with the log. `progress(done_bytes, total_bytes)` is called
-    after each block of a log, if given."""
+    after each block of a log, if given. `signer` (estimator.service.secoc.Signer): an EstimatorAuth frame
+    after each of our frames."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     sink = CsvSink(csv_path) if csv_path else None
@@ -315,6 +326,7 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         pipeline.tap(truth.ids)
     out = _Output(out_path, est, res, truth if truth is not None and truth.ids else None, pipeline)
     out.channel = out_channel
+    out.signer = signer
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]
     done = 0
