@@ -13,7 +13,7 @@ import pytest
 from estimator.service.daemon import Daemon
 from estimator.service.setup import load_setup
 
-OURS = (0x300, 0x301, 0x310, 0x311)
+OURS = (0x300, 0x301, 0x310, 0x314)
 
 
 def input_frames(duration):
