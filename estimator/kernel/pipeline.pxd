@@ -4,6 +4,7 @@ from dbc.layout cimport round_half_even
 from estimator.kernel._contract cimport *
 from estimator.kernel.core cimport EstimatorCore
 from estimator.kernel.inputs cimport InputMessage, InputStage
+from estimator.kernel.plausibility cimport Plausibility
 from estimator.kernel.outputs cimport OutputFrames
 from estimator.kernel.diagnostics cimport ClutchDiagnostics
 from estimator.kernel.bounds cimport EstimateBounds
@@ -16,7 +17,7 @@ cdef class Pipeline:
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
-    cdef public long clutch_id, output_id, status_id, bounds_id, diag_id
+    cdef public long clutch_id, output_id, status_id, bounds_id, diag_id, plaus_id
     cdef public ClutchDiagnostics diag
     cdef public EstimateBounds bounds
     cdef public OutputFrames out
@@ -56,5 +57,5 @@ cdef class Pipeline:
     @cython.locals(c=EstimatorCore, T_c=double, T_c1=double, T_c2=double, T_o=double, T_L=double,
                    finite=bint, valid=int)
     cdef void _estimate_frames(self, long long t_us, bint force)
-    @cython.locals(e2e=cython.longlong)
+    @cython.locals(e2e=cython.longlong, pl=Plausibility)
     cdef void _status_frame(self, long long t_us)
