@@ -205,6 +205,7 @@ class CsvSink:
     """Estimate rows written to a CSV file as they come (`replay --csv` without holding them)."""
 
     def __init__(self, path):
+        self.path = path
         try:
             self.f = open(path, "w", newline="", buffering=1 << 20)
         except OSError as e:
@@ -212,10 +213,19 @@ class CsvSink:
         self.f.write(CSV_HEADER)
 
     def __call__(self, row) -> None:
-        self.f.write(csv_row(row))
+        try:
+            self.f.write(csv_row(row))
+        except OSError as e:
+            raise LogError(f"cannot write {self.path}: {e.strerror or e}") from None
 
     def close(self) -> None:
-        self.f.close()
+        """Close (its last buffered writes: a full disk shows here as a LogError, exit 3); idempotent."""
+        f, self.f = self.f, None
+        if f is not None:
+            try:
+                f.close()
+            except OSError as e:
+                raise LogError(f"cannot write {self.path}: {e.strerror or e}") from None
 
 
 # ------------------------------------------------------------------------------------- outputs
@@ -357,6 +367,8 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         pipeline.finish_raw()
         out.frames(pipeline.take_frames())
         out.close()
+        if rows is not None:
+            rows.close()
     except _WriteError as w:
         e = w.args[0]
         if isinstance(e, BrokenPipeError):     # `--out - | head`: the reader left (the CLI exits 0)
@@ -368,7 +380,10 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         except _WriteError:
             pass
         if rows is not None:
-            rows.close()
+            try:
+                rows.close()        # (after an error: whatever it was, it is the one reported)
+            except LogError:
+                pass
     res.frames_in = pipeline.n_frames_rx - rx0
     res.inputs = pipeline.n_frames_input
     if est is not None and collect:
