@@ -126,7 +126,19 @@ def soak(seconds: float, warmup: float = 60.0, every: float = 60.0, drive=None) 
         raise SystemExit("daemon did not start")
     bus = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)  # its queue gets our estimates
     samples, sent, k, t_drive = [], 0, 0, 0.0
+    inputs = d.pipeline.inputs.input_ids          # the daemon's receive filters pass only these
+    n_in = 0
     next_sample = warmup
+
+    def wait_for(n: int) -> None:                 # as fast as the daemon keeps up; never for ever
+        last, t_last = d.pipeline.n_frames_rx, time.monotonic()
+        while d.pipeline.n_frames_rx < n:
+            if d.pipeline.n_frames_rx != last:
+                last, t_last = d.pipeline.n_frames_rx, time.monotonic()
+            elif time.monotonic() - t_last > 10.0 or not th.is_alive():
+                raise RuntimeError(f"soak: the daemon took no frame for 10 s ({d.pipeline.n_frames_rx} of {n})")
+            time.sleep(0.001)
+
     t0 = time.perf_counter()
     try:
         while t_drive < seconds:
@@ -135,9 +147,9 @@ def soak(seconds: float, warmup: float = 60.0, every: float = 60.0, drive=None) 
                 t_drive = (us + off) / 1e6
                 bus.send(can.Message(timestamp=t_drive, arbitration_id=cid, data=data, is_extended_id=cid > 0x7FF))
                 sent += 1
+                n_in += cid in inputs
                 if sent % 256 == 0:
-                    while d.pipeline.n_frames_rx < sent - 512:     # as fast as the daemon keeps up
-                        time.sleep(0.001)
+                    wait_for(n_in - 512)
                     while bus.recv(0) is not None:                 # (a consumer of the estimates)
                         pass
                 if t_drive >= next_sample:
@@ -146,8 +158,7 @@ def soak(seconds: float, warmup: float = 60.0, every: float = 60.0, drive=None) 
                 if t_drive >= seconds:
                     break
             k += 1
-        while d.pipeline.n_frames_rx < sent:
-            time.sleep(0.01)
+        wait_for(n_in)
         samples.append((round(t_drive, 1), rss_mb()))
     finally:
         d.request_stop()
