@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ttyutil import pty_run
 
 from vehicle_sim import drives, scenarios, sensors, simulate
 from vehicle_sim.bus_model import BusStream, drive_pieces, grid_step
@@ -210,22 +211,7 @@ def test_duration_beyond_the_scenario_composes_and_logs_it(tmp_path, capsys):
 
 
 def _pty_run(argv, env):
-    import pty
-
-    master, slave = pty.openpty()
-    p = subprocess.Popen(argv, cwd=ROOT, stdout=slave, stderr=slave, env=env)
-    os.close(slave)
-    buf = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        buf += chunk
-    os.close(master)
-    return p.wait(300), buf.decode(errors="replace")
+    return pty_run(argv, env, ROOT)
 
 
 def test_progress_on_a_terminal_only_and_not_with_quiet(tmp_path):

@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from ttyutil import pty_run
 
 from estimator.cli import main as est_main
 from vehicle_sim.cli import main as sim_main
@@ -271,26 +272,11 @@ def test_progress_only_on_a_terminal_and_never_under_systemd(monkeypatch):
 def test_replay_progress_bar_in_a_pseudo_terminal(sim_log, tmp_path):
     """On a terminal the replay shows a bar (rate + ETA) on stderr; through a pipe none."""
     pytest.importorskip("rich")
-    import pty
-
     big = tmp_path / "big.log"
     assert sim_main(["--scenario", "city-cycle", "--duration", "60", "--log", str(big)]) == 0
     env = {k: v for k, v in os.environ.items() if k not in ("JOURNAL_STREAM", "INVOCATION_ID")}
-    master, slave = pty.openpty()
-    p = subprocess.Popen(ESTIMATOR + ["replay", str(big), "--out", str(tmp_path / "o.log")],
-                         cwd=ROOT, stdout=slave, stderr=slave, env=env)
-    os.close(slave)
-    buf = b""
-    while True:
-        try:
-            chunk = os.read(master, 4096)
-        except OSError:
-            break
-        if not chunk:
-            break
-        buf += chunk
-    assert p.wait(120) == 0
-    text = buf.decode(errors="replace")
+    code, text = pty_run(ESTIMATOR + ["replay", str(big), "--out", str(tmp_path / "o.log")], env, ROOT, 120)
+    assert code == 0
     assert "replay" in text and "s of log" in text and "ETA" in text and "real time" in text
     r = subprocess.run(ESTIMATOR + ["replay", str(sim_log), "--out", str(tmp_path / "p.log")], cwd=ROOT,
                        capture_output=True, text=True, env=env, timeout=120)
