@@ -182,7 +182,9 @@ def check_live(run: LiveRun, drive_log: Path, ref_log: Path) -> tuple[list[str],
     if bc != rp:
         first = next((i for i, (x, y) in enumerate(zip(bc, rp)) if x != y), min(len(bc), len(rp)))
         problems.append(f"identity broken: broadcast {len(bc)} frames vs replay of the recording {len(rp)}, "
-                        f"first difference at frame {first}")
+                        f"first difference at frame {first}: "
+                        f"broadcast {[(hex(i), d.hex()) for i, d in bc[first:first + 3]]} vs "
+                        f"replay {[(hex(i), d.hex()) for i, d in rp[first:first + 3]]}")
     rec_rx = sum(1 for f in run.recording if f.can_id in INPUT_IDS and f.direction != "T")
     nums["recorded_inputs"] = rec_rx
     if rec_rx != run.played:
