@@ -99,19 +99,15 @@ def hyundai_log(tmp: Path, seed: int) -> Path:
     import cantools
 
     from estimator.service.signal_map import load_signal_map
-    from test_bus_shared import SHARED
+    from test_bus_shared import shared_file
 
-    path = SHARED / "dbc" / "hyundai_2015_ccan.dbc"
-    if not path.exists():
-        return None
+    path = shared_file("dbc", "hyundai_2015_ccan.dbc")   # the packaged copy
     db = cantools.database.load_file(str(path))
     smap = load_signal_map("hyundai_2015_ccan")
     from estimator.service.signal_map import load_signal_map
-    from test_bus_shared import SHARED
+    from test_bus_shared import shared_file
 
-    path = SHARED / "dbc" / "hyundai_2015_ccan.dbc"
-    if not path.exists():
-        return None
+    path = shared_file("dbc", "hyundai_2015_ccan.dbc")   # the packaged copy
     db = cantools.database.load_file(str(path))
     smap = load_signal_map("hyundai_2015_ccan")
     rng = random.Random(seed)
@@ -161,7 +157,7 @@ def hyundai_log(tmp: Path, seed: int) -> Path:
 
 def make_cases(tmp: Path) -> list[dict]:
     """Every (logs, config overrides, channel) of the suite, as JSON-able dicts."""
-    from test_bus_shared import SHARED
+    from test_bus_shared import SHARED, shared_file
 
     logs = {name: str(sim_log(tmp, name, dur)) for name, dur in
             (("upshift-1-2", None), ("downshift-2-1-coast", None), ("tip-out", None), ("launch", 8.0))}
@@ -180,7 +176,7 @@ def make_cases(tmp: Path) -> list[dict]:
     h = hyundai_log(tmp, 5)
     if h is not None:
         cases.append({"name": "hyundai", "logs": [str(h)], "over": {
-            "files__dbc": str(SHARED / "dbc" / "hyundai_2015_ccan.dbc"), "files__signal_map": "hyundai_2015_ccan"}})
+            "files__dbc": str(shared_file("dbc", "hyundai_2015_ccan.dbc")), "files__signal_map": "hyundai_2015_ccan"}})
     d = SHARED / "candump-samples"
     if d.is_dir():
         for f in sorted(p for p in d.glob("*") if p.suffix in (".log", ".txt") and p.name != "candump-help.txt"):

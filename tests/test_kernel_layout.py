@@ -9,7 +9,7 @@ import pytest
 from dbc import _compiled
 from dbc.codec import Codec
 from kernel_util import both
-from test_bus_shared import SHARED
+from test_bus_shared import shared_file
 
 DBCS = [None, "hyundai_2015_ccan.dbc", "ford_lincoln_base_pt.dbc"]
 MODES = both("dbc.layout")
@@ -18,10 +18,7 @@ MODES = both("dbc.layout")
 def _codec(name):
     if name is None:
         return Codec()
-    p = SHARED / "dbc" / name
-    if not p.exists():
-        pytest.skip(f"{p} absent")
-    return Codec(p)
+    return Codec(shared_file("dbc", name))
 
 
 @pytest.mark.parametrize("dbc", DBCS)

@@ -5,12 +5,11 @@ import pytest
 from dbc.codec import Codec
 from estimator.kernel.inputs import InputStage
 from estimator.service.signal_map import load_signal_map
-from test_bus_shared import SHARED
+from test_bus_shared import shared_file
 
-HYUNDAI = SHARED / "dbc" / "hyundai_2015_ccan.dbc"
+HYUNDAI = shared_file("dbc", "hyundai_2015_ccan.dbc")
 
 
-@pytest.mark.skipif(not HYUNDAI.exists(), reason=f"production DBC not found at {HYUNDAI}")
 def test_hyundai_alive_counter_repeat_is_rejected_through_the_input_stage():
     db = cantools.database.load_file(str(HYUNDAI), strict=False)
     stage = InputStage(Codec(str(HYUNDAI)), load_signal_map("hyundai_2015_ccan"), no_e2e=False)
