@@ -77,31 +77,27 @@ def live_run(tmp_path, channel, duration=3.0, **cfg):
     return s, d, listener.frames
 
 
+def _input_starved(rec_log) -> float:
+    """The largest gap between two received frames of one input ID in the daemon's recording, in units of
+    that ID's median period: > 3 (the default timeout factor) is an input timeout the daemon rightly
+    reports as invalid estimates (the sender thread starved on a loaded machine)."""
+    stamps: dict[int, list[float]] = {}
+    for m in can.LogReader(str(rec_log)):
+        if m.arbitration_id not in OURS and m.is_rx:
+            stamps.setdefault(m.arbitration_id, []).append(m.timestamp)
+    worst = 0.0
+    for ts in stamps.values():
+        gaps = sorted(b - a for a, b in zip(ts, ts[1:]))
+        if len(gaps) > 10 and gaps[len(gaps) // 2] > 0:
+            worst = max(worst, gaps[-1] / gaps[len(gaps) // 2])
+    return worst
+
+
 def test_live_estimates_match_truth_and_replay_of_recording_is_bit_identical(tmp_path):
     s, d, frames = live_run(tmp_path, "live-identity")
     ours = [m for m in frames if m.arbitration_id in OURS]
     assert len(ours) == d.frames_sent > 300
-    # (a) estimates decoded from the bus vs the truth frames the sim put on the same bus
-    est, truth = EstimateCollector(CODEC, {"ClutchTorqueEst": 0x300, "OutputTorqueEst": 0x301,
-                                           "EstimatorStatus": 0x310}), TruthCollector(CODEC)
-    for m in frames:
-        est.feed(m)
-        truth.feed(m)
-    e, t = est.arrays(), truth.arrays()
-    # the observers settle in the first ~0.8 s of a 3 s run (73 % valid in replay); live on a loaded
-    # 2-core machine a starved daemon thread sees late inputs and (rightly) reports invalid meanwhile
-    assert e["valid"].mean() > 0.3
-    from estimator.evaluate import evaluate
-
-    # live stamps: the receive time of the estimate frames and of the truth frames (same clock)
-    m = evaluate(t, e, signals=("T_c", "T_c1", "T_c2", "T_o"))
-    nrmse = {k: m["signals"][k]["windows"]["all"]["nrmse"] for k in ("T_c", "T_c1", "T_c2", "T_o")}
-    # Live, the virtual bus stamps each frame when the sim thread sends it: on a loaded 2-core machine
-    # that thread wakes up late by up to several ms, which jitters the inputs' time base (and the truth's
-    # stamps) beyond the sensor model's; seen here T_c 2.5-6.6 %, T_o 7-39 %. The deterministic accuracy
-    # check (sim-time stamps) is test_svc_demo.py; this one only proves the live chain estimates.
-    assert nrmse["T_c"] < 0.15, nrmse
-    # (b) identity: replay of the recording == what went out on the bus, bit for bit, in order
+    # (a) identity: replay of the recording == what went out on the bus, bit for bit, in order
     #     (the live daemon ran the scalar front end, the replay runs the batch one over the recording)
     p = Pipeline(s.config, s.calibration, s.codec)
     out = tmp_path / "replayed.log"
@@ -115,6 +111,32 @@ def test_live_estimates_match_truth_and_replay_of_recording_is_bit_identical(tmp
               for m in can.LogReader(str(tmp_path / "rec.log")) if m.arbitration_id in OURS]
     rep = [(round(m.timestamp, 6), m.arbitration_id, bytes(m.data)) for m in can.LogReader(str(out))]
     assert rec_tx == rep
+    # (b) estimates decoded from the bus vs the truth frames the sim put on the same bus
+    est, truth = EstimateCollector(CODEC, {"ClutchTorqueEst": 0x300, "OutputTorqueEst": 0x301,
+                                           "EstimatorStatus": 0x310}), TruthCollector(CODEC)
+    for m in frames:
+        est.feed(m)
+        truth.feed(m)
+    e, t = est.arrays(), truth.arrays()
+    # the observers settle in the first ~0.8 s of a 3 s run (73 % valid in replay). On a loaded 2-core
+    # machine the sim's sender thread can starve for tens of ms: the daemon then sees an input timeout and
+    # (rightly) reports invalid estimates — seen 0-67 % valid with 3 busy loops beside a load of 8, main and
+    # branch alike. That is not the daemon's fault; (a) held, (b) needs a sender that kept pace.
+    starved = _input_starved(tmp_path / "rec.log")
+    if starved > 3.0:
+        pytest.skip(f"(b) not checked: the sender starved (input gap {starved:.1f}x its period; the daemon "
+                    f"rightly went invalid, {e['valid'].mean():.0%} valid); (a) identity held")
+    assert e["valid"].mean() > 0.3
+    from estimator.evaluate import evaluate
+
+    # live stamps: the receive time of the estimate frames and of the truth frames (same clock)
+    m = evaluate(t, e, signals=("T_c", "T_c1", "T_c2", "T_o"))
+    nrmse = {k: m["signals"][k]["windows"]["all"]["nrmse"] for k in ("T_c", "T_c1", "T_c2", "T_o")}
+    # Live, the virtual bus stamps each frame when the sim thread sends it: on a loaded 2-core machine
+    # that thread wakes up late by up to several ms, which jitters the inputs' time base (and the truth's
+    # stamps) beyond the sensor model's; seen here T_c 2.5-6.6 %, T_o 7-39 %. The deterministic accuracy
+    # check (sim-time stamps) is test_svc_demo.py; this one only proves the live chain estimates.
+    assert nrmse["T_c"] < 0.15, nrmse
 
 
 def test_listen_only_sends_nothing_but_still_estimates(tmp_path):
