@@ -460,12 +460,18 @@ def cmd_demo(a) -> int:
 
 
 def _optional_tx_ids(c) -> dict:
-    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py)."""
+    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py,
+    Pipeline.tx_ids)."""
     from dbc.codec import Codec
     from estimator.kernel.outputs import extra_ids
 
+    from estimator.kernel.contract import PLAUS_MSG
+
     oc = Codec(c.files.output_dbc or None)
-    return extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    ids = extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    if PLAUS_MSG in oc and c.tx.plausibility_id >= 0:      # as OutputFrames sends it (issue 12)
+        ids[PLAUS_MSG] = c.tx.plausibility_id
+    return ids
 
 
 def cmd_verify(a) -> int:
@@ -476,7 +482,7 @@ def cmd_verify(a) -> int:
     _setup_logging(a.log_level or "warning")
     c = load_config(a.config)
     tx = {CLUTCH_MSG: c.tx.clutch_id, OUTPUT_MSG: c.tx.output_id, STATUS_MSG: c.tx.status_id}
-    tx.update(_optional_tx_ids(c))        # issue 13: TorqueEstBounds, ClutchDiagnostics (signed as well)
+    tx.update(_optional_tx_ids(c))        # TorqueEstBounds, ClutchDiagnostics, EstimatorPlausibility (signed too)
     key = read_key(a.secoc_key)
     failed = 0
     for path in a.logs:

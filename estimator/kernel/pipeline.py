@@ -44,8 +44,8 @@ if not cython.compiled:                # compiled: C enum members of the same va
                                            STATE_FAULT, STATE_INIT, STATE_OK, STATE_SILENT)
 if not cython.compiled:                # compiled: cimported C functions (pipeline.pxd)
     from dbc.layout import round_half_even
-from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, STATE_NAMES, STATUS_MSG,
-                                       VARIANT_CODES)
+from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, PLAUS_MSG, STATE_NAMES,
+                                       STATUS_MSG, VARIANT_CODES)
 from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.core import EstimatorCore
 from estimator.kernel.inputs import InputMessage, InputStage
@@ -103,6 +103,8 @@ class Pipeline:
         self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
         self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra, tx.plausibility_id)
         self.plaus_id = self.out.plaus.frame_id if self.out.plaus is not None else -1
+        if self.plaus_id >= 0:
+            self.tx_ids[PLAUS_MSG] = self.plaus_id
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us

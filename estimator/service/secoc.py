@@ -90,7 +90,8 @@ class Mac:
 
 
 #: AuthLink value of each of our messages (the optional ones of issue 13 when the pipeline sends them)
-LINK_NAMES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus", "TorqueEstBounds", "ClutchDiagnostics")
+LINK_NAMES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus", "TorqueEstBounds", "ClutchDiagnostics",
+              "EstimatorPlausibility")
 
 
 def auth_payload(link: int, fv: int, mac: int) -> bytes:
