@@ -16,7 +16,7 @@ from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (outputs.pxd)
     from dbc.layout import encode
-from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, PLAUS_MSG, STATUS_MSG
 from estimator.kernel.bounds import EstimateBounds
 from estimator.kernel.diagnostics import ClutchDiagnostics
 
@@ -70,9 +70,10 @@ def extra_ids(codec, out_codec, tx_ids) -> dict:
 class OutputFrames:
     """Encoder + collector of the pipeline's output frames."""
 
-    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int, extra_ids=None):
+    def __init__(self, codec, clutch_id: int, output_id: int, status_id: int, extra_ids=None, plaus_id: int = -1):
         """`extra_ids`: {message name: ID} of the optional messages to send (TorqueEstBounds,
-        ClutchDiagnostics: issue 13); one the output DBC lacks is not sent."""
+        ClutchDiagnostics: issue 13); one the output DBC lacks is not sent. `plaus_id`: EstimatorPlausibility's
+        ID (-1: not sent)."""
         self.clutch = OurMessage(codec, CLUTCH_MSG, clutch_id)
         self.output = OurMessage(codec, OUTPUT_MSG, output_id)
         self.status = OurMessage(codec, STATUS_MSG, status_id)
@@ -101,6 +102,13 @@ class OutputFrames:
             self.d_count = g.signal("ShiftCount")
             self.d_E1, self.d_E2 = g.signal("Clutch1ShiftSlipEnergy"), g.signal("Clutch2ShiftSlipEnergy")
             self.d_th1, self.d_th2 = g.signal("Clutch1ThermalLoad"), g.signal("Clutch2ThermalLoad")
+        # EstimatorPlausibility (an older output DBC lacks it, or no ID given: not sent)
+        self.plaus = OurMessage(codec, PLAUS_MSG, plaus_id) if PLAUS_MSG in codec and plaus_id >= 0 else None
+        if self.plaus is not None:
+            pm = self.plaus
+            self.p_mask, self.p_na = pm.signal("ImplausibleMask"), pm.signal("NotAvailableCount")
+            self.p_rate, self.p_incons = pm.signal("RateErrorCount"), pm.signal("InconsistentCount")
+            self.p_frozen = pm.signal("FrozenCount")
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
@@ -162,6 +170,14 @@ class OutputFrames:
         self.d_th1.value = d.load1()
         self.d_th2.value = d.load2()
         self._emit(self.diag, t_us)
+    def plausibility_frame(self, t_us: int, mask: int, na: int, rate: int, incons: int, frozen: int) -> None:
+        """EstimatorPlausibility: inputs implausible now (mask), failure onsets by kind (saturating)."""
+        self.p_mask.value = mask
+        self.p_na.value = na if na < 1023 else 1023
+        self.p_rate.value = rate if rate < 1023 else 1023
+        self.p_incons.value = incons if incons < 1023 else 1023
+        self.p_frozen.value = frozen if frozen < 1023 else 1023
+        self._emit(self.plaus, t_us)
 
     def _emit(self, m: OurMessage, t_us: int) -> None:
         self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
@@ -179,6 +195,8 @@ class OutputFrames:
         for m in (self.bounds, self.diag):
             if m is not None:
                 out[m.name] = m.counter
+        if self.plaus is not None:
+            out[PLAUS_MSG] = self.plaus.counter
         return out
 
     @counters.setter
@@ -189,10 +207,12 @@ class OutputFrames:
         for m in (self.bounds, self.diag):
             if m is not None:
                 m.counter = values.get(m.name, 0) & 0x0F
+        if self.plaus is not None:
+            self.plaus.counter = values.get(PLAUS_MSG, 0) & 0x0F
 
     def saturations(self) -> dict[str, int]:
         out = {}
-        for m in (self.clutch, self.output, self.status, self.bounds, self.diag):
+        for m in (self.clutch, self.output, self.status, self.bounds, self.diag, self.plaus):
             if m is None:
                 continue
             for s in m.layout.payload:
