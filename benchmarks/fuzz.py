@@ -1,14 +1,14 @@
 """Fuzz campaign of issue 12 at full size: >= 1 M mutated log lines through `estimator replay` and >= 500
 mutated (config, calibration) pairs through `estimator check-config` (+ a replay of whatever it accepts).
 
-    .venv/bin/python benchmarks/fuzz.py [--lines 1000000] [--compiled-lines 1000000] [--setups 500]
+    .venv/bin/python benchmarks/fuzz.py [--lines 1000000] [--plain-lines 200000] [--setups 500]
                                         [--seed 0] [--rate 0.05] [--chunk 20000] [--keep DIR]
 
-Phases: (1) the reference engine on `--lines` lines, every mutation kind (frame faults with good syntax,
-new values with valid CRC and counter, time jitter / late frames / jumps / outlier stamps, text faults)
-with and without `--no-e2e`; (2) the compiled engine (numba) on `--compiled-lines` lines of the kinds it
-takes (time faults beyond the horizon go to the reference engine by rule); (3) five logs with one 10 MB
-line each; (4) `--setups` mutated setups; (5) every numeric calibration key at each end of its range
+Phases: (1) the kernel as installed (compiled by Cython when built, docs/compiling.md) on `--lines` lines,
+every mutation kind (frame faults with good syntax, new values with valid CRC and counter, time jitter /
+late frames / jumps / outlier stamps, text faults) with and without `--no-e2e`; (2) the plain-Python kernel
+(`CTE_PURE_PYTHON=1`, each log replayed by a child process) on `--plain-lines` lines of every kind; (3) five
+logs with one 10 MB line each; (4) `--setups` mutated setups; (5) every numeric calibration key at each end of its range
 (and all at once) through `check-config`, which must accept and run it. Logs are windows of a 120 s
 city drive made by vehicle-sim (accepted setups replay its first 4 s).
 Everything runs in this process through `estimator.cli.main` (as the tests do) with a watchdog per
@@ -26,7 +26,7 @@ implementation for the CI-sized test and this campaign.
 from __future__ import annotations
 
 import argparse
-import importlib.util
+import os
 import sys
 import tempfile
 import time
@@ -54,8 +54,9 @@ def _print(name: str, t: Tally, wall: float) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--lines", type=int, default=1_000_000, help="lines through the reference engine")
-    ap.add_argument("--compiled-lines", type=int, default=1_000_000, help="lines through the compiled engine")
+    ap.add_argument("--lines", type=int, default=1_000_000, help="lines through the kernel as installed")
+    ap.add_argument("--plain-lines", type=int, default=200_000,
+                    help="lines through the plain-Python kernel (CTE_PURE_PYTHON=1, child processes)")
     ap.add_argument("--setups", type=int, default=500)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--rate", type=float, default=0.05, help="share of the lines mutated")
@@ -77,22 +78,27 @@ def main(argv=None) -> int:
     every = kinds_of(*KINDS)
 
     half = a.lines // 2
-    for label, extra, n, seed in (("reference engine", (), a.lines - half, a.seed * 10 + 1),
-                                  ("reference engine --no-e2e", ("--no-e2e",), half, a.seed * 10 + 2)):
+    from dbc._compiled import status
+
+    kernel = f"kernel ({status()})"
+    for label, extra, n, seed in ((kernel, (), a.lines - half, a.seed * 10 + 1),
+                                  (f"{kernel} --no-e2e", ("--no-e2e",), half, a.seed * 10 + 2)):
         t0 = time.monotonic()
         t = fuzz_replays(base, work, seed=seed, kinds=every, lines=n, chunk=a.chunk, rate=a.rate, extra=extra,
                          timeout=120)
         _print(f"{label}, every kind, {a.rate:.0%} of lines mutated", t, time.monotonic() - t0)
         failed |= not t.ok
 
-    if a.compiled_lines and importlib.util.find_spec("numba"):
+    if a.plain_lines:
         t0 = time.monotonic()
-        t = fuzz_replays(base, work, seed=a.seed * 10 + 3, kinds=kinds_of("frame", "time", "text"),
-                         lines=a.compiled_lines, chunk=a.chunk, rate=a.rate, engine="compiled", timeout=900)
-        _print("compiled engine (frame, time, text kinds)", t, time.monotonic() - t0)
+        os.environ["CTE_PURE_PYTHON"] = "1"          # read by the child processes at import
+        try:
+            t = fuzz_replays(base, work, seed=a.seed * 10 + 3, kinds=every, lines=a.plain_lines, chunk=a.chunk,
+                             rate=a.rate, process=True, timeout=300)
+        finally:
+            del os.environ["CTE_PURE_PYTHON"]
+        _print("plain-Python kernel (CTE_PURE_PYTHON=1, child processes), every kind", t, time.monotonic() - t0)
         failed |= not t.ok
-    elif a.compiled_lines:
-        print("\n== compiled engine: skipped (numba not installed)")
 
     t0 = time.monotonic()
     t = Tally()
@@ -102,7 +108,7 @@ def main(argv=None) -> int:
         lines.insert(2500 + k, mut._long(base[0])[0])
         t.kinds["long (10 MB)"] += 1
         log = write_lines(work / f"long-{k}.log", lines)
-        run = estimator("replay", log, "--out", work / f"long-{k}.out.log", "--engine", "python", timeout=300)
+        run = estimator("replay", log, "--out", work / f"long-{k}.out.log", timeout=300)
         t.add(run, log, len(lines))
         log.unlink()
     _print("10 MB lines", t, time.monotonic() - t0)
