@@ -1,5 +1,10 @@
 """EstimatorCore: grid, determinism, split-independence, validity, bad input."""
 import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,15 +181,38 @@ def test_garbage_inputs_never_raise_and_estimates_stay_finite(cal, variant):
         assert all(math.isfinite(x) for x in (e.T_c, e.T_c1, e.T_c2, e.T_o, e.T_L))
 
 
-def test_a_flood_of_samples_without_time_moving_on_never_fails(cal):
-    """More samples than the queue holds, all at one instant (a log of one repeated stamp): the oldest
-    are dropped and counted, nothing raises, and the core goes on when time moves again."""
-    from estimator.kernel.contract import QUEUE_CAPACITY
-
-    core = EstimatorCore(cal, "improved")
+def flood(core, n: int) -> tuple[int, int, float]:
+    """`n` samples of one input at one instant into `core` (after one step): (dropped, held, CPU s)."""
     core.update("omega_e", 1.0, 100.0)
     core.advance(1.0)
-    for j in range(QUEUE_CAPACITY + 500):
+    t0 = time.process_time()
+    for j in range(n):
         core.update("omega_t", 1.0005, 90.0 + j % 7)
-    assert core.counters["dropped"] == 500
+    return core.counters["dropped"], core.q_len - core.q_pos, time.process_time() - t0
+
+
+@pytest.mark.parametrize("kernel", ["installed", "plain"])
+def test_a_flood_of_samples_without_time_moving_on_never_fails(cal, kernel):
+    """Many more samples than the queue holds, all at one instant (a log of one repeated stamp): the oldest
+    are dropped in blocks and counted, nothing raises, a lasting flood costs O(1) per sample (one at a time it
+    shifted the whole queue per sample: a fuzzed 20k-line log took > 5 min in plain Python), and the core
+    goes on when time moves again. `plain`: the plain-Python kernel in a child process (CTE_PURE_PYTHON=1)."""
+    from estimator.kernel.contract import QUEUE_CAPACITY, QUEUE_DROP
+
+    n = 8 * QUEUE_CAPACITY
+    if kernel == "plain":
+        code = ("import sys; sys.path.insert(0, 'tests'); from test_obs_core import flood; "
+                "from estimator.calibration import load_calibration; from estimator.kernel.core import EstimatorCore; "
+                f"print(*flood(EstimatorCore(load_calibration(), 'improved'), {n}))")
+        r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                           cwd=Path(__file__).resolve().parents[1], env={**os.environ, "CTE_PURE_PYTHON": "1"})
+        assert r.returncode == 0, r.stderr[-2000:]
+        dropped, held, spent = int(r.stdout.split()[0]), int(r.stdout.split()[1]), float(r.stdout.split()[2])
+    else:
+        core = EstimatorCore(cal, "improved")
+        dropped, held, spent = flood(core, n)
+    assert dropped % QUEUE_DROP == 0 and dropped + held == n
+    assert spent < 5.0, f"{kernel}: {n} flooded samples took {spent:.1f} s CPU"
+    if kernel == "plain":
+        return
     assert len(core.advance(1.01)) == 10

@@ -27,6 +27,7 @@ A_X = 14             # longitudinal acceleration
 N_MEAS = 15
 MAX_SAMPLES = 64     # samples one input frame can give (measurements + invalid marks)
 QUEUE_CAPACITY = 16384   # samples the core holds between two advances
+QUEUE_DROP = 2048        # oldest samples dropped at once when a flood fills the queue (core._make_room)
 MAX_NODES = 64       # speed-ratio nodes of a converter map (calibration)
 MAX_GEARS = 16       # forward gears of a transmission (calibration)
 MEASUREMENT_NAMES = ("omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "v_w_fl", "v_w_fr", "v_w_rl",

@@ -39,7 +39,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, core.pxd)
     from math import ceil, floor
 
-    from estimator.kernel.contract import N_MEAS, QUEUE_CAPACITY
+    from estimator.kernel.contract import N_MEAS, QUEUE_CAPACITY, QUEUE_DROP
 from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.contract import MEASUREMENT_INDEX, MEASUREMENT_NAMES
 from estimator.kernel.observers.base import Measurements, observer_class
@@ -158,14 +158,16 @@ class EstimatorCore:
     def _make_room(self) -> None:
         """The queue is full: drop the processed samples; if none, step up to just before the latest one
         (samples arrive in time order, so no result changes; only the caller does not see those steps);
-        if still none (a flood of samples without time moving on), drop the oldest (counted)."""
+        if still none (a flood of samples without time moving on, or before the grid is anchored), drop the
+        oldest eighth at once (counted): one at a time, a lasting flood shifted the whole queue per sample
+        (16,384 moves: a fuzzed 20k-line log took > 5 min in plain Python)."""
         if self.q_pos == 0 and self.anchored:
             k = self._k_first_at_or_after(self.q_t[self.q_len - 1]) - 1
             if k >= self.k:
                 self.advance_to(self.t0 + k * self.dt)
         if self.q_pos == 0:
-            self.q_pos = 1
-            self.dropped += 1
+            self.q_pos = QUEUE_DROP
+            self.dropped += QUEUE_DROP
         n = self.q_len - self.q_pos
         for j in range(n):
             self.q_t[j] = self.q_t[self.q_pos + j]
