@@ -342,6 +342,12 @@ CW_MIN_DURATION = 0.050
 CW_FLOOR = 5.0
 
 
+def frame_flag(signal: str) -> str:
+    """The validity flag of the frame that carries ``signal``: ClutchTorqueEst (T_c, T_c1, T_c2) or
+    OutputTorqueEst (T_o, T_L)."""
+    return "valid_o" if signal in ("T_o", "T_L") else "valid_c"
+
+
 def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarray, np.ndarray]:
     """(estimate, valid) of ``signal`` held onto the truth instants, as estimator.evaluate resamples
     (causal zero-order hold; no estimate yet = not valid)."""
@@ -349,7 +355,8 @@ def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarra
 
     t = np.asarray(truth["t"], dtype=float)
     x, has = resample_zoh(est["t"], np.asarray(est[signal], dtype=float), t)
-    v, _ = resample_zoh(est["t"], np.asarray(est["valid"], dtype=float), t)
+    flag = frame_flag(signal)
+    v, _ = resample_zoh(est["t"], np.asarray(est[flag if flag in est else "valid"], dtype=float), t)
     return x, has & (np.nan_to_num(v) > 0.5) & np.isfinite(x)
 
 

@@ -111,8 +111,12 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("kappa_limit_coast", 0.0, 1.0),
         _k("delay_powertrain", 0.0, 0.2, "s"), _k("delay_wheels", 0.0, 0.2, "s"),
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
+        _k("slope_min_interval", 0.0, 0.1, "s"),
     ),
-    "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
+    "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s"),
+                 _k("hold_time", 0.0, 60.0, "s"), _k("residual_T_o", 0.0, 1e5, "N m"),
+                 _k("residual_T_o_rel", 0.0, 10.0), _k("omega_residual", 0.01, 1000.0, "rad/s"),
+                 _k("open_loop_max", 0.0, 60.0, "s"), _k("scale_bias_settle", 0.0, 60.0, "s")),
 }
 #: other tables a calibration may carry, read by their own modules (kept in ``Calibration.extra``)
 EXTRA_SECTIONS = ("kalman",)

@@ -22,13 +22,15 @@ from estimator.kernel.observers.turbine import ConverterMap
 
 
 def simulate(cal=None, T_end=4.0, dt=1e-4, t_shift=1.5, pedal=0.5, grade=0.0, v0=8.0, mass_scale=1.0,
-             map_scale=1.0, t_torque=0.2, shift=True, T_e_fn=None, c_lock=2000.0, cap_max=800.0):
+             map_scale=1.0, t_torque=0.2, shift=True, T_e_fn=None, c_lock=2000.0, cap_max=800.0, wind=0.85):
     """Simulate a drive in 1st with (optionally) a power-on 1->2 upshift at ``t_shift``.
 
     Clutches: locked = stiff viscous coupling c_lock (implicit) while its torque is inside the capacity,
     else slipping at capacity x sgn(slip); re-lock when the slip crosses zero. Upshift: torque phase of
     ``t_torque`` s (capacity of clutch 2 ramps 0 -> T0, clutch 1's ramps T0 -> 0, T0 = T_c at the start),
     inertia phase with clutch 2 at 1.8 T0 and the engine torque halved until clutch 2 locks.
+    The drive starts in motion at ``v0`` with the shaft wound to ``wind`` x the steady twist of the input
+    torque (the vehicle takes ~85 % of it at the default speed: a start near steady state).
     """
     cal = cal or load_calibration()
     d, ve = cal.driveline, cal.vehicle
@@ -44,8 +46,7 @@ def simulate(cal=None, T_end=4.0, dt=1e-4, t_shift=1.5, pedal=0.5, grade=0.0, v0
     w_o = w_w
     w_t = r[0] * w_o
     w_e = w_t / 0.9
-    # start near the steady twist (the vehicle takes ~85 % of the input torque at this speed)
-    dth = 0.85 * r[0] * tc(w_e, w_t)[1] / d.k_o
+    dth = wind * r[0] * tc(w_e, w_t)[1] / d.k_o
     locked = [True, False]
     T0 = None
     phase = 0

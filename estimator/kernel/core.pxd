@@ -8,19 +8,19 @@ cdef double INF
 cdef class EstimatorCore:
     cdef public object cal
     cdef public str variant
-    cdef public double dt, timeout, settle_time
+    cdef public double dt, timeout, settle_time, hold_time
     cdef public Observer observer
     cdef public tuple required
     cdef int req[N_MEAS]
     cdef int n_required
-    cdef public long long samples, late, nonfinite, dropped
+    cdef public long long samples, late, nonfinite, dropped, n_resets
     cdef double q_t[QUEUE_CAPACITY]
     cdef int q_i[QUEUE_CAPACITY]
     cdef double q_v[QUEUE_CAPACITY]
     cdef public Measurements meas
     cdef public int q_pos, q_len
-    cdef public double t_last, t_done, t0, settle_start, tf, last_t
-    cdef public bint anchored, fresh_state, tf_known, last_valid
+    cdef public double t_last, t_done, t0, settle_start, stale_since, tf, last_t
+    cdef public bint anchored, fresh_state, holding, tf_known, last_valid, last_valid_c, last_valid_o
     cdef public long long k, last_k
     cdef public double T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat
 
@@ -43,6 +43,6 @@ cdef class EstimatorCore:
     cdef long long _run(self, double now, list record) except? -1
     @cython.locals(meas=Measurements)
     cdef void _one(self, long long k, double t_k, bint fresh, list record)
-    @cython.locals(o=Observer)
+    @cython.locals(o=Observer, base=bint)
     cdef void _keep(self, long long k, double t_k, bint fresh)
     cdef void _keep_invalid(self, long long k, double t_k)

@@ -10,10 +10,15 @@ Pure and deterministic: time comes only from the samples' own timestamps.
   already been computed ("late", only possible if the caller advanced past it before updating) is applied
   at the next step and counted in ``counters["late"]``.
 * Stretches without samples go through ``observer.coast`` (closed form / tight prediction).
-* Validity: an estimate is valid only if every measurement the variant needs is fresh (a sample within
-  ``timeout`` of the step time and no ``mark_invalid`` since) and the observer has run ``settle_time``
-  since the start / reset / the end of an invalid period. When inputs go stale the observer is reset (it
-  re-initialises from the next fresh samples); no stale estimate is ever marked valid.
+* Validity, per output (``valid_c``: T_c, T_c1, T_c2 of the clutch frame; ``valid_o``: T_o, T_L of the
+  output frame; ``valid`` = both): every measurement the variant needs is fresh (a sample within
+  ``timeout`` of the step time and no ``mark_invalid`` since), the observer has run ``settle_time`` since
+  its start / reset, and the observer's own convergence says so (``ok_c`` / ``ok_o``: innovations,
+  residuals, covariance; docs/observers.md "Validity").
+* Stale inputs **hold**: the observer is not reset but keeps stepping (it predicts on its model and
+  corrects on the inputs that still arrive), flagged invalid. Inputs back within ``hold_time``
+  (``[validity] hold_time``) resume without re-settling; only a longer gap resets the observer (it then
+  re-initialises from the next fresh samples and settles again). No stale estimate is ever marked valid.
 
 Two entry points over the same loop: ``advance_to(now)`` (the pipeline: returns the number of steps, the
 last step's estimate in ``last_*``) and ``advance(now)`` (tests, evaluation: every step's `Estimate`).
@@ -52,13 +57,16 @@ class Estimate(NamedTuple):
     omega_t_hat: float
     omega_o_hat: float
     omega_w_hat: float
+    valid_c: bool = False       # the clutch frame's flag (T_c, T_c1, T_c2)
+    valid_o: bool = False       # the output frame's flag (T_o, T_L)
 
 
 class EstimatorCore:
     """See module docstring. ``variant`` in estimator.kernel.observers.base.VARIANTS."""
 
     def __init__(self, cal, variant: str = "improved", dt: float = 1e-3,
-                 timeout: float | None = None, settle_time: float | None = None):
+                 timeout: float | None = None, settle_time: float | None = None,
+                 hold_time: float | None = None):
         if not (isinstance(dt, (int, float)) and 0.0 < dt <= 0.1):
             raise ValueError(f"observer step dt must be in (0, 0.1] s, got {dt!r}")
         self.cal = cal
@@ -68,6 +76,7 @@ class EstimatorCore:
         self.timeout = float(cal.validity.timeout if timeout is None else timeout)
         self.settle_time = float(max(self.observer.settle_time,
                                      cal.validity.settle_time if settle_time is None else settle_time))
+        self.hold_time = float(cal.validity.hold_time if hold_time is None else hold_time)
         self.required = tuple(self.observer.required) or (0,)
         self.n_required = len(self.required)
         if not cython.compiled:
@@ -75,6 +84,7 @@ class EstimatorCore:
         for j in range(self.n_required):
             self.req[j] = self.required[j]
         self.samples = self.late = self.nonfinite = self.dropped = 0
+        self.n_resets = 0           # observer resets after an input stale for longer than the hold
         if not cython.compiled:
             self.q_t = [0.0] * QUEUE_CAPACITY
             self.q_i = [0] * QUEUE_CAPACITY
@@ -98,6 +108,8 @@ class EstimatorCore:
         self.t0 = 0.0
         self.k = 0                  # index of the next step to compute
         self.fresh_state = False
+        self.holding = False        # inputs stale, observer coasting (not reset) since stale_since
+        self.stale_since = 0.0
         self.settle_start = 0.0
         self.tf_known = False       # cached freshness limit
         self.tf = 0.0
@@ -218,6 +230,7 @@ class EstimatorCore:
             self.k = 0
             self.meas.t0 = self.t0
             self.meas.dt = self.dt
+            self.meas.timeout = self.timeout
             self.anchored = True
         if now != now:
             raise ValueError("advance(now): now must be a time in seconds, got nan")
@@ -236,6 +249,7 @@ class EstimatorCore:
                 # ---- a step with new samples
                 while pos < self.q_len and self.q_t[pos] <= t_k:
                     i = self.q_i[pos]
+                    meas.note_interval(i, self.q_t[pos])
                     meas.value[i] = self.q_v[pos]
                     meas.stamp[i] = self.q_t[pos]
                     meas.valid[i] = True
@@ -291,15 +305,27 @@ class EstimatorCore:
         meas.t = t_k
         meas.k = k
         if not fresh:
-            if self.fresh_state:
-                self.observer.reset()
-            self.fresh_state = False
-            meas.clear_new()
-            self._keep_invalid(k, t_k)
+            if self.fresh_state:            # an input just went stale: hold, do not reset
+                self.fresh_state = False
+                self.holding = True
+                self.stale_since = t_k
+            if self.holding and t_k - self.stale_since > self.hold_time:
+                self.observer.reset()       # stale for longer than the hold: start over when back
+                self.n_resets += 1
+                self.holding = False
+            if self.holding:                # coast on the model (corrects on what still arrives)
+                self.observer.step(meas, self.dt)
+                meas.clear_new()
+                self._keep(k, t_k, False)
+            else:
+                meas.clear_new()
+                self._keep_invalid(k, t_k)
         else:
             if not self.fresh_state:
                 self.fresh_state = True
-                self.settle_start = t_k
+                if not self.holding:        # a start or a reset: settle again
+                    self.settle_start = t_k
+                self.holding = False
             self.observer.step(meas, self.dt)
             meas.clear_new()
             self._keep(k, t_k, True)
@@ -307,19 +333,23 @@ class EstimatorCore:
             record.append(self.last_estimate())
 
     def _keep(self, k: int, t_k: float, fresh: bool) -> None:
-        """The step just computed is the last one: its estimate."""
+        """The step just computed is the last one: its estimate. Valid per output: fresh inputs, the
+        settling time since the start / reset, and the observer's own convergence (ok, ok_c, ok_o)."""
         o = self.observer
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = fresh and o.ok and t_k - self.settle_start >= self.settle_time
+        base = fresh and o.ok and t_k - self.settle_start >= self.settle_time
+        self.last_valid_c = base and o.ok_c
+        self.last_valid_o = base and o.ok_o
+        self.last_valid = self.last_valid_c and self.last_valid_o
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
 
     def _keep_invalid(self, k: int, t_k: float) -> None:
-        """A step with a stale input: zeros, invalid (the observer was not stepped)."""
+        """A step with a stale input beyond the hold: zeros, invalid (the observer was not stepped)."""
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = False
+        self.last_valid = self.last_valid_c = self.last_valid_o = False
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
 
@@ -328,4 +358,5 @@ class EstimatorCore:
         if self.last_k < 0:
             return None
         return Estimate(self.last_k, self.last_t, self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L,
-                        self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat)
+                        self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat,
+                        self.last_valid_c, self.last_valid_o)

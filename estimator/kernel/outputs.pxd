@@ -19,7 +19,7 @@ cdef class OutputFrames:
     cdef public object s_drop
     cdef public list frames
     cdef public long long n_tx
-    cpdef void estimate(self, long long t_us, int valid, int step, double T_c, double T_c1, double T_c2,
+    cpdef void estimate(self, long long t_us, int valid_c, int valid_o, int step, double T_c, double T_c1, double T_c2,
                         double T_o, double T_L)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)

@@ -66,15 +66,17 @@ class OutputFrames:
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
-    def estimate(self, t_us: int, valid: int, step: int, T_c: float, T_c1: float, T_c2: float, T_o: float,
-                 T_L: float) -> None:
-        self.c_valid.value = valid
+    def estimate(self, t_us: int, valid_c: int, valid_o: int, step: int, T_c: float, T_c1: float, T_c2: float,
+                 T_o: float, T_L: float) -> None:
+        """One observer step: ClutchTorqueEst (EstimateValid = valid_c: T_c, T_c1, T_c2) and
+        OutputTorqueEst (OutputEstValid = valid_o: T_o, T_L), each frame with its own validity."""
+        self.c_valid.value = valid_c
         self.c_step.value = step
         self.c_T_c.value = T_c
         self.c_T_c1.value = T_c1
         self.c_T_c2.value = T_c2
         self._emit(self.clutch, t_us)
-        self.o_valid.value = valid
+        self.o_valid.value = valid_o
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L

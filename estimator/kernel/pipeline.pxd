@@ -50,7 +50,7 @@ cdef class Pipeline:
     cdef void _update_state(self)
     cdef bint _valid(self)
     @cython.locals(c=EstimatorCore, T_c=double, T_c1=double, T_c2=double, T_o=double, T_L=double,
-                   finite=bint, valid=int)
+                   finite=bint, stale=bint, valid_c=int, valid_o=int)
     cdef void _estimate_frames(self, long long t_us, bint force)
     @cython.locals(e2e=cython.longlong)
     cdef void _status_frame(self, long long t_us)

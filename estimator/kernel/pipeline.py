@@ -452,8 +452,10 @@ class Pipeline:
         self.n_estimates += 1
         T_c, T_c1, T_c2, T_o, T_L = c.T_c, c.T_c1, c.T_c2, c.T_o, c.T_L
         finite = isfinite(T_c) and isfinite(T_c1) and isfinite(T_c2) and isfinite(T_o) and isfinite(T_L)
-        valid = 1 if finite and self._valid() else 0
-        self.n_valid_estimates += valid
+        stale = (self.timeout_mask & self.inputs.required_mask) != 0
+        valid_c = 1 if finite and c.last_valid_c and not stale else 0     # per frame: the clutch torques ...
+        valid_o = 1 if finite and c.last_valid_o and not stale else 0     # ... and T_o, T_L
+        self.n_valid_estimates += valid_c & valid_o
         if not finite:          # never put NaN/inf on the bus: zeros, marked invalid
             T_c = T_c if isfinite(T_c) else 0.0
             T_c1 = T_c1 if isfinite(T_c1) else 0.0
@@ -461,7 +463,7 @@ class Pipeline:
             T_o = T_o if isfinite(T_o) else 0.0
             T_L = T_L if isfinite(T_L) else 0.0
         # out-of-range values saturate at the DBC limits (counted: saturations())
-        self.out.estimate(t_us, valid, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L)
+        self.out.estimate(t_us, valid_c, valid_o, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L)
         self.n_frames_tx += 2
 
     def _status_frame(self, t_us: int) -> None:

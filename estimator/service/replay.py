@@ -36,6 +36,8 @@ log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
+#: each frame's own flag (valid = both): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid
+FRAME_VALID_FIELDS = ("valid_c", "valid_o")
 #: bytes of a candump log read per block (the kernel's output is written after each)
 BLOCK = 1 << 22
 
@@ -85,7 +87,8 @@ class EstimateCollector:
                 return
             self.rows.append((tc, c["ClutchEstStep"], c["EstimateValid"] and o["OutputEstValid"],
                               c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
-                              o["OutputShaftTorqueEst"], o["LoadTorqueEst"]))
+                              o["OutputShaftTorqueEst"], o["LoadTorqueEst"], c["EstimateValid"],
+                              o["OutputEstValid"]))
         elif aid == self.status_id:
             self.states.append((t, self.codec.decode_spec(self._s, data)["EstimatorState"]))
 
@@ -94,9 +97,11 @@ class EstimateCollector:
         self.feed_frame(msg.timestamp, msg.arbitration_id, bytes(msg.data))
 
     def arrays(self) -> dict[str, np.ndarray]:
-        a = np.array(self.rows, dtype=float).reshape(-1, len(EST_FIELDS))
-        out = {k: a[:, i] for i, k in enumerate(EST_FIELDS)}
-        out["valid"] = out["valid"].astype(bool)
+        fields = EST_FIELDS + FRAME_VALID_FIELDS
+        a = np.array(self.rows, dtype=float).reshape(-1, len(fields))
+        out = {k: a[:, i] for i, k in enumerate(fields)}
+        for k in ("valid",) + FRAME_VALID_FIELDS:
+            out[k] = out[k].astype(bool)
         return out
 
 

@@ -18,8 +18,10 @@ sample's own timestamp; between samples the observer only predicts. For speed an
 which must leave exactly what ``n`` calls of ``step`` with no new sample would leave (the default is that
 loop). On entry ``meas.t`` / ``meas.k`` are the step *before* the first coasted one, on return the last.
 
-``ok`` is the observer's own opinion (e.g. gear state usable); the core combines it with input freshness
-and settling time into ``Estimate.valid``.
+``ok`` is the observer's own opinion (e.g. gear state usable), ``ok_c`` / ``ok_o`` its convergence per
+output (T_c and the split / T_o and T_L: innovations, residuals, covariance); the core combines them with
+input freshness and settling time into ``Estimate.valid_c`` / ``valid_o``. While an input is stale the core
+keeps stepping the observer (it must predict, and correct only on what arrives), flagged invalid.
 
 Registry: ``VARIANTS`` maps a variant name to ``"module:Class"``; :func:`observer_class` imports lazily.
 """
@@ -37,6 +39,9 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
     from estimator.kernel.contract import N_MEAS
 from estimator.kernel.contract import MEASUREMENT_NAMES
+
+#: a sample is overdue after this many of its usual intervals (Measurements.late)
+LATE_FACTOR = 3.0
 
 __all__ = ["MEASUREMENT_NAMES", "Measurements", "Observer", "ObserverOutput", "VARIANTS", "UnknownVariant",
            "observer_class"]
@@ -56,18 +61,21 @@ class Measurements:
         self.k = 0          # index of the current step: t == t0 + k*dt exactly
         self.t0 = 0.0       # grid anchor and step (set by the core)
         self.dt = 1e-3
+        self.timeout = 0.1  # a sample older than this is stale (the core's [validity] timeout)
         self.n_new = 0
         if not cython.compiled:
             self.value = [0.0] * N_MEAS
             self.stamp = [0.0] * N_MEAS
             self.valid = [False] * N_MEAS
             self.is_new = [False] * N_MEAS
+            self.h_avg = [0.0] * N_MEAS
             self.new = [0] * (4 * N_MEAS)
         for i in range(N_MEAS):
             self.value[i] = math.nan
             self.stamp[i] = -math.inf
             self.valid[i] = False
             self.is_new[i] = False
+            self.h_avg[i] = 0.0
 
     def add_new(self, i: int) -> None:
         """Measurement i arrived during this step (a name may come twice: two frames in one step)."""
@@ -75,6 +83,31 @@ class Measurements:
             self.new[self.n_new] = i
             self.n_new += 1
         self.is_new[i] = True
+
+    def note_interval(self, i: int, ts: float) -> None:
+        """Before a sample of i stamped ts is taken: learn its usual interval (a gap, more than LATE_FACTOR
+        usual intervals, is not learnt)."""
+        h = ts - self.stamp[i]
+        a = self.h_avg[i]
+        if h > 0.0 and h < 1.0:
+            if a == 0.0:
+                self.h_avg[i] = h
+            elif h < LATE_FACTOR * a:
+                self.h_avg[i] = a + 0.1 * (h - a)
+
+    def late(self, i: int) -> bool:
+        """Measurement i is overdue at the current step: invalid, or older than LATE_FACTOR of its usual
+        intervals (plus one step), as the pipeline's input timeouts (an observer stops relying on it)."""
+        return self.late_by(i, LATE_FACTOR)
+
+    def late_by(self, i: int, factor: float) -> bool:
+        """Invalid, or older than ``factor`` of its usual intervals plus one step (the core's timeout
+        before the interval is known)."""
+        if not self.valid[i]:
+            return True
+        a = self.h_avg[i]
+        lim = factor * a + self.dt if a > 0.0 else self.timeout
+        return self.t - self.stamp[i] > lim
 
     def clear_new(self) -> None:
         for j in range(self.n_new):
@@ -118,6 +151,7 @@ class Observer:
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
         self.ok = False
+        self.ok_c = self.ok_o = True    # no opinion per output unless the variant has one
 
     def reset(self) -> None:
         """Forget all state; the next ``step`` re-initialises from the measurements."""

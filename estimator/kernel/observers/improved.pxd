@@ -6,10 +6,12 @@ from .split cimport split_pair
 from .turbine cimport ConverterMap
 from .uio cimport LumpedClutchUIO
 
+cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR
+
 cdef class Track:
-    cdef public double alpha, delay, ts, y, slope
+    cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0
     cdef public long long n
-    @cython.locals(s=double)
+    @cython.locals(s=double, h=double)
     cpdef void add(self, double ts, double y)
     cpdef double at(self, double t)
 
@@ -22,12 +24,16 @@ cdef class ImprovedObserver(Observer):
     cdef public LumpedClutchUIO uio
     cdef public double w_c, z_c, w_L, e_clip, w_beta, w_low, w_low_loop, slip_lock, beta_max, ecu_rate
     cdef public double kappa_lim, sr_max_ecu, w_ecu, w_ecu_c, ecu_rate_coast, kappa_lim_c, coast_iw2
-    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w
+    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w, h_min
     cdef public bint freeze_in_shift, use_ecu, init, low, shifting, mode_ok
     cdef public Track tr_e, tr_t, tr_s1, tr_s2, tr_o, tr_w
     cdef public double t_uio, T_t, t_a, dth, a_o, b_oo, a_w, b_ww, beta, drift, tw_rate, tw_slope
     cdef public double _t_beta_last, kappa, kappa_ecu, kappa_c, kappa_ecu_c, mode_ia, mode_ib, _J_o_now
     cdef public double _t_ref_last, _t_L_last
+    cdef public double b_sxx, b_sxy, t_L, res_mag, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
+    cdef public int n_uio_min
+    cdef public long long n_uio, n_reseed
+    cdef public bint ok_o_state, need_ref
 
     @cython.locals(ga=double, gt=double, n=int, g_a=int, g_t=int, w_t=double, slip1=double, slip2=double,
                    c_off=int, c_on=int, i=list, lock=double, sgn_c=double, s_off=double, s_on=double,
@@ -36,12 +42,15 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(g=double, gi=int)
     cdef double _J_o_of(self, double* v)
     cdef void _set_twist_rate(self)
-    @cython.locals(tau=double)
+    @cython.locals(tau=double, ts=double, r=double)
     cdef double _twist_angle(self, double t)
+    @cython.locals(lim=double, a=double, g=double, big=double)
+    cdef bint _validity_o(self, double e, double T_ref, double h, double t)
     @cython.locals(v=cython.p_double, st=cython.p_double, t=double, mask=int, j=int, i=int, c=int,
                    w_new=int, o_new=int, t_new=int, a=int, b=int, to=Track, tw=Track, tt=Track,
                    inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
-                   T_in=double, T_ref=double, T_o=double, e=double, lim=double, target=double)
+                   x=double, lam=double, T_in=double, T_ref=double, T_o=double, e=double, lim=double,
+                   target=double, h_t=double, g=double, g2=double)
     cdef void _events(self, Measurements meas)
     @cython.locals(tk=Track)
     cdef bint _all_tracked(self)
@@ -51,11 +60,13 @@ cdef class ImprovedObserver(Observer):
     cdef double _turbine_torque(self, double t, double* v, double h)
     @cython.locals(n=list, m=int, i=int)
     cdef tuple _coast_node(self, double sr)
-    @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, bm=double, kind=int,
-                   T_in=double)
+    @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, kind=int, T_in=double, w0=double)
     cdef void _initialise(self, Measurements meas)
-    @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, dw0=double, db=double,
+    @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
+    @cython.locals(g=double)
+    cdef void _validity(self, Measurements meas)
+    cdef bint _ref_fresh(self, Measurements meas)
     cpdef void step(self, Measurements meas, double dt)
     cpdef void coast(self, Measurements meas, double dt, long long n)

@@ -59,22 +59,48 @@ COAST_SR_WIDTH = 0.1
 #: speed channels with a tracker: the powertrain speeds (their measurement indices 0..4) and the wheels
 TR_WHEEL = 5
 N_TRACKS = 6
+#: slopes of the speed samples are extrapolated at most this far (s) past the last twist anchor: a stale
+#: output or wheel speed holds its last rate instead of integrating a slope into a quadratic twist drift
+TWIST_HORIZON = 0.05
+#: an input of T_o (twist speeds, the eq. 21 reference) missing for more than this many of its usual
+#: intervals: T_o is claimed again only once the closed loop has confirmed it (a gap, not jitter)
+GAP_FACTOR = 5.0
+#: weight of the wheel-speed bias's prior (beta = 0) in seconds of samples (ImprovedObserver._initialise)
+BETA_PRIOR_TIME = 0.3
+#: twist-loop residual (in validity bands) beyond which the twist is re-seeded from eq. (21)
+RESEED_FACTOR = 8.0
 #: which clutch carries T_c (ImprovedObserver.mode_kind)
 MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT = 0, 1, 2, 3
 
 
 class Track:
-    """Last sample and slope of one speed channel; value(t) = y + slope (t - ts + delay)."""
+    """Last sample and slope of one speed channel; value(t) = y + slope (t - ts + delay).
 
-    def __init__(self, alpha: float, delay: float):
-        self.alpha, self.delay = alpha, delay
+    The slope is a difference quotient over at least ``h_min`` (issue 11 cause 5: two frames 10 us apart
+    made a slope of 0.026 rad/s / 10 us and T_o jump to 14.5 kN m): a sample closer than that to the last
+    one takes the one before it as the base, or leaves the slope as it is. A sample stamped before the
+    last one (a late frame) is older news and is not taken (the track never moves back in time).
+    """
+
+    def __init__(self, alpha: float, delay: float, h_min: float):
+        self.alpha, self.delay, self.h_min = alpha, delay, h_min
         self.ts = self.y = self.slope = 0.0
+        self.ts0 = self.y0 = 0.0        # the sample before the last
         self.n = 0
 
     def add(self, ts: float, y: float) -> None:
-        if self.n and ts > self.ts:
-            s = (y - self.y) / (ts - self.ts)
+        if self.n:
+            if ts < self.ts:
+                return
+            h = ts - self.ts
+            if h >= self.h_min and h > 0.0:
+                s = (y - self.y) / h
+            elif self.n > 1 and ts - self.ts0 >= self.h_min:
+                s = (y - self.y0) / (ts - self.ts0)
+            else:
+                s = self.slope
             self.slope += self.alpha * (s - self.slope) if self.n > 1 else s
+            self.ts0, self.y0 = self.ts, self.y
         self.ts, self.y = ts, y
         self.n += 1
 
@@ -109,9 +135,15 @@ class ImprovedObserver(Observer):
         self.touch[self.wheel_b] = TOUCH_WHEEL
         self.required = (OMEGA_E, OMEGA_T, OMEGA_S1, OMEGA_S2, OMEGA_OUT, self.wheel_a, self.wheel_b,
                          GEAR_ACTUAL, GEAR_TARGET)
-        # designed settling: the UIO pair and the twist PI loop (2 % settling 4/(zeta w))
-        self.settle_time = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c),
-                               4.0 / (im.zeta_o * im.omega_n_o))
+        # designed settling of the UIO pair (2 % settling 4/(zeta w)); the twist loop's settling is not a
+        # timer but its own residual (ok_o, _validity_o)
+        self.settle_time = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
+        va = cal.validity
+        self.res_abs, self.res_rel = va.residual_T_o, va.residual_T_o_rel
+        self.w_res = va.omega_residual
+        self.open_max = va.open_loop_max
+        self.beta_settle = va.scale_bias_settle
+        self.n_uio_min = 3          # UIO corrections after (re)initialisation before T_c is claimed
         self.tc = ConverterMap(cal)
         self.uio = LumpedClutchUIO(d.J_t, im.omega_n_c, im.zeta_c)
         self.w_c, self.z_c = im.omega_n_o, im.zeta_o     # twist PI loop
@@ -143,6 +175,7 @@ class ImprovedObserver(Observer):
         self.coast_iw2 = 0.5 / COAST_SR_WIDTH ** 2
         self.d_pt, self.d_w = im.delay_powertrain, im.delay_wheels
         self.slope_alpha_pt, self.slope_alpha_w = im.slope_filter_powertrain, im.slope_filter_wheels
+        self.h_min = im.slope_min_interval
         self.reset()
 
     @classmethod
@@ -151,8 +184,8 @@ class ImprovedObserver(Observer):
 
     def reset(self) -> None:
         self.uio.reset()
-        self.tr = [Track(self.slope_alpha_pt, self.d_pt) for _ in range(N_TRACKS - 1)]
-        self.tr.append(Track(self.slope_alpha_w, self.d_w))
+        self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min) for _ in range(N_TRACKS - 1)]
+        self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min))
         self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
             self.tr[OMEGA_S2]
         self.tr_o, self.tr_w = self.tr[OMEGA_OUT], self.tr[TR_WHEEL]
@@ -164,6 +197,17 @@ class ImprovedObserver(Observer):
         self.dth = 0.0
         self.a_o = self.b_oo = self.a_w = self.b_ww = 0.0
         self.beta = 0.0           # wheel-speed scale bias: omega_w,meas = (1 + beta) omega_w
+        self.t_beta = 0.0         # time the bias has been learning (s)
+        self.b_sxx = self.b_sxy = 0.0   # its forgetting least-squares sums
+        self.t_L = 0.0            # time the load torque has been averaging (s)
+        self.n_uio = 0            # UIO corrections since initialisation
+        self.res_o = 0.0          # low-passed twist-loop residual T_ref - T_o_hat (N m), signed
+        self.res_mag = 0.0        # ... and its magnitude (gates the wheel-speed bias)
+        self.res_lim = 0.0        # its validity band at the last reference
+        self.t_closed = 0.0       # time of the last closed-loop twist update
+        self.ok_o_state = False   # T_o converged (hysteresis state)
+        self.need_ref = False     # an input of T_o had a gap: the loop must confirm T_o first
+        self.n_reseed = 0         # twist re-seeded from the reference (diagnostics)
         self.drift = 0.0          # residual twist-rate drift (rad/s) learnt by the PI loop
         self.tw_rate = self.tw_slope = 0.0
         self.low = False
@@ -237,9 +281,12 @@ class ImprovedObserver(Observer):
             self.tw_rate, self.tw_slope = self.a_o - self.a_w, self.b_oo - self.b_ww
 
     def _twist_angle(self, t: float) -> float:
-        """dtheta at time t from the anchor (closed form, constant slopes)."""
+        """dtheta at time t from the anchor (closed form: constant slopes up to TWIST_HORIZON, then the
+        rate reached there)."""
         tau = t - self.t_a
-        return self.dth + tau * (self.tw_rate + self.drift + 0.5 * self.tw_slope * tau)
+        ts = tau if tau < TWIST_HORIZON else TWIST_HORIZON
+        r = self.tw_rate + self.drift
+        return self.dth + ts * (r + 0.5 * self.tw_slope * ts) + (tau - ts) * (r + self.tw_slope * ts)
 
     def _events(self, meas: Measurements) -> None:
         v, st = meas.value, meas.stamp
@@ -282,6 +329,9 @@ class ImprovedObserver(Observer):
             if h > 0.0:
                 self.uio.predict(h, self.T_t)
                 self.uio.correct(tt.y, h)
+                # after a gap (inputs back within the hold) T_c is claimed again after n_uio_min corrections
+                h_t = meas.h_avg[OMEGA_T]
+                self.n_uio = 1 if h_t > 0.0 and h > GAP_FACTOR * h_t else self.n_uio + 1
                 self.t_uio = ts
                 self.T_t = self._turbine_torque(ts, v, h)
         if mask & TOUCH_MODE:       # gears, slips or the sign of T_c may have changed
@@ -291,26 +341,40 @@ class ImprovedObserver(Observer):
         carrier = self.mode_kind == MODE_CLUTCH1 or self.mode_kind == MODE_CLUTCH2
         # ---- wheel-speed scale bias straight from the time-aligned speed ratio, outside shifts (the
         #      twist rate then averages to zero; in a shift it is dT_o/dt / k_o, not a bias)
-        if w_new and self.a_o > 5.0 and carrier and not self.shifting:
+        #      and only while the twist agrees with eq. (21)'s steady reference (the low-passed magnitude of
+        #      the loop residual inside twice its band): a shaft winding up or oscillating (a start in
+        #      motion) is not a bias
+        if w_new and self.a_o > 5.0 and carrier and not self.shifting and self.res_mag <= 2.0 * self.res_lim:
             h = tw.ts - self._t_beta_last
             self._t_beta_last = tw.ts
             if 0.0 < h < 0.2:
-                r = tw.at(t) / (to.at(t) * inv_fd) - 1.0
+                # least squares of omega_w,meas = (1 + beta) omega_o with exponential forgetting at
+                # w_beta, from the first locked-gear sample on (no single ratio sets the bias: in a start
+                # in motion the shaft may still be winding up; issue 11 cause 2), weighted by omega_o^2
+                # (the ratio is noisiest at low speed)
+                x = to.at(t) * inv_fd
+                lam = 1.0 - h * self.w_beta
+                lam = lam if lam > 0.0 else 0.0
+                self.b_sxx = lam * self.b_sxx + h * x * x
+                self.b_sxy = lam * self.b_sxy + h * x * (tw.at(t) - x)
+                self.t_beta += h
+                r = self.b_sxy / self.b_sxx
                 bm = self.beta_max
-                r = -bm if r < -bm else (bm if r > bm else r)
-                self.beta += min(1.0, h * self.w_beta) * (r - self.beta)
+                self.beta = -bm if r < -bm else (bm if r > bm else r)
         else:
             self._t_beta_last = tw.ts
         # ---- PI loop on the twist offset and a residual twist-rate drift, when T_in is known (eq. 21)
-        if o_new and carrier and not (self.shifting and self.freeze_in_shift):
+        if o_new and carrier and not (self.shifting and self.freeze_in_shift) and self._ref_fresh(meas):
             T_in = self.i_f * self.mode_ia * self.uio.T_c_hat
             T_ref = T_in - self._J_o_now * self.b_oo
             T_o = self.k_o * self.dth + self.b_o * self.tw_rate
             e = T_ref - T_o
-            lim = self.e_clip + 0.2 * abs(T_ref)        # Huber clip: T_c_hat lags in transients
-            e = -lim if e < -lim else (lim if e > lim else e)
             h = max(1e-4, min(0.05, to.ts - self._t_ref_last))
             self._t_ref_last = to.ts
+            if self._validity_o(e, T_ref, h, t):
+                e = 0.0             # re-seeded from the reference
+            lim = self.e_clip + 0.2 * abs(T_ref)        # Huber clip: T_c_hat lags in transients
+            e = -lim if e < -lim else (lim if e > lim else e)
             if self.low:       # near standstill: the reference alone, faster
                 self.dth += min(1.0, h * self.w_low_loop) * e / self.k_o
                 self.drift = 0.0
@@ -324,7 +388,57 @@ class ImprovedObserver(Observer):
             self._t_L_last = tw.ts
             if 0.0 < h < 0.2:
                 target = T_o - self.J_v * self.b_ww
-                self.T_L += min(1.0, h * self.w_L) * (target - self.T_L)
+                # growing-memory mean over the first 1/w_L of samples (its start value, the steady
+                # assumption, is wrong when the drive starts accelerating), then the low-pass
+                self.t_L += h
+                g = h / self.t_L
+                g2 = h * self.w_L
+                self.T_L += min(1.0, g if g > g2 else g2) * (target - self.T_L)
+
+    def _ref_fresh(self, meas: Measurements) -> bool:
+        """The eq. (21) reference's inputs are not overdue: T_c (engine, turbine), the clutch structure
+        (input shafts, gears); otherwise the twist runs open loop (coasting through a short gap)."""
+        return not (meas.late(OMEGA_T) or meas.late(OMEGA_E) or meas.late(OMEGA_S1) or meas.late(OMEGA_S2)
+                    or meas.late(GEAR_ACTUAL))
+
+    def _validity_o(self, e: float, T_ref: float, h: float, t: float) -> bool:
+        """T_o's convergence from the twist loop's own residual e = T_ref - T_o_hat (eq. 21 vs eq. 23):
+        low-passed (signed: the shaft's oscillation, which T_ref's steady form does not see, averages
+        out), inside res_abs + res_rel |T_ref| to become valid, outside twice that to become invalid; the
+        wheel-speed bias must have learnt for scale_bias_settle first (a start in motion).
+
+        A residual beyond RESEED_FACTOR bands, low-passed and instantaneous, means the twist has lost its
+        integration constant (a glitch of the speeds, a start far from the steady assumption): the twist
+        is re-seeded from the reference as at initialisation (eq. 21 steady form) and has to show its
+        convergence again. Returns True when it re-seeded."""
+        lim = self.res_abs + self.res_rel * abs(T_ref)
+        big = RESEED_FACTOR * lim
+        if abs(e) > big and abs(self.res_o) > big:
+            self.dth = (T_ref - self.b_o * self.tw_rate) / self.k_o
+            self.drift = 0.0
+            self.res_o = self.res_mag = 4.0 * lim
+            self.res_lim = lim
+            self.ok_o_state = False
+            self.need_ref = False
+            self.n_reseed += 1
+            self.t_closed = t
+            return True
+        g = min(1.0, h * self.w_res)
+        self.res_mag += g * (abs(e) - self.res_mag)
+        if self.need_ref:               # after a gap: the filter restarts at the residual seen now
+            self.need_ref = False
+            self.res_o = e
+            self.ok_o_state = False
+        else:
+            self.res_o += g * (e - self.res_o)
+        self.res_lim = lim
+        a = abs(self.res_o)
+        if self.ok_o_state:
+            self.ok_o_state = a <= 2.0 * lim
+        else:
+            self.ok_o_state = a <= lim and (self.t_beta >= self.beta_settle or self.low)
+        self.t_closed = t
+        return False
 
     def _all_tracked(self) -> bool:
         for tk in self.tr:
@@ -399,11 +513,12 @@ class ImprovedObserver(Observer):
         self.t_a = t
         to, tw = self.tr_o, self.tr_w
         self.a_o, self.b_oo = to.at(t) / self.i_f, to.slope / self.i_f
-        bm = self.beta_max
-        # the ratio needs the last output-shaft sample itself above 5 rad/s, not only its extrapolation
-        # (a sample of 0 after one of -2000 rpm extrapolates far above: issue 12.1, ZeroDivisionError)
-        if self.a_o > 5.0 and to.y / self.i_f > 5.0:
-            self.beta = max(-bm, min(bm, tw.y / (to.y / self.i_f) - 1.0))
+        # the wheel-speed bias starts at 0 and is learnt from the first locked-gear samples on (a single
+        # ratio at the start is not a bias: in motion the shaft may still be winding up; issue 11 cause 2);
+        # the prior beta = 0 weighs as BETA_PRIOR_TIME s of samples at the current speed (forgotten as data)
+        w0 = self.a_o if self.a_o > 10.0 else 10.0
+        self.b_sxx = BETA_PRIOR_TIME * w0 * w0
+        self.b_sxy = 0.0
         self.a_w, self.b_ww = tw.at(t) / (1.0 + self.beta), tw.slope / (1.0 + self.beta)
         self._set_twist_rate()
         # initial twist from the engine side, steady assumption
@@ -412,6 +527,10 @@ class ImprovedObserver(Observer):
             else 0.0
         self.dth = (T_in - self.b_o * self.tw_rate) / self.k_o
         self.T_L = T_in
+        self.res_o = 4.0 * (self.res_abs + self.res_rel * abs(T_in))   # not converged until shown
+        self.res_mag = self.res_o
+        self.ok_o_state = False
+        self.t_closed = t
         self._t_ref_last = to.ts
         self._t_L_last = self._t_beta_last = tw.ts
         self.init = True
@@ -423,9 +542,10 @@ class ImprovedObserver(Observer):
         T_c = uio.T_c_hat
         g_t = (self.T_t - T_c) / self.J_t
         tau = t - self.t_a
+        ts = tau if tau < TWIST_HORIZON else TWIST_HORIZON
         dw0, db = self.tw_rate, self.tw_slope
-        dth = self.dth + tau * (dw0 + self.drift + 0.5 * db * tau)
-        T_o = self.k_o * dth + self.b_o * (dw0 + db * tau)
+        dth = self._twist_angle(t)
+        T_o = self.k_o * dth + self.b_o * (dw0 + db * ts)
         kind = self.mode_kind
         if kind == MODE_CLUTCH1:
             T_c1, T_c2 = T_c, 0.0
@@ -441,9 +561,23 @@ class ImprovedObserver(Observer):
             T_c1 = T_c2 = 0.0
         self.T_c, self.T_c1, self.T_c2, self.T_o = T_c, T_c1, T_c2, T_o
         self.omega_t_hat = uio.omega_t_hat + (t - self.t_uio) * g_t
-        self.omega_o_hat = self.a_o + self.b_oo * tau
-        self.omega_w_hat = self.a_w + self.b_ww * tau
+        self.omega_o_hat = self.a_o + self.b_oo * ts
+        self.omega_w_hat = self.a_w + self.b_ww * ts
         self.ok = self.mode_ok
+
+    def _validity(self, meas: Measurements) -> None:
+        """ok_c / ok_o of the current step: the observer's own convergence, and no input it leans on
+        overdue (Measurements.late: well before the core's timeout)."""
+        g = GAP_FACTOR
+        if (meas.late_by(OMEGA_OUT, g) or meas.late_by(self.wheel_a, g) or meas.late_by(OMEGA_T, g)
+                or meas.late_by(OMEGA_E, g)):
+            self.need_ref = True
+        self.ok_o = (self.ok_o_state and not self.need_ref and meas.t - self.t_closed <= self.open_max
+                     and not meas.late(OMEGA_OUT) and not meas.late(self.wheel_a) and not meas.late(self.wheel_b))
+        # the clutch frame: T_c once the UIO has corrected a few times since (re)start or a turbine gap;
+        # in a split, T_c1/T_c2 lean on T_o too
+        self.ok_c = (self.n_uio >= self.n_uio_min and not meas.late(OMEGA_T) and not meas.late(OMEGA_E)
+                     and (self.mode_kind != MODE_SPLIT or self.ok_o))
 
     def step(self, meas: Measurements, dt: float) -> None:
         if meas.n_new:
@@ -452,6 +586,7 @@ class ImprovedObserver(Observer):
             self.clear_output()
             return
         self._output(meas.t)
+        self._validity(meas)
 
     def coast(self, meas: Measurements, dt: float, n: int) -> None:
         """n steps without samples: the state does not change between events, only the closed-form
@@ -462,3 +597,4 @@ class ImprovedObserver(Observer):
             self.clear_output()
             return
         self._output(meas.t)
+        self._validity(meas)

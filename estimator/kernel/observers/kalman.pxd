@@ -5,12 +5,12 @@ from .turbine cimport ConverterMap
 
 cdef class KalmanObserver(Observer):
     cdef public object cal, tuning, x, P, _cache
-    cdef public double dt, i_f, J_e, J_t, J_v, k_o, b_o, r_w, m_v, c_roll, c_aero
+    cdef public double nis_c, nis_o, dt, i_f, J_e, J_t, J_v, k_o, b_o, r_w, m_v, c_roll, c_aero
     cdef public dict _nz, innovations
     cdef public list ratios
     cdef public tuple wheels
     cdef public ConverterMap conv
-    cdef public bint initialised, record_innovations
+    cdef public bint initialised, record_innovations, cons_c, cons_o
     cpdef void reset(self)
     @cython.locals(v=cython.p_double)
     cdef bint _init(self, Measurements meas)

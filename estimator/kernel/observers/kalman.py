@@ -70,6 +70,15 @@ G = 9.81
 STATE_NAMES = ("omega_e", "omega_t", "omega_o", "omega_w", "theta", "T_c1", "T_c2", "d_L", "d_p", "b_w",
                "g_a")
 IE, IT, IO, IW, ITH, IC1, IC2, IL, IP, IB, IG = range(11)
+#: validity from the filter's own consistency, not its covariance (which stays at a few N m through a
+#: 300 ms turbine gap while T_c is 80 % off: the model's own noise assumptions cannot see that): the
+#: normalised innovation squares nu^2/s of the engine/turbine speeds (T_c and the split) and of the
+#: output/wheel speeds (T_o), low-passed with NIS_GAIN per sample, starting at NIS_START (consistency not
+#: shown yet); valid below NIS_ON_*, invalid again above NIS_OFF_* (a consistent filter gives ~1)
+NIS_GAIN = 0.1
+NIS_START = 100.0
+NIS_ON_C, NIS_OFF_C = 30.0, 300.0
+NIS_ON_O, NIS_OFF_O = 10.0, 20.0
 NX = 11
 TUNING_PATH = Path(str(resources.files("estimator") / "data" / "kalman_tuning.toml"))
 
@@ -207,7 +216,7 @@ class KalmanObserver(Observer):
     def __init__(self, cal: "Calibration", dt: float, tuning: KalmanTuning | None = None):
         Observer.__init__(self)
         self.required = (OMEGA_E, OMEGA_T, OMEGA_OUT, GEAR_ACTUAL, GEAR_TARGET)
-        self.settle_time = 0.5
+        self.settle_time = 0.0      # validity from the innovations (ok_c, ok_o), not a timer
         self.cal = cal
         self.dt = float(dt)
         if tuning is None:
@@ -250,6 +259,8 @@ class KalmanObserver(Observer):
         self.P = np.eye(NX)
         self.initialised = False
         self.innovations: dict[str, list[float]] = {}   # normalised innovations (diagnostics/tests)
+        self.nis_c = self.nis_o = NIS_START      # low-passed normalised innovation squares (validity)
+        self.cons_c = self.cons_o = False         # ... inside their band (hysteresis states)
         self.record_innovations = False
         self.clear_output()
 
@@ -409,10 +420,12 @@ class KalmanObserver(Observer):
         for name, mi, idx, r in (("omega_e", OMEGA_E, IE, nz["r_e"]), ("omega_t", OMEGA_T, IT, nz["r_t"])):
             if meas.is_new[mi] and math.isfinite(v[mi]):
                 nu, s = kf_update(x, P, v[mi], idx, r)
+                self.nis_c += NIS_GAIN * (float(nu * nu / s) - self.nis_c)
                 if rec:
                     self.innovations.setdefault(name, []).append(nu / math.sqrt(s))
         if meas.is_new[OMEGA_OUT] and math.isfinite(v[OMEGA_OUT]):
             nu, s = kf_update(x, P, v[OMEGA_OUT] / self.i_f, IO, nz["r_o"])
+            self.nis_o += NIS_GAIN * (float(nu * nu / s) - self.nis_o)
             if rec:
                 self.innovations.setdefault("omega_o", []).append(nu / math.sqrt(s))
         # input-shaft speeds: a shaft whose gear is engaged turns at i_k·i_f·ω_o (rigid path; the path
@@ -432,6 +445,7 @@ class KalmanObserver(Observer):
                 h[IW] = 1.0 + x[IB]
                 h[IB] = x[IW]
                 nu, s = kf_update(x, P, z, h, nz["r_w"], z_hat=x[IW] * (1.0 + x[IB]))
+                self.nis_o += NIS_GAIN * (float(nu * nu / s) - self.nis_o)
                 if rec:
                     self.innovations.setdefault("omega_w", []).append(nu / math.sqrt(s))
         if meas.is_new[A_X] and meas.valid[A_X] and math.isfinite(v[A_X]):
@@ -457,6 +471,11 @@ class KalmanObserver(Observer):
         T_o = self.k_o * x[ITH] + self.b_o * (x[IO] - x[IW])
         T_L = self.c_roll + self.c_aero * x[IW] * x[IW] + x[IL]
         self.ok = math.isfinite(float(x.sum())) and active != 0
+        self.cons_c = self.nis_c < (NIS_OFF_C if self.cons_c else NIS_ON_C)
+        self.cons_o = self.nis_o < (NIS_OFF_O if self.cons_o else NIS_ON_O)
+        # ... and no input overdue (Measurements.late: as the pipeline's input timeouts)
+        self.ok_o = self.cons_o and not meas.late(OMEGA_OUT)
+        self.ok_c = self.cons_c and not (meas.late(OMEGA_T) or meas.late(OMEGA_E)) and self.ok_o   # T_c1, T_c2: coupled to T_o
         self.T_c, self.T_c1, self.T_c2 = float(x[IC1] + x[IC2]), float(x[IC1]), float(x[IC2])
         self.T_o, self.T_L = float(T_o), float(T_L)
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = float(x[IT]), float(x[IO]), float(x[IW])

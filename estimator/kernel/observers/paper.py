@@ -11,6 +11,11 @@ as a 1 ms Simulink observer fed by the bus would.
 * T_L: eq. (7) with theta_road = 0 (the paper's flat road), v = r_w omega_w_hat
 * T_c1, T_c2: eqs. (16)-(17) without J_o, over the active pair, at every step (also outside shifts,
   as the paper's 2-speed case does).
+
+Validity (ok_c, ok_o): an observer whose inputs are overdue (Measurements.late) does not correct against
+the held sample but coasts on its model (the UIO predicts with eq. 2, the SMO holds), and after such a gap
+claims its output again only after its designed 2 % settling time 4/(zeta omega_n) of eqs. (20), (25):
+74 ms for the UIO, 222 ms for the SMO at the packaged gains.
 """
 from __future__ import annotations
 
@@ -49,6 +54,9 @@ class PaperObserver(Observer):
         self.load = RoadLoad(cal)
         self.ratios = [float(r) for r in d.gear_ratios]
         self.n_gears = len(self.ratios)
+        self.settle_c = 4.0 / (cal.uio.zeta * cal.uio.omega_n)
+        self.settle_o = 4.0 / (s.zeta * s.omega_n)
+        self.reset()
 
     @classmethod
     def from_calibration(cls, cal, dt: float) -> "PaperObserver":
@@ -57,6 +65,8 @@ class PaperObserver(Observer):
     def reset(self) -> None:
         self.uio.reset()
         self.smo.reset()
+        self.t_ok_c = self.t_ok_o = 0.0     # time from which T_c / T_o are claimed (after a gap)
+        self.late_c = self.late_o = False
 
     def step(self, meas: Measurements, dt: float) -> None:
         v = meas.value
@@ -73,12 +83,22 @@ class PaperObserver(Observer):
             uio.init(w_t, T_t)
         if not smo.initialised:
             smo.init(w_o, w_w, self.load.at(self.r_w * w_w))
-        uio.correct(w_t, dt)                      # eq. (14), held sample, every step
+        t = meas.t
+        late_c = meas.late(OMEGA_T) or meas.late(OMEGA_E)
+        late_o = meas.late(OMEGA_OUT) or meas.late(self.wheel_a) or meas.late(self.wheel_b)
+        if self.late_c and not late_c:          # back after a gap: the UIO re-converges first
+            self.t_ok_c = t + self.settle_c
+        if self.late_o and not late_o:
+            self.t_ok_o = t + self.settle_o
+        self.late_c, self.late_o = late_c, late_o
+        if not late_c:
+            uio.correct(w_t, dt)                  # eq. (14), held sample, every step
         T_c = uio.T_c_hat
         T_L = self.load.at(self.r_w * smo.omega_w_hat)   # eq. (7), theta = 0
         T_o = smo.T_o_hat
         out_w_o, out_w_w = smo.omega_o_hat, smo.omega_w_hat
-        smo.step(w_o, w_w, T_L, dt)               # eq. (25)
+        if not late_o:
+            smo.step(w_o, w_w, T_L, dt)           # eq. (25); overdue inputs: held
         T_c1 = T_c2 = 0.0
         pair = active_pair(v[GEAR_ACTUAL], v[GEAR_TARGET], self.n_gears)
         ok = pair is not None
@@ -88,4 +108,6 @@ class PaperObserver(Observer):
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = T_c, T_c1, T_c2, T_o, T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = uio.omega_t_hat, out_w_o, out_w_w
         self.ok = ok
+        self.ok_o = not late_o and t >= self.t_ok_o
+        self.ok_c = not late_c and t >= self.t_ok_c and self.ok_o     # the split (eqs. 16-17) uses T_o
         uio.predict(dt, T_t)
