@@ -202,7 +202,7 @@ class ImprovedObserver(Observer):
         self.t_L = 0.0            # time the load torque has been averaging (s)
         self.n_uio = 0            # UIO corrections since initialisation
         self.res_o = 0.0          # low-passed twist-loop residual T_ref - T_o_hat (N m), signed
-        self.res_mag = 0.0        # ... and its magnitude (gates the wheel-speed bias)
+        self.res_mag = 0.0        # ... and its magnitude (with res_o: gates the wheel-speed bias)
         self.res_lim = 0.0        # its validity band at the last reference
         self.t_closed = 0.0       # time of the last closed-loop twist update
         self.ok_o_state = False   # T_o converged (hysteresis state)
@@ -341,10 +341,11 @@ class ImprovedObserver(Observer):
         carrier = self.mode_kind == MODE_CLUTCH1 or self.mode_kind == MODE_CLUTCH2
         # ---- wheel-speed scale bias straight from the time-aligned speed ratio, outside shifts (the
         #      twist rate then averages to zero; in a shift it is dT_o/dt / k_o, not a bias)
-        #      and only while the twist agrees with eq. (21)'s steady reference (the low-passed magnitude of
-        #      the loop residual inside twice its band): a shaft winding up or oscillating (a start in
-        #      motion) is not a bias
-        if w_new and self.a_o > 5.0 and carrier and not self.shifting and self.res_mag <= 2.0 * self.res_lim:
+        #      and not while the shaft oscillates against eq. (21)'s steady reference (a start in motion,
+        #      winding up): the loop residual is then large in magnitude (over twice its band) but not
+        #      in its mean; a bias shows as a residual of one sign
+        if (w_new and self.a_o > 5.0 and carrier and not self.shifting
+                and (self.res_mag <= 2.0 * self.res_lim or abs(self.res_o) >= 0.7 * self.res_mag)):
             h = tw.ts - self._t_beta_last
             self._t_beta_last = tw.ts
             if 0.0 < h < 0.2:
@@ -414,8 +415,7 @@ class ImprovedObserver(Observer):
         lim = self.res_abs + self.res_rel * abs(T_ref)
         big = RESEED_FACTOR * lim
         if abs(e) > big and abs(self.res_o) > big:
-            self.dth = (T_ref - self.b_o * self.tw_rate) / self.k_o
-            self.drift = 0.0
+            self.dth = (T_ref - self.b_o * self.tw_rate) / self.k_o     # (the learnt drift is kept)
             self.res_o = self.res_mag = 4.0 * lim
             self.res_lim = lim
             self.ok_o_state = False
