@@ -68,7 +68,8 @@ def test_grid_anchored_on_first_sample_and_uses_only_past_samples(cal):
 @pytest.mark.parametrize("variant", VARIANTS)
 def test_validity_needs_fresh_inputs_and_settling(cal, prod_samples, variant):
     """Never valid before the settling time; T_c valid right after it (measured 0.252 s), T_o once its
-    observer has converged (improved: its twist loop's residual, measured 0.51 s; paper 0.252 s). A 0.3 s
+    observer has converged (improved: its twist loop's residual, not before its designed settling 0.8 s;
+    paper 0.252 s). A 0.3 s
     turbine gap: invalid from the last sample + timeout at the latest, the observer held (not reset), T_c
     valid again as soon as it has re-converged (tests/test_obs_validity.py has the timings)."""
     core = EstimatorCore(cal, variant)
@@ -79,7 +80,7 @@ def test_validity_needs_fresh_inputs_and_settling(cal, prod_samples, variant):
     t0 = t[0]
     assert not valid[t < t0 + core.settle_time].any()
     assert valid_c[t > t0 + core.settle_time + 0.01].all()
-    assert valid[(t > t0 + 0.8) & (t < 2.0)].all()
+    assert valid[(t > t0 + 0.9) & (t < 2.0)].all()
     cut = [s for s in prod_samples if not (s[1] == "omega_t" and 1.0 <= s[0] < 1.3)]
     ests = run_core(EstimatorCore(cal, variant), cut)
     t = np.array([e.t for e in ests])

@@ -103,7 +103,7 @@ def test_a_gap_longer_than_the_hold_resets_and_settles_again(cal, samples, varia
     assert core.n_resets == 1
     t, v = flags(ests, "valid")
     assert not v[(t > 0.2 + core.timeout) & (t < back + core.settle_time)].any()
-    assert flags(ests, "valid_c")[1][(t > back + core.settle_time + 0.05) & (t < 1.15)].any()
+    assert flags(ests, "valid_c")[1][(t > back + core.settle_time + 0.05) & (t < 1.6)].any()
 
 
 def test_estimates_coast_while_an_input_is_stale(cal, samples):
@@ -194,7 +194,8 @@ def test_the_wheel_scale_bias_is_not_set_by_the_first_sample(cal):
 
 # ------------------------------------------------------------------ per output
 def test_T_c_is_valid_before_the_twist_loop_has_converged(cal, samples):
-    """Validity per output: T_c (3 UIO corrections) long before T_o (its residual), measured 0.25 / 0.5 s."""
+    """Validity per output: T_c (3 UIO corrections) long before T_o (its residual, not before the twist
+    loop's designed settling 0.8 s from the start), measured 0.25 / 0.81 s."""
     ests = run_core(EstimatorCore(cal, "improved"), samples)
     t_c, t_o = first_valid_after(ests, "valid_c", 0.0), first_valid_after(ests, "valid_o", 0.0)
     assert t_c <= 0.26 and t_c + 0.1 < t_o < 1.0

@@ -30,7 +30,7 @@ cdef class ImprovedObserver(Observer):
     cdef public double t_uio, T_t, t_a, dth, a_o, b_oo, a_w, b_ww, beta, drift, tw_rate, tw_slope
     cdef public double _t_beta_last, kappa, kappa_ecu, kappa_c, kappa_ecu_c, mode_ia, mode_ib, _J_o_now
     cdef public double _t_ref_last, _t_L_last
-    cdef public double b_sxx, b_sxy, t_L, res_mag, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
+    cdef public double b_sxx, b_sxy, t_L, res_mag, settle_o, t_init, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
     cdef public int n_uio_min
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref

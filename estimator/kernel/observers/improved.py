@@ -144,6 +144,10 @@ class ImprovedObserver(Observer):
         self.open_max = va.open_loop_max
         self.beta_settle = va.scale_bias_settle
         self.n_uio_min = 3          # UIO corrections after (re)initialisation before T_c is claimed
+        # from a start or reset T_o is claimed no earlier than the twist loop's designed 2 % settling: its
+        # residual cannot see an error of the reference itself (T_c_hat, J_o domega_o at a launch), which
+        # the loop averages only over its own time constant; after a gap the residual alone decides
+        self.settle_o = 4.0 / (im.zeta_o * im.omega_n_o)
         self.tc = ConverterMap(cal)
         self.uio = LumpedClutchUIO(d.J_t, im.omega_n_c, im.zeta_c)
         self.w_c, self.z_c = im.omega_n_o, im.zeta_o     # twist PI loop
@@ -205,6 +209,7 @@ class ImprovedObserver(Observer):
         self.res_mag = 0.0        # ... and its magnitude (with res_o: gates the wheel-speed bias)
         self.res_lim = 0.0        # its validity band at the last reference
         self.t_closed = 0.0       # time of the last closed-loop twist update
+        self.t_init = 0.0         # time of the (re)initialisation
         self.ok_o_state = False   # T_o converged (hysteresis state)
         self.need_ref = False     # an input of T_o had a gap: the loop must confirm T_o first
         self.n_reseed = 0         # twist re-seeded from the reference (diagnostics)
@@ -436,7 +441,8 @@ class ImprovedObserver(Observer):
         if self.ok_o_state:
             self.ok_o_state = a <= 2.0 * lim
         else:
-            self.ok_o_state = a <= lim and (self.t_beta >= self.beta_settle or self.low)
+            self.ok_o_state = (a <= lim and (self.t_beta >= self.beta_settle or self.low)
+                               and t - self.t_init >= self.settle_o)
         self.t_closed = t
         return False
 
@@ -531,6 +537,7 @@ class ImprovedObserver(Observer):
         self.res_mag = self.res_o
         self.ok_o_state = False
         self.t_closed = t
+        self.t_init = t
         self._t_ref_last = to.ts
         self._t_L_last = self._t_beta_last = tw.ts
         self.init = True

@@ -216,7 +216,7 @@ class KalmanObserver(Observer):
     def __init__(self, cal: "Calibration", dt: float, tuning: KalmanTuning | None = None):
         Observer.__init__(self)
         self.required = (OMEGA_E, OMEGA_T, OMEGA_OUT, GEAR_ACTUAL, GEAR_TARGET)
-        self.settle_time = 0.0      # validity from the innovations (ok_c, ok_o), not a timer
+        self.settle_time = 0.5      # its designed start-up (states beyond the speeds converge); then the innovations
         self.cal = cal
         self.dt = float(dt)
         if tuning is None:
