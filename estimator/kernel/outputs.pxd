@@ -25,8 +25,8 @@ cdef class OutputFrames:
     cdef public SignalLayout d_e_ok, d_th_ok, d_count, d_E1, d_E2, d_th1, d_th2
     cdef public list frames
     cdef public long long n_tx
-    cpdef void estimate(self, long long t_us, int valid, int step, double T_c, double T_c1, double T_c2,
-                        double T_o, double T_L, int split_valid=*, int out_valid=*)
+    cpdef void estimate(self, long long t_us, int valid_c, int valid_o, int step, double T_c, double T_c1,
+                        double T_c2, double T_o, double T_L, int split_valid=*)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)
     cpdef void bounds_frame(self, long long t_us, int step, EstimateBounds b)

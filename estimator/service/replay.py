@@ -40,6 +40,8 @@ log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
+#: each frame's own flag (valid = both): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid
+FRAME_VALID_FIELDS = ("valid_c", "valid_o")
 #: bytes of a candump log read per block (the kernel's output is written after each)
 BLOCK = 1 << 22
 
@@ -74,8 +76,8 @@ def csv_row(r) -> str:
 
 class EstimateCollector:
     """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows: kept in compact
-    columns (8 bytes a value: `arrays()`), and/or handed to `sink(row)` as they come (`keep=False`: only
-    that, nothing grows with the log)."""
+    columns (8 bytes a value: `arrays()`, EST_FIELDS + each frame's own flag FRAME_VALID_FIELDS), and/or
+    handed to `sink(row)` (EST_FIELDS) as they come (`keep=False`: only that, nothing grows with the log)."""
 
     def __init__(self, codec, tx_ids: dict[str, int], outputs: tuple | None = None, *, sink=None,
                  keep: bool = True):
@@ -91,7 +93,7 @@ class EstimateCollector:
         self._s = codec.message(STATUS_MSG)
         self.sink = sink
         self.keep = keep
-        self.cols = [array("d") for _ in EST_FIELDS]
+        self.cols = [array("d") for _ in EST_FIELDS + FRAME_VALID_FIELDS]
         self.state_t, self.state = array("d"), array("b")
         self.n = 0
         self._pending = None
@@ -115,7 +117,7 @@ class EstimateCollector:
             if self.sink is not None:
                 self.sink(row)
             if self.keep:
-                for col, v in zip(self.cols, row):
+                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"])):
                     col.append(v)
         elif aid == self.status_id and self.keep:
             self.state_t.append(t)
@@ -132,8 +134,9 @@ class EstimateCollector:
     def arrays(self) -> dict[str, np.ndarray]:
         import numpy as np
 
-        out = {k: np.array(col, dtype=float) for k, col in zip(EST_FIELDS, self.cols)}
-        out["valid"] = out["valid"].astype(bool)
+        out = {k: np.array(col, dtype=float) for k, col in zip(EST_FIELDS + FRAME_VALID_FIELDS, self.cols)}
+        for k in ("valid",) + FRAME_VALID_FIELDS:
+            out[k] = out[k].astype(bool)
         return out
 
 
