@@ -24,7 +24,8 @@ cdef class Pipeline:
     cdef public bint every_input, has_estimate, ever_valid, silent, has_last, has_last_input, has_sent
     cdef public bint has_end, has_base
     cdef public long long period_us, silence_us, horizon_us, step_time_ns, last_us, next_k, last_input_us
-    cdef public long long sent_step, e2e_at_status, t_end_us, base_start_us, covered_us
+    cdef public long long sent_step, e2e_at_status, t_end_us, base_start_us, covered_us, epoch_us
+    cdef public bint has_epoch
     cdef public double dt
     cdef public long long n_frames_rx, n_frames_input, n_frames_rejected, n_frames_ignored, n_frames_own
     cdef public long long n_late_frames, n_frames_tx, n_estimates, n_steps, n_resumes, n_resets

@@ -155,6 +155,12 @@ class Pipeline:
         self.has_base = False
         self.base_start_us = 0     # first input frame of the current time base
         self.covered_us = 0        # input time covered by earlier time bases
+        # the kernel's clock (inputs, core, observers) runs in seconds since `epoch_us`, fixed at the first
+        # input-ID frame (floored to the tx period, the grid stays where it is): its float arithmetic is then
+        # the same whatever the log's epoch (a Unix-time stamp of 1.8e9 s has 0.24 us resolution as a
+        # double, and time differences compared against thresholds flip with it)
+        self.epoch_us = 0
+        self.has_epoch = False
 
     @classmethod
     def from_setup(cls, setup, variant: str | None = None, timer=None) -> "Pipeline":
@@ -359,8 +365,7 @@ class Pipeline:
             if self.next_k * self.period_us <= t_us:
                 self._run_grid(t_us)
             self.last_us = t_us
-        t = t_us / 1e6
-        self.frame_t = t
+        self.frame_t = t_us / 1e6
         self.has_frame = True
         if had_last and (not self.has_end or t_us > self.t_end_us):
             self.t_end_us = t_us
@@ -369,12 +374,16 @@ class Pipeline:
         if m is None or (flags & F_EXTENDED != 0) != m.extended:
             self.n_frames_ignored += 1     # not ours (11/29-bit IDs are different frames)
             if self.tap_ids and aid in self.tap_ids:
-                self.tapped.append((t, aid, bytes(data[:n])))
+                self.tapped.append((self.frame_t, aid, bytes(data[:n])))
             return
         if flags & (F_REMOTE | F_ERROR):    # no data: counted as remote / error frame, never as a DLC error
             self.inputs.not_data(m, K_REMOTE if flags & F_REMOTE else K_ERROR_FRAME)
             self.n_frames_rejected += 1
             return
+        if not self.has_epoch:
+            self.epoch_us = t_us - t_us % self.period_us
+            self.has_epoch = True
+        t = (t_us - self.epoch_us) / 1e6            # kernel time
         k = self.inputs.take(m, data, n, t)
         if k < 0:
             self.n_frames_rejected += 1
@@ -434,12 +443,12 @@ class Pipeline:
 
     def _tick(self, k: int) -> None:
         g_us = k * self.period_us
-        g = g_us / 1e6
+        g = (g_us - self.epoch_us) / 1e6            # kernel time
         mask = self.inputs.poll_timeouts(g)
         self.timeout_mask = mask
         inputs = self.inputs
         if inputs.n_invalid:
-            self._advance(self.last_us / 1e6)    # steps up to the last event see the samples as valid
+            self._advance((self.last_us - self.epoch_us) / 1e6)    # steps up to the last event see the samples as valid
             for j in range(inputs.n_invalid):
                 self.core.invalidate(inputs.invalid_meas[j])
         if not self.has_last_input or g_us - self.last_input_us >= self.silence_us:

@@ -92,14 +92,14 @@ def test_a_time_jump_restarts_the_time_base_and_estimates_recover(tmp_path, driv
 
 @pytest.mark.parametrize("engine", ENGINES_T)
 def test_a_log_stamped_in_unix_time_gives_the_same_estimates(tmp_path, drive, clean, engine):
-    """The drive shifted to a Unix-time base (a real candump log): the same estimate sequence."""
+    """The drive shifted to a Unix-time base (a real candump log): the same output frames bit for bit,
+    stamped `shift` later (the kernel's clock runs from the first input frame: its float arithmetic does
+    not depend on the epoch; before, improved's T_o turned valid one frame later at 1.8e9 s)."""
     shift = 1_797_140_000_000_000                       # a whole number of tx periods
     r, _ = run_case(tmp_path, [replace(f, us=f.us + shift) for f in drive], engine)
-    ref = clean[engine].estimates()
-    est = r.estimates()
-    assert len(est) == len(ref)
-    assert [e["valid"] for e in est] == [e["valid"] for e in ref]
-    assert max(abs(a["T_c"] - b["T_c"]) for a, b in zip(est, ref)) <= 1.0       # 2 LSB of the frame
+    ref = clean[engine].frames
+    assert len(r.frames) == len(ref) and r.estimates()
+    assert [(f.us - shift, f.can_id, f.data) for f in r.frames] == [(f.us, f.can_id, f.data) for f in ref]
 
 
 @pytest.mark.parametrize("engine", ENGINES_T)
