@@ -165,9 +165,44 @@ def test_hyundai_t_c_is_valid_and_accurate(variant):
 
 #: what was achieved, with ~10 % margin. Measured (upshift-1-2, production sensors, seed 3; shift window /
 #: whole drive): paper 4.21 / 3.25 %, improved 2.73 / 2.13 %, kalman 2.80 / 2.23 % -- on our own full bus
-#: the same drive gives 4.21 / 2.84 / 3.73 % (shift). improved and kalman meet the fleet's T_c goal
+#: the same drive gives 4.21 / 2.72 / 3.73 % (shift). improved and kalman meet the fleet's T_c goal
 #: (TC_GOAL, 4 %); paper (as printed, held samples) misses it by 0.2 points here as on the full bus.
 TC_LIMIT = {"paper": 0.046, "improved": 0.03, "kalman": 0.031}
+
+
+@pytest.mark.parametrize("bus", ["hyundai_2015_ccan", "ours"])
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_t_c_valid_means_its_error_is_small_on_either_bus(variant, bus):
+    """Validity is a claim about the error, on the reduced bus as on the full one: the drive, and the drive
+    with the turbine-speed message silent 1.40-1.55 s (in the upshift's inertia phase). Flagged valid
+    (after SETTLE), T_c is within VALID_ERR of the drive's peak |T_c| of the truth; while the input is stale
+    it is never valid.
+    kalman on the Hyundai C-CAN before the fix: invalid 1.38-1.96 s of the clean shift with the error
+    <= 21 N m (its engine-speed innovations, 15-45 sigma without ECU torque, counted as T_c's evidence),
+    and valid 350 N m off at the first turbine sample after the gap (hysteresis on from before it).
+    Measured max |error| while valid, clean / gap, N m of a 288 N m peak (the same on both buses unless
+    given as Hyundai, ours): paper 35.7 / 45.0, improved 20.2, 21.2 / 20.2, 21.2, kalman 22.2, 15.4 /
+    15.1, 19.3; while invalid in the gap drive up to 797 / 40 / 351, 236."""
+    drive_at, truth, t_end, stamps = sim_drive()
+    s = setup_of(bus)
+    frames, _ = encode_drive(s, drive_at, t_end, send_times(s.signal_map, stamps))
+    tid = s.codec.message(s.signal_map.mappings["omega_t"].message).frame_id
+    gap = [m for m in frames if not (m.arbitration_id == tid and 1.40 <= m.timestamp < 1.55)]
+    tt, tc = np.asarray(truth["t"]), np.asarray(truth["T_c"])
+    peak = np.max(np.abs(tc))
+    for name, fr in (("clean", None), ("gap", gap)):
+        r = runs(bus)[variant] if fr is None else replay(s, variant, fr, t_end)
+        i = np.clip(np.searchsorted(tt, r["t"], side="right") - 1, 0, len(tt) - 1)
+        err = np.abs(r["T_c"] - tc[i])
+        v = r["valid_T_c"] & (r["t"] >= SETTLE)
+        assert v.any() and err[v].max() <= VALID_ERR[variant] * peak, (name, err[v].max())
+        if name == "gap":
+            assert not r["valid_T_c"][(r["t"] > 1.45) & (r["t"] < 1.55)].any()     # stale: never valid
+
+
+#: |T_c error| while valid, fraction of the drive's peak: achieved (see above) with margin; paper as printed
+#: (held samples) lags more in the shift
+VALID_ERR = {"paper": 0.17, "improved": 0.1, "kalman": 0.1}
 
 
 def test_a_core_on_a_bus_without_the_output_side_never_claims_it():

@@ -416,7 +416,8 @@ class KalmanObserver(Observer):
         wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) else x[IT]
         T_p, tr, _ = self.converter(we, wt)
         T_e = v[T_E_ECU]
-        if not (meas.valid[T_E_ECU] and math.isfinite(T_e)):
+        has_te = meas.valid[T_E_ECU] and math.isfinite(T_e)
+        if not has_te:
             T_e = T_p + x[IP]           # no ECU torque: the engine equation carries no information
         braking = meas.valid[P_BRAKE] and math.isfinite(v[P_BRAKE]) and v[P_BRAKE] > 1e4
         # eq. (7) linearised at the current wheel-speed estimate: T_L ≈ c_roll + c_aero ω² ≈ u2 + 2c ω̂ ω
@@ -443,7 +444,12 @@ class KalmanObserver(Observer):
         for name, mi, idx, r in (("omega_e", OMEGA_E, IE, nz["r_e"]), ("omega_t", OMEGA_T, IT, nz["r_t"])):
             if meas.is_new[mi] and math.isfinite(v[mi]):
                 nu, s = kf_update(x, P, v[mi], idx, r)
-                self.nis_c += NIS_GAIN * (float(nu * nu / s) - self.nis_c)
+                # the engine speed's innovation is evidence about T_c only through eq. (1) with the ECU
+                # torque; without it (a bus that has none, a step where it is invalid) eq. (1) predicts
+                # a constant speed and its innovation is the engine's whole acceleration (15-45 sigma on
+                # the Hyundai C-CAN), which says nothing about T_c: not counted
+                if mi == OMEGA_T or has_te:
+                    self.nis_c += NIS_GAIN * (float(nu * nu / s) - self.nis_c)
                 if rec:
                     self.innovations.setdefault(name, []).append(nu / math.sqrt(s))
         if out and meas.is_new[OMEGA_OUT] and math.isfinite(v[OMEGA_OUT]):
@@ -494,13 +500,24 @@ class KalmanObserver(Observer):
         T_o = self.k_o * x[ITH] + self.b_o * (x[IO] - x[IW])
         T_L = self.c_roll + self.c_aero * x[IW] * x[IW] + x[IL]
         self.ok = math.isfinite(float(x.sum())) and (active != 0 or not self.has_gears)
+        # an input overdue (Measurements.late: as the pipeline's input timeouts) is a gap: the estimate
+        # is not claimed, and once the input is back its consistency has to be shown again from
+        # NIS_START (the statistic from before the gap is not evidence about the first innovations
+        # after it: on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c 350 N m
+        # off, flagged valid, the hysteresis still on from before)
+        late_c = meas.late(OMEGA_T) or meas.late(OMEGA_E)
+        late_o = out and meas.late(OMEGA_OUT)
+        if late_c:
+            self.nis_c = NIS_START
+            self.cons_c = False
+        if late_o:
+            self.nis_o = NIS_START
+            self.cons_o = False
         self.cons_c = self.nis_c < (NIS_OFF_C if self.cons_c else NIS_ON_C)
         self.cons_o = self.nis_o < (NIS_OFF_O if self.cons_o else NIS_ON_O)
-        # ... and no input overdue (Measurements.late: as the pipeline's input timeouts); without the
-        # output side T_o is not estimated and T_c does not lean on it
-        self.ok_o = out and self.cons_o and not meas.late(OMEGA_OUT)
-        self.ok_c = (self.cons_c and not (meas.late(OMEGA_T) or meas.late(OMEGA_E))
-                     and (self.ok_o or not out))     # T_c1, T_c2: coupled to T_o
+        # without the output side T_o is not estimated and T_c does not lean on it
+        self.ok_o = out and self.cons_o and not late_o
+        self.ok_c = self.cons_c and not late_c and (self.ok_o or not out)     # T_c1, T_c2: coupled to T_o
         self.T_c, self.T_c1, self.T_c2 = float(x[IC1] + x[IC2]), float(x[IC1]), float(x[IC2])
         self.T_o, self.T_L = float(T_o), float(T_L)
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = float(x[IT]), float(x[IO]), float(x[IW])
