@@ -182,7 +182,7 @@ def test_t_c_valid_means_its_error_is_small_on_either_bus(variant, bus):
     and valid 350 N m off at the first turbine sample after the gap (hysteresis on from before it).
     Measured max |error| while valid, clean / gap, N m of a 288 N m peak (the same on both buses unless
     given as Hyundai, ours): paper 35.7 / 45.0, improved 20.2, 21.2 / 20.2, 21.2, kalman 22.2, 15.4 /
-    15.1, 19.3; while invalid in the gap drive up to 797 / 40 / 351, 236."""
+    22.2, 19.3; while invalid in the gap drive up to 797 / 40 / 351, 236."""
     drive_at, truth, t_end, stamps = sim_drive()
     s = setup_of(bus)
     frames, _ = encode_drive(s, drive_at, t_end, send_times(s.signal_map, stamps))

@@ -501,17 +501,18 @@ class KalmanObserver(Observer):
         T_L = self.c_roll + self.c_aero * x[IW] * x[IW] + x[IL]
         self.ok = math.isfinite(float(x.sum())) and (active != 0 or not self.has_gears)
         # an input overdue (Measurements.late: as the pipeline's input timeouts) is a gap: the estimate
-        # is not claimed, and once the input is back its consistency has to be shown again from
-        # NIS_START (the statistic from before the gap is not evidence about the first innovations
-        # after it: on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c 350 N m
-        # off, flagged valid, the hysteresis still on from before)
+        # is not claimed, and once the input is back its innovations have to show consistency again:
+        # the statistic is held at least at its entry threshold and the hysteresis is off, so the first
+        # innovation after the gap decides (the statistic from before the gap is no evidence about it:
+        # on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c 350 N m off, and
+        # was flagged valid with the hysteresis still on from before the gap)
         late_c = meas.late(OMEGA_T) or meas.late(OMEGA_E)
         late_o = out and meas.late(OMEGA_OUT)
         if late_c:
-            self.nis_c = NIS_START
+            self.nis_c = max(self.nis_c, NIS_ON_C)
             self.cons_c = False
         if late_o:
-            self.nis_o = NIS_START
+            self.nis_o = max(self.nis_o, NIS_ON_O)
             self.cons_o = False
         self.cons_c = self.nis_c < (NIS_OFF_C if self.cons_c else NIS_ON_C)
         self.cons_o = self.nis_o < (NIS_OFF_O if self.cons_o else NIS_ON_O)
