@@ -110,8 +110,12 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("map_uncertainty_coast", 0.0, 10.0), _k("ecu_rate_coast", 0.0, 100.0, "1/s"),
         _k("kappa_limit_coast", 0.0, 1.0),
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
+        _k("slope_min_interval", 0.0, 0.1, "s"),
     ),
-    "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s")),
+    "validity": (_k("timeout", 0.001, 10.0, "s"), _k("settle_time", 0.0, 60.0, "s"),
+                 _k("hold_time", 0.0, 60.0, "s"), _k("residual_T_o", 0.0, 1e5, "N m"),
+                 _k("residual_T_o_rel", 0.0, 10.0), _k("omega_residual", 0.01, 1000.0, "rad/s"),
+                 _k("open_loop_max", 0.0, 60.0, "s"), _k("scale_bias_settle", 0.0, 60.0, "s")),
     # clutch diagnostics (issue 13 item 4; estimator/kernel/diagnostics.py)
     "diagnostics": (
         _k("slip_min", 0.0, 100.0, "rad/s"), _k("max_gap", 0.001, 10.0, "s"),
