@@ -13,7 +13,7 @@
    the thread), the sender thread's own share apart, and recv() -> send() latency (median / p99).
 
     .venv/bin/python benchmarks/bench_service.py [--hour] [--variants improved,paper,kalman]
-        [--warm 3] [--former REV] [--live-s 20] [--skip-process] [--skip-live]
+        [--warm 3] [--former REV] [--plain-max-min MIN] [--live-s 20] [--skip-process] [--skip-live]
 
 Goals (issue 10): replay process wall vs naive: 1-hour >= 8x, 10-minute >= 3x (first run included); plain
 Python no slower than the former reference; pipeline CPU <= 20 us per input frame; daemon <= 5 % of a core
@@ -138,7 +138,7 @@ def former_worktree(rev: str) -> Path:
     return wt
 
 
-def process_section(minutes_list, variants, warm: int, former: str | None) -> list[dict]:
+def process_section(minutes_list, variants, warm: int, former: str | None, plain_max: float = 1e9) -> list[dict]:
     rows = []
     print("\n== 1. replay as the CLI runs it (process wall, start-up included; first run | median of warm) ==")
     print(f"   load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -153,14 +153,15 @@ def process_section(minutes_list, variants, warm: int, former: str | None) -> li
             naive = first_and_warm([sys.executable, "-c", NAIVE, str(log), str(ROOT / "dbc" / "clutch_torque.dbc")],
                                    warm)
             print(f"\n   {minutes:g}-minute log: {nf} frames, {secs:.0f} s of driving")
-            print(f"   {'what':<34} {'first s':>8} {'warm s':>8} {'CPU s':>7} {'x real':>7} {'x naive':>8}")
+            print(f"   {'what':<34} {'first s':>8} {'warm s':>8} {'CPU s':>7} {'x real':>7} {'x naive':>8} "
+                  f"{'x naive CPU':>11}")
 
             def row(name, r):
                 ratio = naive["warm"] / r["warm"]
                 print(f"   {name:<34} {r['first']:8.2f} {r['warm']:8.2f} {r['cpu']:7.2f} {secs / r['warm']:7.0f} "
-                      f"{ratio:8.2f}  (first run {naive['first'] / r['first']:.2f}x)")
+                      f"{ratio:8.2f} {naive['cpu'] / r['cpu']:11.2f}  (first run {naive['first'] / r['first']:.2f}x)")
                 rows.append({"log_min": minutes, "what": name, **{k: v for k, v in r.items() if k != "stderr"},
-                             "x_real": secs / r["warm"], "x_naive_warm": ratio,
+                             "x_real": secs / r["warm"], "x_naive_warm": ratio, "x_naive_cpu": naive["cpu"] / r["cpu"],
                              "x_naive_first": naive["first"] / r["first"], "frames": nf})
 
             row("naive python-can + cantools loop", naive)
@@ -169,9 +170,12 @@ def process_section(minutes_list, variants, warm: int, former: str | None) -> li
                     print(f"   {'estimator replay, kalman':<34} (skipped on the long log: numpy per step)")
                     continue
                 row(f"estimator replay, {v}", first_and_warm(estimator_cmd(log, out, v), warm))
+            if minutes > plain_max:
+                print(f"   {'  plain Python kernel':<34} (skipped on this log: --plain-max-min {plain_max:g})")
+                continue
             plain_env = dict(os.environ, CTE_PURE_PYTHON="1")
-            row("  same, plain Python kernel (improved)", first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1),
-                                                                   env=plain_env))
+            row("  same, plain Python kernel (improved)",
+                first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1), env=plain_env))
             if former:
                 wt = former_worktree(former)
                 env = dict(os.environ, PYTHONPATH=str(wt))
@@ -303,13 +307,15 @@ def main() -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--warm", type=int, default=3, help="warm runs after the first (median taken)")
     ap.add_argument("--former", metavar="REV", help="also time the former reference engine of this commit")
+    ap.add_argument("--plain-max-min", type=float, default=1e9, metavar="MIN",
+                    help="the plain-Python kernel (and --former) only on logs up to MIN minutes")
     ap.add_argument("--live-s", type=float, default=20.0)
     ap.add_argument("--skip-process", action="store_true")
     ap.add_argument("--skip-live", action="store_true")
     a = ap.parse_args()
     variants = [v for v in a.variants.split(",") if v]
     if not a.skip_process:
-        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former)
+        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former, a.plain_max_min)
     in_process_section(variants)
     if not a.skip_live:
         live_section(a.live_s)

@@ -1,5 +1,6 @@
 # Types of estimator/kernel/inputs.py for the Cython build (declarations only).
 cimport cython
+from libc.math cimport fabs
 from dbc.layout cimport MessageLayout, SignalLayout, round_half_even
 from estimator.kernel.checks cimport MessageCheck
 from estimator.kernel.plausibility cimport Plausibility
@@ -12,6 +13,9 @@ cdef class MapEntry:
     cdef public bint is_int
     cdef public tuple invalid
     cdef public object remap
+
+@cython.locals(w=double)
+cpdef bint _maybe_invalid(double v, tuple invalid)
 
 cdef class InputMessage:
     cdef public MessageCheck check

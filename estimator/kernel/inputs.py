@@ -26,6 +26,8 @@ if not cython.compiled:                # compiled: C enum members of the same va
 from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (inputs.pxd)
+    from math import fabs
+
     from dbc.layout import round_half_even
 from estimator.kernel.checks import MessageCheck
 from estimator.kernel.contract import E2E_KINDS, KIND_NAMES, MEASUREMENT_INDEX, MEASUREMENT_NAMES
@@ -52,6 +54,18 @@ class MapEntry:
         self.is_int = is_int
         self.invalid = tuple(invalid)           # DBC values (rounded to 1e-6) meaning "no valid value"
         self.remap = dict(remap) if remap else None
+
+
+def _maybe_invalid(v: float, invalid: tuple) -> bool:
+    """False only where round(v, 6) cannot be one of `invalid` (so that round() runs only near them).
+
+    round(v, 6) == w implies |v - w| <= 5e-7 + ulp(w) / 2 (v to 6 decimals, then to the nearest double):
+    inside 1e-6 + 1e-12 |w|. An infinite w matches only v == w; a NaN never matches (as `in` with a new
+    float: never the same object). Compiled only (plain Python: `in` on the tuple is cheaper than this)."""
+    for w in invalid:
+        if v == w or fabs(v - w) <= 1e-6 + 1e-12 * fabs(w):
+            return True
+    return False
 
 
 class InputMessage:
@@ -167,7 +181,8 @@ class InputStage:
                     n_pend += 1
                 continue
             v = s.value
-            if e.invalid and round(v, 6) in e.invalid:      # the signal map's not-available values
+            if e.invalid and (not cython.compiled or _maybe_invalid(v, e.invalid)) and round(v, 6) in e.invalid:
+                # the signal map's not-available values (compiled: round() only near one of them)
                 plaus.not_available(e.meas, t)
                 self.pend[n_pend] = e.meas
                 n_pend += 1

@@ -45,6 +45,8 @@ class OurMessage:
         c = self.counter
         self.counter = (c + 1) & 0x0F
         encode(self.layout, c, self.buf)
+        if cython.compiled:             # a C array's slice is a new bytes object already
+            return self.buf[:self.layout.length]
         return bytes(self.buf[:self.layout.length])
 
 

@@ -40,8 +40,12 @@ log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
-#: bytes of a candump log read per block (the kernel's output is written after each)
+#: bytes of a candump log read per block
 BLOCK = 1 << 22
+#: bytes of a block scanned before the kernel's output is written (whole lines): the output frames of a
+#: slice die young (few thousand tuples), so the garbage collector never walks them in a full collection
+#: (a whole block's output, ~80,000 tuples, cost ~7 % of the replay's CPU)
+SLICE = 1 << 16
 
 
 def open_log(path, channel=None):
@@ -482,11 +486,17 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
                     cut = data.rfind(b"\n") + 1
                 else:
                     cut = len(data)
-                scan.scan(pipeline, data, 0, cut)
-                if out.channel is None and scan.first_channel is not None:
-                    out.channel = scan.first_channel.decode("ascii") or "can0"
+                pos = 0
+                while pos < cut:            # slices of whole lines (ending after a \n, or at cut)
+                    stop = data.rfind(b"\n", pos, min(pos + SLICE, cut)) + 1
+                    if stop <= pos:
+                        stop = data.find(b"\n", pos + SLICE, cut) + 1 or cut
+                    scan.scan(pipeline, data, pos, stop)
+                    if out.channel is None and scan.first_channel is not None:
+                        out.channel = scan.first_channel.decode("ascii") or "can0"
+                    out.frames(pipeline.take_frames())
+                    pos = stop
                 rest = data[cut:]
-                out.frames(pipeline.take_frames())
                 if progress is not None and block:
                     progress(done + n_read, total)
                 if not block:

@@ -17,20 +17,22 @@ cdef class CandumpScan:
     cdef public bytes run_channel
     cdef unsigned char data[8]
     cpdef void flush_channels(self)
-    @cython.locals(i=cython.Py_ssize_t, j=cython.Py_ssize_t, nxt=cython.Py_ssize_t)
+    @cython.locals(i=cython.Py_ssize_t, j=cython.Py_ssize_t, nxt=cython.Py_ssize_t, b=cython.p_const_uchar)
     cpdef void scan(self, Pipeline pipe, bytes buf, Py_ssize_t start, Py_ssize_t end)
     @cython.locals(k=cython.Py_ssize_t)
-    cdef Py_ssize_t _next_newline(self, bytes buf, Py_ssize_t j, Py_ssize_t end)
+    cdef Py_ssize_t _next_newline(self, const unsigned char* buf, Py_ssize_t j, Py_ssize_t end)
     @cython.locals(p=cython.Py_ssize_t, sec=cython.longlong, nd=int, fns=cython.longlong, nf=int,
                    c0=cython.Py_ssize_t, c1=cython.Py_ssize_t, h0=cython.Py_ssize_t, arb=cython.longlong,
                    d=int, nh=int, ext=bint, n=int, hi=int, lo=int, ts=double)
-    cdef bint _fast(self, Pipeline pipe, bytes buf, Py_ssize_t i, Py_ssize_t j)
+    cdef bint _fast(self, Pipeline pipe, const unsigned char* buf, Py_ssize_t i, Py_ssize_t j)
 
 @cython.locals(k=cython.Py_ssize_t)
-cdef bint _same(bytes buf, Py_ssize_t a, Py_ssize_t b, bytes name)
+cdef bint _same(const unsigned char* buf, Py_ssize_t a, Py_ssize_t b, bytes name)
 
-@cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, digits=bytearray, hx=bytes, p=cython.Py_ssize_t,
+@cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, digits=bytearray, hx=cython.p_const_uchar,
+               p=cython.Py_ssize_t,
                n=cython.Py_ssize_t, t=cython.longlong, neg=bint, sec=cython.longlong, frac=cython.longlong,
                nd=cython.Py_ssize_t, k=cython.Py_ssize_t, a=cython.longlong, b=int, data=bytes,
-               t_us=cython.longlong, aid=cython.longlong, ext=bint)
+               t_us=cython.longlong, aid=cython.longlong, ext=bint, o=cython.p_uchar, dg=cython.p_uchar,
+               d=cython.p_const_uchar, cp=cython.p_const_uchar)
 cpdef str format_frames(list frames, str channel)

@@ -78,31 +78,32 @@ class CandumpScan:
 
     def scan(self, pipe, buf: bytes, start: int, end: int) -> None:
         """Every line of buf[start:end] (whole lines; the last may lack its newline at the end of a file)."""
+        b = buf                             # compiled: the bytes' own memory (no bounds-checked index)
         i = start
         while i < end:
             j = i
-            while j < end and buf[j] != 10 and buf[j] != 13:
+            while j < end and b[j] != 10 and b[j] != 13:
                 j += 1
             nxt = j + 1
-            if j < end and buf[j] == 13:
-                if j + 1 < end and buf[j + 1] == 10:
+            if j < end and b[j] == 13:
+                if j + 1 < end and b[j + 1] == 10:
                     nxt = j + 2
                 else:                       # a lone \r: the reader's universal newlines split there
-                    nxt = self._next_newline(buf, j, end)
+                    nxt = self._next_newline(b, j, end)
             if nxt > end:
                 nxt = end
-            if not self._fast(pipe, buf, i, j):
+            if not self._fast(pipe, b, i, j):
                 self.slow(pipe, buf[i:nxt])
             i = nxt
 
-    def _next_newline(self, buf: bytes, j: int, end: int) -> int:
+    def _next_newline(self, buf, j: int, end: int) -> int:
         """A lone \\r at j: the slow path gets everything up to the next \\n (it splits like the reader)."""
         k = j + 1
         while k < end and buf[k] != 10:
             k += 1
         return k + 1
 
-    def _fast(self, pipe, buf: bytes, i: int, j: int) -> bool:
+    def _fast(self, pipe, buf, i: int, j: int) -> bool:
         """Take buf[i:j] if it is a fast line (see module docstring), else False (nothing taken)."""
         if j - i < 10 or buf[i] != 40:                     # "("
             return False
@@ -190,7 +191,7 @@ class CandumpScan:
         return True
 
 
-def _same(buf: bytes, a: int, b: int, name: bytes) -> bool:
+def _same(buf, a: int, b: int, name: bytes) -> bool:
     """buf[a:b] == name."""
     if b - a != len(name):
         return False
@@ -223,13 +224,17 @@ def format_frames(frames: list, channel: str) -> str:
     ch = channel.encode("ascii", "replace")
     nch = len(ch)
     out = bytearray(len(frames) * (48 + nch))
+    o = out                            # compiled: pointers into the buffers (no bounds-checked index)
     digits = bytearray(24)
+    dg = digits
     hx = _HEX_DIGITS
+    cp = ch
     p = 0
     for t_us, aid, ext, data in frames:
         n = len(data)
         if p + 48 + nch + 2 * n > len(out):
             out.extend(bytes(len(out) + 48 + nch + 2 * n))
+            o = out                    # (moved)
         t = t_us
         neg = t < 0
         if neg:
@@ -239,51 +244,52 @@ def format_frames(frames: list, channel: str) -> str:
         if neg and frac:               # floor division of a negative stamp, as Python's // and %
             sec += 1
             frac = 1000000 - frac
-        out[p] = 40                    # (
+        o[p] = 40                      # (
         p += 1
         if neg:
-            out[p] = 45                # -
+            o[p] = 45                  # -
             p += 1
         nd = 0
         while True:
-            digits[nd] = 48 + sec % 10
+            dg[nd] = 48 + sec % 10
             nd += 1
             sec //= 10
             if sec == 0:
                 break
         while nd:
             nd -= 1
-            out[p] = digits[nd]
+            o[p] = dg[nd]
             p += 1
-        out[p] = 46                    # .
+        o[p] = 46                      # .
         k = 5
         while k >= 0:
-            out[p + 1 + k] = 48 + frac % 10
+            o[p + 1 + k] = 48 + frac % 10
             frac //= 10
             k -= 1
-        out[p + 7] = 41                # )
-        out[p + 8] = 32
+        o[p + 7] = 41                  # )
+        o[p + 8] = 32
         p += 9
         for k in range(nch):
-            out[p + k] = ch[k]
+            o[p + k] = cp[k]
         p += nch
-        out[p] = 32
+        o[p] = 32
         p += 1
         a = aid if ext else aid & 0x7FF
         nd = 8 if ext else 3
         k = nd - 1
         while k >= 0:
-            out[p + k] = hx[a & 15]
+            o[p + k] = hx[a & 15]
             a >>= 4
             k -= 1
         p += nd
-        out[p] = 35                    # #
+        o[p] = 35                      # #
         p += 1
+        d = data
         for k in range(n):
-            b = data[k]
-            out[p] = hx[b >> 4]
-            out[p + 1] = hx[b & 15]
+            b = d[k]
+            o[p] = hx[b >> 4]
+            o[p + 1] = hx[b & 15]
             p += 2
-        out[p] = 10
+        o[p] = 10
         p += 1
     return out[:p].decode("ascii")
