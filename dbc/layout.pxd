@@ -33,7 +33,7 @@ cpdef void decode_bytes(MessageLayout lay, bytes data)
 @cython.locals(parent=SignalLayout, raw=cython.ulonglong)
 cdef void _decode_one(MessageLayout lay, SignalLayout s, const unsigned char* data)
 @cython.locals(r=cython.ulonglong, j=int, shift=int, b=int)
-cdef void put_raw(SignalLayout s, unsigned char* buf, unsigned long long raw)
+cdef void put_raw(SignalLayout s, unsigned char* buf, unsigned long long raw) noexcept
 @cython.locals(r=object, x=double)
 cpdef unsigned long long raw_of(SignalLayout s, double v)
 @cython.locals(f=double, d=double, r=cython.longlong)

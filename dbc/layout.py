@@ -211,7 +211,8 @@ def round_half_even(x: float) -> int:
     (|x| < 2**52: x - floor(x) is exact there)."""
     f = floor(x)
     d = x - f
-    r = cython.cast(cython.longlong, f)
+    # (plain Python: math.floor is an int already; Cython's shadow cast() would cost ~10 % of a replay)
+    r = cython.cast(cython.longlong, f) if cython.compiled else f
     if d > 0.5 or (d == 0.5 and r % 2 != 0):
         return r + 1
     return r

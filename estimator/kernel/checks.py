@@ -164,7 +164,7 @@ class MessageCheck:
             s = p.signal
             if not s.present:
                 return -1
-            c |= cython.cast(cython.longlong, s.raw) << p.shift
+            c |= (cython.cast(cython.longlong, s.raw) if cython.compiled else s.raw) << p.shift
         return c
 
     def _alive(self, c: int, t: float) -> int:

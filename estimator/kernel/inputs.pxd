@@ -40,6 +40,10 @@ cdef class InputStage:
     cdef bint sample_ok[MAX_SAMPLES]
     cdef int invalid_meas[MAX_SAMPLES]
     cdef int pend[MAX_SAMPLES]
+    cdef int slot[2048]
+
+    @cython.locals(j=int)
+    cdef InputMessage message_of(self, long arbitration_id)
 
     @cython.locals(chk=MessageCheck, kind=int, bad=int, k=int, e=MapEntry, s=SignalLayout, v=double,
                    iv=object, x=double, plaus=Plausibility, n_pend=int, nx=int, j=int)

@@ -129,6 +129,13 @@ class InputStage:
         stale = calibration.validity.timeout if calibration is not None else 0.1
         self.plaus = Plausibility(calibration, mapped, stale)
         self.input_ids = frozenset(self.by_id)
+        if cython.compiled:                 # 11-bit IDs -> 1 + index in messages (0: not an input)
+            for j in range(2048):
+                self.slot[j] = 0
+            for j in range(len(self.messages)):
+                fid = self.messages[j].frame_id
+                if 0 <= fid < 2048:
+                    self.slot[fid] = j + 1
         self.extended = {i: m.extended for i, m in self.by_id.items()}
         self.bits = {m.name: m.bit for m in self.messages}
         self.timeout_order = sorted(self.messages, key=lambda m: m.name)
@@ -156,6 +163,15 @@ class InputStage:
     # ------------------------------------------------------------------------------------ frames
     def is_input(self, arbitration_id: int) -> bool:
         return arbitration_id in self.by_id
+
+    def message_of(self, arbitration_id: int):
+        """The input message of this ID, or None (its 11/29-bit kind unchecked: InputMessage.extended).
+        Compiled, an 11-bit ID is a C table look-up (no int object, no dict)."""
+        if cython.compiled:
+            if 0 <= arbitration_id < 2048:
+                j = self.slot[arbitration_id]
+                return self.messages[j - 1] if j else None
+        return self.by_id.get(arbitration_id)
 
     def take(self, m: InputMessage, data, n: int, t: float) -> int:
         """Check and map one frame of input message `m`: -1 if rejected, else the number of samples

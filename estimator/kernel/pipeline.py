@@ -365,7 +365,7 @@ class Pipeline:
         if had_last and (not self.has_end or t_us > self.t_end_us):
             self.t_end_us = t_us
             self.has_end = True
-        m = self.inputs.by_id.get(aid)
+        m = self.inputs.message_of(aid)
         if m is None or (flags & F_EXTENDED != 0) != m.extended:
             self.n_frames_ignored += 1     # not ours (11/29-bit IDs are different frames)
             if self.tap_ids and aid in self.tap_ids:

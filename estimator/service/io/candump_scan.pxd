@@ -4,6 +4,7 @@ from estimator.kernel._contract cimport *
 from estimator.kernel.pipeline cimport Pipeline
 
 cdef long CAN_ERR_FLAG, CAN_ERR_MASK
+cdef bytes _HEX_DIGITS
 
 cpdef int _hex(int c)
 @cython.locals(n=cython.longlong, s=int, num=cython.longlong, q=cython.longlong, r=cython.longlong,
