@@ -7,7 +7,8 @@
    kernel (CTE_PURE_PYTHON=1: what an install without a C compiler runs); optionally (--former REV) the
    former reference engine of an older commit, run from a git worktree.
 2. in-process: the pipeline's CPU per input frame (scalar front end: can.Message in, can.Message out, as
-   the daemon calls it) and the replay's (batch front end).
+   the daemon calls it) and the replay engine's (batch front end: run_replay of the 10-minute log, --out
+   written, best of three, no process start-up).
 3. live: the real daemon in a thread on python-can's virtual bus, inputs paced at real time (~400
    frames/s), every_input mode: the daemon thread's CPU per frame and % of one core (time.thread_time in
    the thread), the sender thread's own share apart, and recv() -> send() latency (median / p99).
@@ -215,6 +216,29 @@ def in_process_section(variants, seconds: float = 30.0) -> None:
         cpu = time.process_time() - c0
         print(f"   {v:<9} {cpu / len(frames) * 1e6:7.1f} us CPU per input frame "
               f"({len(frames)} frames, {p.n_frames_tx} out)")
+    batch_section(variants)
+
+
+def batch_section(variants, minutes: float = 10.0, repeat: int = 3) -> None:
+    """The replay engine in-process (batch front end: the candump log's bytes scanned into the kernel,
+    the output log written): CPU per input frame, best of `repeat`, without the process start-up."""
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+
+    log, _ = cached_log(minutes)
+    print(f"\n   replay engine in-process ({minutes:g}-minute log, batch front end, --out written; best of {repeat}):")
+    with tempfile.TemporaryDirectory() as td:
+        for v in variants:
+            if v == "kalman":
+                continue
+            best = float("inf")
+            for _ in range(repeat):
+                p = Pipeline.from_setup(load_setup(None, {"estimator": {"variant": v}}))
+                c0 = time.process_time()
+                res = run_replay([log], p, out_path=Path(td) / "out.log", collect=False)
+                best = min(best, time.process_time() - c0)
+            print(f"   {v:<9} {best / res.frames_in * 1e6:7.2f} us CPU per input frame ({res.frames_in} frames)")
 
 
 # ----------------------------------------------------------------------------------------- live
