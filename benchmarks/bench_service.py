@@ -7,13 +7,14 @@
    kernel (CTE_PURE_PYTHON=1: what an install without a C compiler runs); optionally (--former REV) the
    former reference engine of an older commit, run from a git worktree.
 2. in-process: the pipeline's CPU per input frame (scalar front end: can.Message in, can.Message out, as
-   the daemon calls it) and the replay's (batch front end).
+   the daemon calls it) and the replay engine's (batch front end: run_replay of the 10-minute log, --out
+   written, best of three, no process start-up).
 3. live: the real daemon in a thread on python-can's virtual bus, inputs paced at real time (~400
    frames/s), every_input mode: the daemon thread's CPU per frame and % of one core (time.thread_time in
    the thread), the sender thread's own share apart, and recv() -> send() latency (median / p99).
 
     .venv/bin/python benchmarks/bench_service.py [--hour] [--variants improved,paper,kalman]
-        [--warm 3] [--former REV] [--live-s 20] [--skip-process] [--skip-live]
+        [--warm 3] [--former REV] [--plain-max-min MIN] [--live-s 20] [--skip-process] [--skip-live]
 
 Goals (issue 10): replay process wall vs naive: 1-hour >= 8x, 10-minute >= 3x (first run included); plain
 Python no slower than the former reference; pipeline CPU <= 20 us per input frame; daemon <= 5 % of a core
@@ -138,7 +139,7 @@ def former_worktree(rev: str) -> Path:
     return wt
 
 
-def process_section(minutes_list, variants, warm: int, former: str | None) -> list[dict]:
+def process_section(minutes_list, variants, warm: int, former: str | None, plain_max: float = 1e9) -> list[dict]:
     rows = []
     print("\n== 1. replay as the CLI runs it (process wall, start-up included; first run | median of warm) ==")
     print(f"   load average now: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -153,14 +154,15 @@ def process_section(minutes_list, variants, warm: int, former: str | None) -> li
             naive = first_and_warm([sys.executable, "-c", NAIVE, str(log), str(ROOT / "dbc" / "clutch_torque.dbc")],
                                    warm)
             print(f"\n   {minutes:g}-minute log: {nf} frames, {secs:.0f} s of driving")
-            print(f"   {'what':<34} {'first s':>8} {'warm s':>8} {'CPU s':>7} {'x real':>7} {'x naive':>8}")
+            print(f"   {'what':<34} {'first s':>8} {'warm s':>8} {'CPU s':>7} {'x real':>7} {'x naive':>8} "
+                  f"{'x naive CPU':>11}")
 
             def row(name, r):
                 ratio = naive["warm"] / r["warm"]
                 print(f"   {name:<34} {r['first']:8.2f} {r['warm']:8.2f} {r['cpu']:7.2f} {secs / r['warm']:7.0f} "
-                      f"{ratio:8.2f}  (first run {naive['first'] / r['first']:.2f}x)")
+                      f"{ratio:8.2f} {naive['cpu'] / r['cpu']:11.2f}  (first run {naive['first'] / r['first']:.2f}x)")
                 rows.append({"log_min": minutes, "what": name, **{k: v for k, v in r.items() if k != "stderr"},
-                             "x_real": secs / r["warm"], "x_naive_warm": ratio,
+                             "x_real": secs / r["warm"], "x_naive_warm": ratio, "x_naive_cpu": naive["cpu"] / r["cpu"],
                              "x_naive_first": naive["first"] / r["first"], "frames": nf})
 
             row("naive python-can + cantools loop", naive)
@@ -169,9 +171,12 @@ def process_section(minutes_list, variants, warm: int, former: str | None) -> li
                     print(f"   {'estimator replay, kalman':<34} (skipped on the long log: numpy per step)")
                     continue
                 row(f"estimator replay, {v}", first_and_warm(estimator_cmd(log, out, v), warm))
+            if minutes > plain_max:
+                print(f"   {'  plain Python kernel':<34} (skipped on this log: --plain-max-min {plain_max:g})")
+                continue
             plain_env = dict(os.environ, CTE_PURE_PYTHON="1")
-            row("  same, plain Python kernel (improved)", first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1),
-                                                                   env=plain_env))
+            row("  same, plain Python kernel (improved)",
+                first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1), env=plain_env))
             if former:
                 wt = former_worktree(former)
                 env = dict(os.environ, PYTHONPATH=str(wt))
@@ -211,6 +216,29 @@ def in_process_section(variants, seconds: float = 30.0) -> None:
         cpu = time.process_time() - c0
         print(f"   {v:<9} {cpu / len(frames) * 1e6:7.1f} us CPU per input frame "
               f"({len(frames)} frames, {p.n_frames_tx} out)")
+    batch_section(variants)
+
+
+def batch_section(variants, minutes: float = 10.0, repeat: int = 3) -> None:
+    """The replay engine in-process (batch front end: the candump log's bytes scanned into the kernel,
+    the output log written): CPU per input frame, best of `repeat`, without the process start-up."""
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+
+    log, _ = cached_log(minutes)
+    print(f"\n   replay engine in-process ({minutes:g}-minute log, batch front end, --out written; best of {repeat}):")
+    with tempfile.TemporaryDirectory() as td:
+        for v in variants:
+            if v == "kalman":
+                continue
+            best = float("inf")
+            for _ in range(repeat):
+                p = Pipeline.from_setup(load_setup(None, {"estimator": {"variant": v}}))
+                c0 = time.process_time()
+                res = run_replay([log], p, out_path=Path(td) / "out.log", collect=False)
+                best = min(best, time.process_time() - c0)
+            print(f"   {v:<9} {best / res.frames_in * 1e6:7.2f} us CPU per input frame ({res.frames_in} frames)")
 
 
 # ----------------------------------------------------------------------------------------- live
@@ -303,13 +331,15 @@ def main() -> int:
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--warm", type=int, default=3, help="warm runs after the first (median taken)")
     ap.add_argument("--former", metavar="REV", help="also time the former reference engine of this commit")
+    ap.add_argument("--plain-max-min", type=float, default=1e9, metavar="MIN",
+                    help="the plain-Python kernel (and --former) only on logs up to MIN minutes")
     ap.add_argument("--live-s", type=float, default=20.0)
     ap.add_argument("--skip-process", action="store_true")
     ap.add_argument("--skip-live", action="store_true")
     a = ap.parse_args()
     variants = [v for v in a.variants.split(",") if v]
     if not a.skip_process:
-        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former)
+        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former, a.plain_max_min)
     in_process_section(variants)
     if not a.skip_live:
         live_section(a.live_s)

@@ -26,6 +26,8 @@ if not cython.compiled:                # compiled: C enum members of the same va
 from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (inputs.pxd)
+    from math import fabs
+
     from dbc.layout import round_half_even
 from estimator.kernel.checks import MessageCheck
 from estimator.kernel.contract import E2E_KINDS, KIND_NAMES, MEASUREMENT_INDEX, MEASUREMENT_NAMES
@@ -52,6 +54,18 @@ class MapEntry:
         self.is_int = is_int
         self.invalid = tuple(invalid)           # DBC values (rounded to 1e-6) meaning "no valid value"
         self.remap = dict(remap) if remap else None
+
+
+def _maybe_invalid(v: float, invalid: tuple) -> bool:
+    """False only where round(v, 6) cannot be one of `invalid` (so that round() runs only near them).
+
+    round(v, 6) == w implies |v - w| <= 5e-7 + ulp(w) / 2 (v to 6 decimals, then to the nearest double):
+    inside 1e-6 + 1e-12 |w|. An infinite w matches only v == w; a NaN never matches (as `in` with a new
+    float: never the same object). Compiled only (plain Python: `in` on the tuple is cheaper than this)."""
+    for w in invalid:
+        if v == w or fabs(v - w) <= 1e-6 + 1e-12 * fabs(w):
+            return True
+    return False
 
 
 class InputMessage:
@@ -115,6 +129,13 @@ class InputStage:
         stale = calibration.validity.timeout if calibration is not None else 0.1
         self.plaus = Plausibility(calibration, mapped, stale)
         self.input_ids = frozenset(self.by_id)
+        if cython.compiled:                 # 11-bit IDs -> 1 + index in messages (0: not an input)
+            for j in range(2048):
+                self.slot[j] = 0
+            for j in range(len(self.messages)):
+                fid = self.messages[j].frame_id
+                if 0 <= fid < 2048:
+                    self.slot[fid] = j + 1
         self.extended = {i: m.extended for i, m in self.by_id.items()}
         self.bits = {m.name: m.bit for m in self.messages}
         self.timeout_order = sorted(self.messages, key=lambda m: m.name)
@@ -143,6 +164,15 @@ class InputStage:
     def is_input(self, arbitration_id: int) -> bool:
         return arbitration_id in self.by_id
 
+    def message_of(self, arbitration_id: int):
+        """The input message of this ID, or None (its 11/29-bit kind unchecked: InputMessage.extended).
+        Compiled, an 11-bit ID is a C table look-up (no int object, no dict)."""
+        if cython.compiled:
+            if 0 <= arbitration_id < 2048:
+                j = self.slot[arbitration_id]
+                return self.messages[j - 1] if j else None
+        return self.by_id.get(arbitration_id)
+
     def take(self, m: InputMessage, data, n: int, t: float) -> int:
         """Check and map one frame of input message `m`: -1 if rejected, else the number of samples
         written to sample_meas / sample_val / sample_ok (plausible ones first, then the invalid ones)."""
@@ -167,7 +197,8 @@ class InputStage:
                     n_pend += 1
                 continue
             v = s.value
-            if e.invalid and round(v, 6) in e.invalid:      # the signal map's not-available values
+            if e.invalid and (not cython.compiled or _maybe_invalid(v, e.invalid)) and round(v, 6) in e.invalid:
+                # the signal map's not-available values (compiled: round() only near one of them)
                 plaus.not_available(e.meas, t)
                 self.pend[n_pend] = e.meas
                 n_pend += 1
