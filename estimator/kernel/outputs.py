@@ -104,15 +104,14 @@ class OutputFrames:
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
-    def estimate(self, t_us: int, valid: int, step: int, T_c: float, T_c1: float, T_c2: float, T_o: float,
-                 T_L: float, split_valid: int = -1, out_valid: int = -1) -> None:
-        """One step's two frames. `valid`: T_c's validity; `split_valid` (T_c1/T_c2) and `out_valid`
-        (T_o, T_L) default to it (-1). An output not available on the bus is sent invalid (and 0)."""
+    def estimate(self, t_us: int, valid_c: int, valid_o: int, step: int, T_c: float, T_c1: float, T_c2: float,
+                 T_o: float, T_L: float, split_valid: int = -1) -> None:
+        """One observer step: ClutchTorqueEst (EstimateValid = valid_c: T_c; SplitEstValid = split_valid:
+        T_c1, T_c2, default valid_c when -1) and OutputTorqueEst (OutputEstValid = valid_o: T_o, T_L), each
+        frame with its own validity. An output not available on the bus is sent invalid (and 0)."""
         if split_valid < 0:
-            split_valid = valid
-        if out_valid < 0:
-            out_valid = valid
-        self.c_valid.value = valid
+            split_valid = valid_c
+        self.c_valid.value = valid_c
         if self.c_split is not None:
             self.c_split.value = split_valid
         self.c_step.value = step
@@ -120,7 +119,7 @@ class OutputFrames:
         self.c_T_c1.value = T_c1
         self.c_T_c2.value = T_c2
         self._emit(self.clutch, t_us)
-        self.o_valid.value = out_valid
+        self.o_valid.value = valid_o
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L

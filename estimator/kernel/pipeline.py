@@ -476,12 +476,14 @@ class Pipeline:
         self.n_estimates += 1
         T_c, T_c1, T_c2, T_o, T_L = c.T_c, c.T_c1, c.T_c2, c.T_o, c.T_L
         finite = isfinite(T_c) and isfinite(T_c1) and isfinite(T_c2) and isfinite(T_o) and isfinite(T_L)
-        valid = 1 if finite and self._valid() else 0
+        ok = finite and not (self.timeout_mask & self.required_mask)
+        valid = 1 if ok and c.last_valid else 0         # every output the bus gives is valid
         self.n_valid_estimates += valid
-        # per output: one the bus cannot give is sent 0 and invalid (docs/conventions.md)
-        v_c = 1 if valid and c.valid_T_c else 0
-        v_s = 1 if valid and c.valid_T_c12 else 0
-        v_o = 1 if valid and c.valid_T_o else 0
+        # per output: available on the bus (one it cannot give is sent 0 and invalid, docs/conventions.md)
+        # and converged (the observer's ok_c / ok_o, docs/observers.md "Validity")
+        v_c = 1 if ok and c.valid_T_c else 0
+        v_s = 1 if ok and c.valid_T_c12 else 0
+        v_o = 1 if ok and c.valid_T_o else 0
         if not finite:          # never put NaN/inf on the bus: zeros, marked invalid
             T_c = T_c if isfinite(T_c) else 0.0
             T_c1 = T_c1 if isfinite(T_c1) else 0.0
@@ -489,7 +491,7 @@ class Pipeline:
             T_o = T_o if isfinite(T_o) else 0.0
             T_L = T_L if isfinite(T_L) else 0.0
         # out-of-range values saturate at the DBC limits (counted: saturations())
-        self.out.estimate(t_us, v_c, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L, v_s, v_o)
+        self.out.estimate(t_us, v_c, v_o, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L, v_s)
         self.n_frames_tx += 2
         if self.out.bounds is not None:     # issue 13: the 1-sigma bounds of the same step
             self.bounds.update_from(c, valid == 1)
