@@ -22,6 +22,7 @@ KERNEL_MODULES = (
     "dbc.layout",
     "estimator.kernel.checks",
     "estimator.kernel.inputs",
+    "estimator.kernel.adaptation",
     "estimator.kernel.observers.base",
     "estimator.kernel.observers.turbine",
     "estimator.kernel.observers.uio",

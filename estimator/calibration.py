@@ -76,7 +76,7 @@ _BOOL = functools.partial(Key, kind="bool")
 #: physical range of every key: generous enough for any road vehicle with a DCT / converter, narrow
 #: enough that no value inside makes the observers divide by ~0 or overflow.
 CAR_SECTIONS = ("driveline", "vehicle", "torque_converter")
-GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "diagnostics", "bounds")
+GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "diagnostics", "bounds", "adaptation")
 SCHEMA: dict[str, tuple[Key, ...]] = {
     "driveline": (
         _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
@@ -131,6 +131,20 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("floor_output", 0.0, 1e5, "N m"), _k("rel_output", 0.0, 10.0), _k("lag_output", 0.0, 10.0, "s"),
         _k("floor_load", 0.0, 1e5, "N m"), _k("rel_load", 0.0, 10.0), _k("lag_load", 0.0, 10.0, "s"),
         _k("rate_decay", 0.001, 100.0, "s"),
+    ),
+    # online adaptation of the car's uncertain parameters (issue 13; estimator/kernel/adaptation.py)
+    "adaptation": (
+        _BOOL("enabled"), _k("kappa_sigma", 0.001, 1.0), _k("kappa_limit", 0.0, 0.9),
+        _k("kappa_walk", 0.0, 1.0, "1/s"), _k("offset_walk", 0.0, 1e10, "N^2 m^2/s"),
+        _k("noise_abs", 0.1, 1e5, "N m"), _k("noise_rel", 0.0, 10.0), _k("min_interval", 0.0, 1.0, "s"),
+        _k("ecu_gain_sigma", 0.001, 1.0), _k("ecu_bias_sigma", 0.01, 1000.0, "N m"),
+        _k("ecu_gain_walk", 0.0, 1.0, "1/s"), _k("ecu_bias_walk", 0.0, 1e4, "N^2 m^2/s"),
+        _k("ecu_max_engine_accel", 0.0, 1e4, "rad/s^2"), _k("ecu_noise", 0.01, 1e4, "N m"),
+        _k("wheel_scale_sigma", 0.0001, 0.5),
+        _k("mass_sigma", 0.001, 1.0), _k("grade_sigma", 0.0001, 0.5), _k("grade_walk", 0.0, 1.0, "1/s"),
+        _k("grade_accel_filter", 0.001, 100.0, "rad/s"), _k("road_filter", 0.01, 1000.0, "rad/s"),
+        _k("road_interval", 0.0, 10.0, "s"), _k("road_noise_abs", 0.1, 1e5, "N m"), _k("road_noise_rel", 0.0, 10.0),
+        _k("brake_pressure_max", 0.0, 1e7, "Pa"),
     ),
 }
 #: keys that moved out of the calibration: (section, key) -> (range, where they are now). Still read (range
@@ -191,6 +205,7 @@ class Calibration:
     validity: Section
     diagnostics: Section
     bounds: Section
+    adaptation: Section
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"

@@ -1,12 +1,13 @@
 cimport cython
 from libc.math cimport exp
 from estimator.kernel._contract cimport *
+from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad
 from .base cimport Measurements, Observer
 from .split cimport split_pair
 from .turbine cimport ConverterMap
 from .uio cimport LumpedClutchUIO
 
-cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR
+cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR, G
 
 cdef class Track:
     cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0
@@ -35,6 +36,20 @@ cdef class ImprovedObserver(Observer):
     cdef public int n_uio_min
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
+    # adaptation (issue 13)
+    cdef public bint adapt_on
+    cdef public ConverterScales conv
+    cdef public EngineTorqueBias ecu_ad
+    cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r
+    cdef public RoadLoad road
+    cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
+    @cython.locals(v=cython.p_double, road=RoadLoad, pb=double, a=double, vv=double, y=double, r=double, ax=double)
+    cdef void _adapt_road(self, Measurements meas, double t, double h)
+    @cython.locals(tau=double, ts=double, W=double, conv=ConverterScales)
+    cdef void _open_twist(self, double t, double d_th)
+    @cython.locals(conv=ConverterScales, tt=Track, te=Track, j=int, sr=double, i=double, u=double, y=double,
+                   r=double, T_ecu=double)
+    cdef void _adapt(self, Measurements meas, double t)
 
     @cython.locals(ga=double, gt=double, n=int, g_a=int, g_t=int, w_t=double, slip1=double, slip2=double,
                    c_off=int, c_on=int, i=list, lock=double, sgn_c=double, s_off=double, s_on=double,
@@ -51,7 +66,7 @@ cdef class ImprovedObserver(Observer):
                    w_new=int, o_new=int, t_new=int, a=int, b=int, to=Track, tw=Track, tt=Track,
                    inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
                    x=double, lam=double, T_in=double, T_ref=double, T_o=double, e=double, lim=double,
-                   target=double, h_t=double, g=double, g2=double)
+                   target=double, h_t=double, g=double, g2=double, d_th=double)
     cdef void _events(self, Measurements meas)
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)

@@ -41,17 +41,21 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, improved.pxd)
     from math import exp
 
-    from estimator.kernel.contract import (GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
-                                           OMEGA_S2, OMEGA_T, T_E_ECU)
+    from estimator.kernel.contract import (A_X, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
+                                           OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
+from estimator.kernel.adaptation import ConverterScales, EngineTorqueBias, RoadLoad
 from .base import Measurements, Observer
 from .common import wheel_indices
-if not cython.compiled:                # compiled: cimported C functions (improved.pxd)
+if not cython.compiled:                # compiled: cimported C functions / constants (improved.pxd)
+    from estimator.kernel.adaptation import LEARNT_SHARE
     from .split import split_pair
 from .turbine import ConverterMap
 from .uio import LumpedClutchUIO
 
 # what a new sample of a measurement touches (bit mask)
 TOUCH_TRACK, TOUCH_WHEEL, TOUCH_OUT, TOUCH_TURB, TOUCH_MODE = 1, 2, 4, 8, 16
+#: m/s^2 (estimator.calibration.G: the road-load adaptation's gravity)
+G = 9.81
 RELEVANT = TOUCH_WHEEL | TOUCH_OUT | TOUCH_TURB | TOUCH_MODE
 # width (1 sigma, in speed ratio) of the Gaussian kernel with which one ECU drag sample updates the coast
 # scale's SR nodes: learnt values carry over to nearby SRs, not across the whole coast branch
@@ -177,6 +181,21 @@ class ImprovedObserver(Observer):
             sr_c.append(sr_c[-1] + step)
         self.sr_c = sr_c
         self.coast_iw2 = 0.5 / COAST_SR_WIDTH ** 2
+        # ---- online adaptation (issue 13; estimator/kernel/adaptation.py, docs/observers.md "Adaptation"):
+        #      kappa(SR) per node of both branches from the output side, the ECU torque's gain and bias
+        ad = cal.adaptation
+        self.adapt_on = ad.enabled
+        self.conv = ConverterScales([s for s in self.tc.nodes() if s < 1.0] + sr_c, ad.kappa_sigma,
+                                    ad.kappa_walk, ad.offset_walk, ad.kappa_limit, ad.wheel_scale_sigma,
+                                    im.scale_bias_limit)
+        self.ecu_ad = EngineTorqueBias(ad.ecu_gain_sigma, ad.ecu_bias_sigma, ad.ecu_gain_walk, ad.ecu_bias_walk)
+        self.ad_interval, self.ad_r_abs, self.ad_r_rel = ad.min_interval, ad.noise_abs, ad.noise_rel
+        self.ad_ecu_accel, self.ad_ecu_r = ad.ecu_max_engine_accel, ad.ecu_noise
+        ve = cal.vehicle
+        self.road = RoadLoad(ve.m_v, ad.mass_sigma * ve.m_v, ve.K_rr, ad.grade_sigma, ad.grade_walk,
+                             ad.grade_accel_filter, ad.road_filter, ad.road_interval)
+        self.J_w, self.c_aero = d.J_w, 0.5 * ve.rho_air * ve.C_d * ve.A_f
+        self.rl_r_abs, self.rl_r_rel, self.rl_brake = ad.road_noise_abs, ad.road_noise_rel, ad.brake_pressure_max
         self.d_pt = self.d_w = 0.0          # the bus's sensor latencies: configure()
         self.track_mask = (1 << N_TRACKS) - 1   # the speed channels the bus carries (bit per track)
         self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
@@ -207,6 +226,8 @@ class ImprovedObserver(Observer):
 
     def reset(self) -> None:
         self.uio.reset()
+        self.conv.restart()         # adaptation: the open-loop twist restarts, what was learnt is kept
+        self.road.restart()
         self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min) for _ in range(N_TRACKS - 1)]
         self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min))
         self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
@@ -339,12 +360,17 @@ class ImprovedObserver(Observer):
         inv_fd = 1.0 / self.i_f
         if o_new or w_new:
             # ---- move the twist anchor to t, then take the new speeds
-            self.dth = self._twist_angle(t)
+            d_th = self._twist_angle(t)
+            if self.adapt_on:
+                self._open_twist(t, d_th)
+            self.dth = d_th
             self.t_a = t
             self.a_o, self.b_oo = to.at(t) * inv_fd, to.slope * inv_fd
             scale = 1.0 / (1.0 + self.beta)
             self.a_w, self.b_ww = tw.at(t) * scale, tw.slope * scale
             self._set_twist_rate()
+            if self.low and self.adapt_on:
+                self.conv.restart()         # the twist is held near standstill: theta_ol restarts
         # ---- UIO on a turbine-speed sample (eq. 14), at the sample's own (delay-compensated) time
         if t_new:
             tt = self.tr_t
@@ -406,6 +432,8 @@ class ImprovedObserver(Observer):
             else:
                 self.dth += h * 2.0 * self.z_c * self.w_c * e / self.k_o
                 self.drift += h * self.w_c ** 2 * e / self.k_o
+        if o_new and carrier and self.adapt_on:
+            self._adapt(meas, t)
         # ---- load torque, eq. (22)
         if w_new:
             T_o = self.k_o * self.dth + self.b_o * self.tw_rate
@@ -419,6 +447,8 @@ class ImprovedObserver(Observer):
                 g = h / self.t_L
                 g2 = h * self.w_L
                 self.T_L += min(1.0, g if g > g2 else g2) * (target - self.T_L)
+            if self.adapt_on:
+                self._adapt_road(meas, t, h)
 
     def _ref_fresh(self, meas: Measurements) -> bool:
         """The eq. (21) reference's inputs are not overdue: T_c (engine, turbine), the clutch structure
@@ -506,6 +536,8 @@ class ImprovedObserver(Observer):
                 self.kappa_ecu += min(1.0, h * self.ecu_rate) * (r - self.kappa_ecu)
                 # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
                 self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
+        if self.adapt_on:           # adaptation: kappa(SR) learnt from the output side
+            return self.conv.scale(sr) * T_p_map * TR
         if coast:                   # the coast scale at this operating point
             i, w = self._coast_node(sr)
             kn = self.kappa_ecu_cn
@@ -513,6 +545,68 @@ class ImprovedObserver(Observer):
             self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
             return self.kappa_c * T_p_map * TR
         return self.kappa * T_p_map * TR
+
+    def _open_twist(self, t: float, d_th: float) -> None:
+        """The adaptation's open-loop twist on the raw wheel speed, from the anchor to t: d_th - dth less
+        the PI loop's drift, and the wheel speed's integral W (same closed form as _twist_angle)."""
+        tau = t - self.t_a
+        ts = tau if tau < TWIST_HORIZON else TWIST_HORIZON
+        W = ts * (self.a_w + 0.5 * self.b_ww * ts) + (tau - ts) * (self.a_w + self.b_ww * ts)
+        conv = self.conv
+        conv.th_ol += d_th - self.dth - self.drift * tau - self.beta * W
+        conv.omega_int += (1.0 + self.beta) * W
+
+    def _adapt(self, meas: Measurements, t: float) -> None:
+        """One step of the adaptation laws (docs/observers.md "Adaptation"): with the carrier clutch locked
+        outside a shift and the eq. (21) inputs fresh, kappa(SR) from y = k_o theta_ol + b_o domega +
+        J_o domega_o + i J_t domega_t = kappa(SR) i TR C n_e^2 + c; with the engine steady as well and
+        kappa learnt at this SR, the ECU torque's gain and bias (eq. 1). Frozen otherwise."""
+        if self.shifting or self.low or not self._ref_fresh(meas):
+            return
+        conv = self.conv
+        if conv.offset_known and t - conv.t_last < self.ad_interval:
+            return
+        tt, te = self.tr_t, self.tr_e
+        if self.mode_kind == MODE_CLUTCH1:
+            j = OMEGA_S1
+        else:
+            j = OMEGA_S2
+        if self.track_mask >> j & 1 and abs(tt.y - self.tr[j].y) >= self.slip_lock:
+            return                  # the carrier slips: T_c is its friction, not T_t
+        self.tc.point(te.at(t), tt.at(t))
+        sr = self.tc.SR
+        i = self.i_f * self.mode_ia
+        u = i * self.tc.T_p * self.tc.TR
+        y = (self.k_o * conv.th_ol + self.b_o * self.tw_rate + self._J_o_now * self.b_oo
+             + i * self.J_t * tt.slope)
+        r = self.ad_r_abs + self.ad_r_rel * abs(y)
+        conv.update(t, sr, u, y, r * r, self.k_o)
+        T_ecu = meas.value[T_E_ECU]
+        if (T_ecu == T_ecu and abs(te.slope) < self.ad_ecu_accel
+                and conv.sigma_at(sr) < LEARNT_SHARE * conv.sigma0):
+            r = self.ad_ecu_r
+            self.ecu_ad.update(t, conv.scale(sr) * self.tc.T_p, T_ecu - self.J_e * te.slope, r * r)
+
+    def _adapt_road(self, meas: Measurements, t: float, h: float) -> None:
+        """Road load (docs/observers.md "Adaptation"): on a wheel sample, with T_o converged, outside a
+        shift, not braking (the brake pressure on the bus and below brake_pressure_max: a brake torque is
+        not in eq. 22) and not near standstill, y = T_o - J_w domega_w - r_w F_aero = m r_w a_w + p r_w g.
+        Frozen (its low-pass restarted) otherwise."""
+        v = meas.value
+        road = self.road
+        pb = v[P_BRAKE]
+        if (self.low or self.shifting or not self.ok_o_state or self.need_ref or not pb == pb
+                or pb > self.rl_brake or meas.late(P_BRAKE) or not 0.0 < h < 0.2):
+            road.restart()
+            return
+        a = self.r_w * self.b_ww
+        vv = self.r_w * self.a_w
+        y = self.k_o * self.dth + self.b_o * self.tw_rate - self.J_w * self.b_ww - self.r_w * self.c_aero * vv * abs(vv)
+        r = self.rl_r_abs + self.rl_r_rel * abs(y)
+        road.observe(t, y, vv, self.r_w, G, r * r)
+        ax = v[A_X]
+        if ax == ax and not meas.late(A_X):
+            road.update_accel(h, ax, a, G)
 
     def _coast_node(self, sr: float) -> tuple:
         """Segment i and weight w of sr between the coast SR nodes (clamped at the ends)."""

@@ -1,0 +1,60 @@
+cimport cython
+from libc.math cimport sqrt
+
+cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE
+
+cdef class ScalarKF:
+    cdef public int m
+    cdef public list x0, p0, q, lo, hi, x, P, ph
+    cdef public long long n_upd
+    @cython.locals(i=int, j=int)
+    cpdef void reset(self)
+    @cython.locals(j=int)
+    cpdef void restart(self, int i, double value, double var)
+    @cython.locals(i=int, p=double)
+    cpdef void walk(self, double h)
+    cpdef double sigma(self, int i)
+    @cython.locals(m=int, P=list, x=list, ph=list, j=int, k=int, s=double, e=double, v=double, pj=double)
+    cpdef double update4(self, int i0, double h0, int i1, double h1, int i2, double h2, int i3, double h3,
+                         double y, double r)
+
+cdef class ConverterScales:
+    cdef public list nodes
+    cdef public int n, i
+    cdef public double sigma0, sigma_beta, w, th_ol, omega_int, t_last
+    cdef public ScalarKF kf
+    cdef public bint offset_known
+    cpdef void reset(self)
+    cpdef void restart(self)
+    cpdef double beta(self)
+    @cython.locals(nd=list, n=int, i=int)
+    cpdef void segment(self, double sr)
+    @cython.locals(x=list)
+    cpdef double scale(self, double sr)
+    cpdef double sigma_at(self, double sr)
+    @cython.locals(kf=ScalarKF, n=int, k=double, s=double, h=double)
+    cpdef void update(self, double t, double sr, double u, double y, double r, double k_o)
+
+cdef class EngineTorqueBias:
+    cdef public double sigma_gain, sigma_bias, t_last
+    cdef public ScalarKF kf
+    cpdef void reset(self)
+    @cython.locals(kf=ScalarKF, h=double)
+    cpdef void update(self, double t, double T_p, double y, double r)
+    cpdef double corrected(self, double T_ecu)
+
+cdef class RoadLoad:
+    cdef public double m0, f_r, w_grade, sigma_m, sigma_s, t_last, grade_ax, t_ax, w_filter, interval, y_f, v_f, t_f, t_start
+    cdef public ScalarKF kf
+    cpdef void reset(self)
+    cpdef void restart(self)
+    @cython.locals(kf=ScalarKF, h=double, k=double, a_f=double)
+    cpdef void observe(self, double t, double y, double v, double r_w, double g, double r)
+    @cython.locals(k=double, k2=double)
+    cpdef void update_accel(self, double h, double a_x, double a_w, double g)
+    cpdef double mass(self)
+    cpdef double slope(self)
+    cpdef double grade(self, bint have_accel)
+    cpdef double sigma_mass(self)
+    @cython.locals(m=double, p=double, P=list, v=double)
+    cpdef double sigma_slope(self)

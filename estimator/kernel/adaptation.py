@@ -1,0 +1,291 @@
+"""Online adaptation of the car's uncertain parameters (issue 13 items 1 and 3; docs/observers.md
+"Adaptation").
+
+Pure and deterministic, stepped by the ``improved`` observer on its own events (sample timestamps only).
+Three estimators, each a small linear Kalman filter whose parameters follow a bounded random walk (so a
+parameter that is not excited keeps its value and its variance grows back at most to its prior; nothing
+winds up), each run only in the driving condition in which its parameter is observable and frozen
+outside it:
+
+* `ConverterScales` — the converter capacity scale kappa(SR) per speed-ratio node (drive and coast), from
+  the output side. With the carrier clutch locked outside a shift, eq. (2) and eq. (21) give
+      T_c = T_t - J_t domega_t,   i T_c = T_o + J_o domega_o,   T_t = kappa(SR) TR(SR) C(SR) n_e^2 (eq. 8)
+  and T_o = k_o dtheta + b_o domega (eq. 23) with dtheta = theta_ol + theta_0: theta_ol is the twist
+  integrated open loop on the measured speeds (no eq. 21 feedback: the reference is not the estimate),
+  theta_0 unknown. So  y = k_o theta_ol + b_o (omega_o - omega_w) + J_o domega_o + i J_t domega_t
+  = sum_j phi_j(SR) kappa_j (i TR C n_e^2) + c,  c = -k_o theta_0: linear in (kappa_1..kappa_n, c) with
+  phi_j the hat functions of the nodes (kappa is interpolated linearly between them).
+* `EngineTorqueBias` — gain g and bias b of the ECU's engine torque, eq. (1) against the driveline:
+  T_e,ecu - J_e domega_e = g T_p + b with T_p = kappa(SR) C(SR) n_e^2 the learnt converter's pump torque,
+  when the engine is steady (the ECU signal lags) and the node of the operating point has been learnt.
+* `RoadLoad` — mass m and effective grade s = sin(theta) + f_r cos(theta) from the longitudinal dynamics
+  (eq. 22 with eq. 7): T_o - J_w domega_w - r_w F_aero(v) = m r_w (r_w domega_w + g s); with the
+  accelerometer (LongitudinalAccel a_x = dv/dt + g sin(theta)) the grade is a_x - dv/dt and f_r separable.
+"""
+from __future__ import annotations
+
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: libc (adaptation.pxd)
+    from math import sqrt
+
+#: a parameter is reported valid once its 1-sigma is below this share of its prior 1-sigma
+LEARNT_SHARE = 0.5
+#: prior variance of the twist offset c (N m)^2: unknown (it is set from the first sample of each restart)
+OFFSET_PRIOR = 1e12
+#: the road-load filter's start transient has decayed to 5 % after this many of its time constants
+FILTER_SETTLE = 3.0
+
+
+class ScalarKF:
+    """A linear Kalman filter over ``m`` parameters with a bounded random walk (the shared machinery).
+
+    ``x`` the estimate, ``P`` its covariance (row-major m x m), ``p0`` the prior variances (the walk never
+    grows a variance beyond its prior), ``q`` the walk's variance per second, ``lo``/``hi`` bounds."""
+
+    def __init__(self, x0: list, p0: list, q: list, lo: list, hi: list):
+        self.m = len(x0)
+        self.x0, self.p0, self.q, self.lo, self.hi = list(x0), list(p0), list(q), list(lo), list(hi)
+        self.x = list(x0)
+        self.P = [0.0] * (self.m * self.m)
+        self.ph = [0.0] * self.m
+        self.n_upd = 0
+        self.reset()
+
+    def reset(self) -> None:
+        m = self.m
+        for i in range(m):
+            self.x[i] = self.x0[i]
+            for j in range(m):
+                self.P[i * m + j] = self.p0[i] if i == j else 0.0
+        self.n_upd = 0
+
+    def restart(self, i: int, value: float, var: float) -> None:
+        """Parameter i forgotten: set to value with variance var, uncorrelated with the others."""
+        m = self.m
+        for j in range(m):
+            self.P[i * m + j] = 0.0
+            self.P[j * m + i] = 0.0
+        self.P[i * m + i] = var
+        self.x[i] = value
+
+    def walk(self, h: float) -> None:
+        """Time update over h seconds: each variance grows by q h, at most to its prior."""
+        m = self.m
+        for i in range(m):
+            p = self.P[i * m + i] + self.q[i] * h
+            self.P[i * m + i] = p if p < self.p0[i] else self.p0[i]
+
+    def sigma(self, i: int) -> float:
+        return sqrt(self.P[i * self.m + i])
+
+    def update4(self, i0: int, h0: float, i1: int, h1: float, i2: int, h2: float, i3: int, h3: float,
+                y: float, r: float) -> float:
+        """Measurement y = h0 x[i0] + h1 x[i1] + h2 x[i2] + h3 x[i3] + noise (variance r; the indices
+        distinct or their h 0): the sparse row of every filter here. Returns the innovation."""
+        m = self.m
+        P, x, ph = self.P, self.x, self.ph
+        for j in range(m):
+            ph[j] = P[j * m + i0] * h0 + P[j * m + i1] * h1 + P[j * m + i2] * h2 + P[j * m + i3] * h3
+        s = h0 * ph[i0] + h1 * ph[i1] + h2 * ph[i2] + h3 * ph[i3] + r
+        e = y - (h0 * x[i0] + h1 * x[i1] + h2 * x[i2] + h3 * x[i3])
+        if not s > 0.0:
+            return e
+        for j in range(m):
+            x[j] += ph[j] * e / s
+            v = x[j]
+            x[j] = self.lo[j] if v < self.lo[j] else (self.hi[j] if v > self.hi[j] else v)
+        for j in range(m):
+            for k in range(m):
+                P[j * m + k] -= ph[j] * ph[k] / s
+        self.n_upd += 1
+        return e
+
+
+class ConverterScales:
+    """kappa(SR) per node, the twist offset c and the wheel-speed scale error beta (module docstring);
+    one filter over both branches: x = (kappa_1 .. kappa_n, c, beta)."""
+
+    def __init__(self, nodes: list, sigma0: float, q_kappa: float, q_offset: float, limit: float,
+                 sigma_beta: float, beta_limit: float):
+        self.nodes = list(nodes)
+        self.n = len(self.nodes)
+        n = self.n
+        self.sigma0 = sigma0
+        self.sigma_beta = sigma_beta
+        self.kf = ScalarKF([1.0] * n + [0.0, 0.0], [sigma0 * sigma0] * n + [OFFSET_PRIOR, sigma_beta * sigma_beta],
+                           [q_kappa] * n + [q_offset, 0.0], [1.0 - limit] * n + [-1e9, -beta_limit],
+                           [1.0 + limit] * n + [1e9, beta_limit])
+        self.i = 0
+        self.w = 0.0
+        self.th_ol = 0.0              # the twist integrated open loop on the raw wheel speed (rad) ...
+        self.omega_int = 0.0          # ... and the raw wheel speed's integral (rad), from the last restart
+        self.offset_known = False     # c set since the last restart of th_ol
+        self.t_last = 0.0
+
+    def reset(self) -> None:
+        """Forget everything learnt (a new car)."""
+        self.kf.reset()
+        self.restart()
+
+    def restart(self) -> None:
+        """The open-loop twist restarts (observer reset, standstill, re-seeded twist): c is unknown again;
+        the node scales are kept (they are properties of the car)."""
+        self.th_ol = 0.0
+        self.omega_int = 0.0
+        self.offset_known = False
+
+    def beta(self) -> float:
+        """The learnt wheel-speed scale error (omega_w,meas = (1 + beta) omega_w)."""
+        return self.kf.x[self.n + 1]
+
+    def segment(self, sr: float) -> None:
+        """self.i, self.w: sr between nodes i and i + 1 (clamped at the ends)."""
+        nd = self.nodes
+        n = self.n
+        if sr <= nd[0]:
+            self.i, self.w = 0, 0.0
+            return
+        if sr >= nd[n - 1]:
+            self.i, self.w = n - 2, 1.0
+            return
+        i = 0
+        while i + 1 < n and nd[i + 1] <= sr:
+            i += 1
+        self.i, self.w = i, (sr - nd[i]) / (nd[i + 1] - nd[i])
+
+    def scale(self, sr: float) -> float:
+        """kappa at sr (linear between the nodes)."""
+        self.segment(sr)
+        x = self.kf.x
+        return x[self.i] + self.w * (x[self.i + 1] - x[self.i])
+
+    def sigma_at(self, sr: float) -> float:
+        """1-sigma of kappa at sr (the nearer node's)."""
+        self.segment(sr)
+        return self.kf.sigma(self.i if self.w < 0.5 else self.i + 1)
+
+    def update(self, t: float, sr: float, u: float, y: float, r: float, k_o: float) -> None:
+        """One observation y = kappa(sr) u + c - k_o beta omega_int (module docstring), noise variance r."""
+        kf = self.kf
+        n = self.n
+        if not self.offset_known:           # c from this sample and the current kappa, as uncertain
+            k = self.scale(sr)              # as the sample and kappa's share of it
+            s = self.sigma_at(sr)
+            kf.restart(n, y - k * u + k_o * self.beta() * self.omega_int, r + u * u * s * s)
+            self.offset_known = True
+            self.t_last = t
+            return
+        h = t - self.t_last
+        self.t_last = t
+        kf.walk(h if h > 0.0 else 0.0)
+        self.segment(sr)
+        kf.update4(self.i, (1.0 - self.w) * u, self.i + 1, self.w * u, n, 1.0, n + 1, -k_o * self.omega_int, y, r)
+
+
+class EngineTorqueBias:
+    """g, b of T_e,ecu - J_e domega_e = g T_p + b (module docstring)."""
+
+    def __init__(self, sigma_gain: float, sigma_bias: float, q_gain: float, q_bias: float):
+        self.sigma_gain, self.sigma_bias = sigma_gain, sigma_bias
+        self.kf = ScalarKF([1.0, 0.0], [sigma_gain * sigma_gain, sigma_bias * sigma_bias], [q_gain, q_bias],
+                           [0.5, -200.0], [1.5, 200.0])
+        self.t_last = 0.0
+
+    def reset(self) -> None:
+        self.kf.reset()
+        self.t_last = 0.0
+
+    def update(self, t: float, T_p: float, y: float, r: float) -> None:
+        kf = self.kf
+        h = t - self.t_last if kf.n_upd else 0.0
+        self.t_last = t
+        kf.walk(h if h > 0.0 else 0.0)
+        kf.update4(0, T_p, 1, 1.0, 1, 0.0, 1, 0.0, y, r)
+
+    def corrected(self, T_ecu: float) -> float:
+        """The ECU torque corrected by the learnt gain and bias."""
+        return (T_ecu - self.kf.x[1]) / self.kf.x[0]
+
+
+class RoadLoad:
+    """Mass m and effective grade s = sin(theta) + f_r cos(theta) (module docstring): x = (m, p = m s),
+    y = T_o - J_w domega_w - r_w F_aero = m (r_w^2 domega_w) + p (r_w g); with the accelerometer, the grade
+    sin(theta) = (a_x - r_w domega_w)/g low-passed on its own (then f_r = s - sin(theta) is separable)."""
+
+    def __init__(self, m0: float, sigma_m: float, f_r: float, sigma_s: float, q_s: float, w_grade: float,
+                 w_filter: float, interval: float):
+        self.m0, self.f_r, self.w_grade = m0, f_r, w_grade
+        self.w_filter, self.interval = w_filter, interval
+        self.y_f = self.v_f = 0.0       # y and v low-passed alike (the relation is linear: it holds for both)
+        self.t_f = -1.0                 # time of the last filtered sample (< 0: the filter restarts)
+        self.t_start = 0.0              # time the filter (re)started
+        self.sigma_m, self.sigma_s = sigma_m, sigma_s
+        self.kf = ScalarKF([m0, m0 * f_r], [sigma_m * sigma_m, (m0 * sigma_s) ** 2], [0.0, q_s * m0 * m0],
+                           [0.2 * m0, -0.5 * m0], [5.0 * m0, 0.5 * m0])
+        self.t_last = 0.0
+        self.grade_ax = 0.0          # sin(theta) from the accelerometer, low-passed
+        self.t_ax = 0.0              # time it has been averaging (s)
+
+    def reset(self) -> None:
+        self.kf.reset()
+        self.t_last = self.grade_ax = self.t_ax = 0.0
+        self.restart()
+
+    def restart(self) -> None:
+        """The condition was left (braking, a shift, T_o not converged): the low-pass starts again."""
+        self.t_f = -1.0
+
+    def observe(self, t: float, y: float, v: float, r_w: float, g: float, r: float) -> None:
+        """One sample of y = m r_w dv/dt + p r_w g (v = r_w omega_w): both sides through the same low-pass
+        F(s) = w/(s + w), w = w_filter; F(s) dv/dt = w (v - F(s) v) is the wheel acceleration without a
+        difference quotient (the slope of a quantised wheel speed is noise, and noise in a regressor
+        biases the mass low); one filter update per interval."""
+        if self.t_f < 0.0:
+            self.y_f, self.v_f, self.t_f, self.t_start = y, v, t, t
+            return
+        k = (t - self.t_f) * self.w_filter
+        k = k if k < 1.0 else 1.0
+        self.t_f = t
+        self.y_f += k * (y - self.y_f)
+        self.v_f += k * (v - self.v_f)
+        a_f = self.w_filter * (v - self.v_f)
+        kf = self.kf
+        if t - self.t_start < FILTER_SETTLE / self.w_filter or (kf.n_upd and t - self.t_last < self.interval):
+            return              # (the filter's start: y_f and F dv/dt start from different steady states)
+        h = t - self.t_last if kf.n_upd else 0.0
+        self.t_last = t
+        kf.walk(h if h > 0.0 else 0.0)
+        kf.update4(0, r_w * a_f, 1, r_w * g, 1, 0.0, 1, 0.0, self.y_f, r)
+
+    def update_accel(self, h: float, a_x: float, a_w: float, g: float) -> None:
+        """The accelerometer's specific force a_x = dv/dt + g sin(theta) against the wheels' a_w = dv/dt."""
+        self.t_ax += h
+        k = h / self.t_ax
+        k2 = h * self.w_grade
+        k = k if k > k2 else k2
+        self.grade_ax += (k if k < 1.0 else 1.0) * ((a_x - a_w) / g - self.grade_ax)
+
+    def mass(self) -> float:
+        return self.kf.x[0]
+
+    def slope(self) -> float:
+        """s = sin(theta) + f_r cos(theta) (the road's total resistance share of m g)."""
+        return self.kf.x[1] / self.kf.x[0]
+
+    def grade(self, have_accel: bool) -> float:
+        """sin(theta): from the accelerometer when the bus has it, else s less the nominal f_r."""
+        return self.grade_ax if have_accel else self.slope() - self.f_r
+
+    def sigma_mass(self) -> float:
+        return self.kf.sigma(0)
+
+    def sigma_slope(self) -> float:
+        """1-sigma of s = p/m (first order)."""
+        m, p = self.kf.x[0], self.kf.x[1]
+        P = self.kf.P
+        v = (P[3] - 2.0 * p / m * P[1] + (p / m) ** 2 * P[0]) / (m * m)
+        return sqrt(v) if v > 0.0 else 0.0
