@@ -50,19 +50,26 @@ def truth_shift_energies(res, cal=None) -> dict:
 
 
 # ------------------------------------------------------------------------------------------ replay
+#: a variant name ending in this runs the variant with [adaptation] enabled (issue 13: "improved+adapt")
+ADAPT_SUFFIX = "+adapt"
+
+
 def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float] | None = None):
     """harness.replay_service's replay (public API only), keeping the output log to decode the optional
     messages. Returns (estimates, truth, extras) with extras = {"bounds": {t, sigma per signal},
     "diag": rows (t, count, E1, E2, energy_ok, load1, load2, load_ok)}."""
     import can
 
-    from benchmarks.harness import with_kalman_tuning
+    from benchmarks.harness import with_adaptation, with_kalman_tuning
     from estimator.kernel.pipeline import Pipeline
     from estimator.service.replay import run_replay
     from estimator.service.setup import load_setup
 
-    s = load_setup(None, {"estimator": {"variant": variant}})
+    base, adapt = (variant[:-len(ADAPT_SUFFIX)], True) if variant.endswith(ADAPT_SUFFIX) else (variant, False)
+    s = load_setup(None, {"estimator": {"variant": base}})
     cal = s.calibration if kalman_tuning is None else with_kalman_tuning(s.calibration, kalman_tuning)
+    if adapt:
+        cal = with_adaptation(cal)
     p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
     with tempfile.TemporaryDirectory(prefix="fleet-out-") as d:
         out = Path(d) / "est.log"

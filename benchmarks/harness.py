@@ -168,6 +168,13 @@ def with_kalman_tuning(cal, tuning: Mapping[str, float]):
     return replace(cal, extra=extra)
 
 
+def with_adaptation(cal, enabled: bool = True):
+    """A copy of ``cal`` with ``[adaptation] enabled`` set (issue 13: the fleet with and without it)."""
+    from estimator.calibration import Section
+
+    return replace(cal, adaptation=Section("adaptation", {**cal.adaptation.as_dict(), "enabled": enabled}))
+
+
 def mean_nrmse(metrics: Mapping, signals: Sequence[str] = ("T_c", "T_c1", "T_c2", "T_o"),
                windows: Sequence[str] = ("shift", "steady")) -> float:
     """Mean of the NRMSEs of ``signals`` over ``windows`` (missing/empty windows skipped)."""

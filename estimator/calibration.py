@@ -140,7 +140,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("ecu_gain_sigma", 0.001, 1.0), _k("ecu_bias_sigma", 0.01, 1000.0, "N m"),
         _k("ecu_gain_walk", 0.0, 1.0, "1/s"), _k("ecu_bias_walk", 0.0, 1e4, "N^2 m^2/s"),
         _k("ecu_max_engine_accel", 0.0, 1e4, "rad/s^2"), _k("ecu_noise", 0.01, 1e4, "N m"),
-        _k("wheel_scale_sigma", 0.0001, 0.5),
+        _k("wheel_scale_sigma", 0.0001, 0.5), _k("map_level_sigma", 0.001, 1.0), _k("stiffness_sigma", 0.001, 1.0),
         _k("mass_sigma", 0.001, 1.0), _k("grade_sigma", 0.0001, 0.5), _k("grade_walk", 0.0, 1.0, "1/s"),
         _k("grade_accel_filter", 0.001, 100.0, "rad/s"), _k("road_filter", 0.01, 1000.0, "rad/s"),
         _k("road_interval", 0.0, 10.0, "s"), _k("road_noise_abs", 0.1, 1e5, "N m"), _k("road_noise_rel", 0.0, 10.0),

@@ -57,6 +57,7 @@ class TxConfig:
     mode: str
     period: float
     status_period: float
+    parameter_period: float
     clutch_id: int
     output_id: int
     status_id: int
@@ -201,12 +202,16 @@ def _validate(c: Config) -> None:
     _choice("tx.mode", c.tx.mode, SEND_MODES)
     _between("tx.period", c.tx.period, 0.001, 1.0)
     _between("tx.status_period", c.tx.status_period, 0.01, 10.0)
+    _between("tx.parameter_period", c.tx.parameter_period, 0.01, 60.0)
     # the tick grid is whole microseconds: periods must be too
-    for name, v in (("tx.period", c.tx.period), ("tx.status_period", c.tx.status_period)):
+    for name, v in (("tx.period", c.tx.period), ("tx.status_period", c.tx.status_period),
+                    ("tx.parameter_period", c.tx.parameter_period)):
         if abs(v * 1e6 - round(v * 1e6)) > 1e-6:
             raise ConfigError(f"{name} must be a whole number of microseconds, got {v!r}", field=_field(name))
     if round(c.tx.status_period * 1e6) % round(c.tx.period * 1e6):
         raise ConfigError("tx.status_period must be a multiple of tx.period", field=("tx", "status_period"))
+    if round(c.tx.parameter_period * 1e6) % round(c.tx.period * 1e6):
+        raise ConfigError("tx.parameter_period must be a multiple of tx.period", field=("tx", "parameter_period"))
     ids = (c.tx.clutch_id, c.tx.output_id, c.tx.status_id)
     for name, v in zip(("tx.clutch_id", "tx.output_id", "tx.status_id"), ids):
         _between(name, v, 0, 0x1FFFFFFF)

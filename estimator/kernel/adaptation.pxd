@@ -1,7 +1,7 @@
 cimport cython
-from libc.math cimport sqrt
+from libc.math cimport exp, log, sqrt
 
-cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE
+cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE, REPORT_SHARE
 
 cdef class ScalarKF:
     cdef public int m
@@ -21,7 +21,7 @@ cdef class ScalarKF:
 cdef class ConverterScales:
     cdef public list nodes
     cdef public int n, i
-    cdef public double sigma0, sigma_beta, w, th_ol, omega_int, t_last
+    cdef public double sigma0, sigma_beta, w, th_ol, omega_int, t_last, rho, drive_level, drive_info
     cdef public ScalarKF kf
     cdef public bint offset_known
     cpdef void reset(self)
@@ -31,6 +31,10 @@ cdef class ConverterScales:
     cpdef void segment(self, double sr)
     @cython.locals(x=list)
     cpdef double scale(self, double sr)
+    cpdef double kappa(self, double sr)
+    @cython.locals(kf=ScalarKF, num=double, den=double, p0=double, sw=double, swx=double, j=int, p=double,
+                   w=double, v=double, sd=double, sdx=double)
+    cpdef void level(self, double gamma, double var_gamma, double s_gain, double s_map, double s_stiff)
     cpdef double sigma_at(self, double sr)
     @cython.locals(kf=ScalarKF, n=int, k=double, s=double, h=double)
     cpdef void update(self, double t, double sr, double u, double y, double r, double k_o)
@@ -58,3 +62,11 @@ cdef class RoadLoad:
     cpdef double sigma_mass(self)
     @cython.locals(m=double, p=double, P=list, v=double)
     cpdef double sigma_slope(self)
+
+cdef class ParameterEstimates:
+    cdef public double m_nominal, f_r, mass, grade, kappa, gain, bias, wheel_scale
+    cdef public bint mass_ok, grade_ok, kappa_ok, ecu_ok, wheel_ok
+    cpdef void clear(self)
+    @cython.locals(conv=ConverterScales, ecu=EngineTorqueBias, road=RoadLoad, rs=double,
+                   ekf=ScalarKF, ckf=ScalarKF, have_ax=bint)
+    cpdef void update_from(self, object observer)

@@ -18,6 +18,7 @@ outside it:
 * `EngineTorqueBias` — gain g and bias b of the ECU's engine torque, eq. (1) against the driveline:
   T_e,ecu - J_e domega_e = g T_p + b with T_p = kappa(SR) C(SR) n_e^2 the learnt converter's pump torque,
   when the engine is steady (the ECU signal lags) and the node of the operating point has been learnt.
+* `ParameterEstimates` — what the ParameterEst message carries (issue 13 item 3), each with its validity.
 * `RoadLoad` — mass m and effective grade s = sin(theta) + f_r cos(theta) from the longitudinal dynamics
   (eq. 22 with eq. 7): T_o - J_w domega_w - r_w F_aero(v) = m r_w (r_w domega_w + g s); with the
   accelerometer (LongitudinalAccel a_x = dv/dt + g sin(theta)) the grade is a_x - dv/dt and f_r separable.
@@ -30,10 +31,12 @@ except ModuleNotFoundError:            # plain Python without Cython installed
     from dbc import _cython_shim as cython
 
 if not cython.compiled:                # compiled: libc (adaptation.pxd)
-    from math import sqrt
+    from math import exp, log, sqrt
 
 #: a parameter is reported valid once its 1-sigma is below this share of its prior 1-sigma
 LEARNT_SHARE = 0.5
+#: ParameterEst: a parameter is sent valid once its 1-sigma is below this share of its prior 1-sigma
+REPORT_SHARE = 0.25
 #: prior variance of the twist offset c (N m)^2: unknown (it is set from the first sample of each restart)
 OFFSET_PRIOR = 1e12
 #: the road-load filter's start transient has decayed to 5 % after this many of its time constants
@@ -125,6 +128,9 @@ class ConverterScales:
         self.omega_int = 0.0          # ... and the raw wheel speed's integral (rad), from the last restart
         self.offset_known = False     # c set since the last restart of th_ol
         self.t_last = 0.0
+        self.rho = 1.0                # the level: k_o,cal / k_o,car (`level`); kappa = x / rho
+        self.drive_level = 1.0        # kappa over the drive nodes (information-weighted geometric mean) ...
+        self.drive_info = 0.0         # ... and the information behind it (1/variance)
 
     def reset(self) -> None:
         """Forget everything learnt (a new car)."""
@@ -162,6 +168,42 @@ class ConverterScales:
         self.segment(sr)
         x = self.kf.x
         return x[self.i] + self.w * (x[self.i + 1] - x[self.i])
+
+    def kappa(self, sr: float) -> float:
+        """The capacity scale at sr: the twist-referenced node value over the level rho."""
+        return self.scale(sr) / self.rho
+
+    def level(self, gamma: float, var_gamma: float, s_gain: float, s_map: float, s_stiff: float) -> None:
+        """rho = k_o,cal / k_o,car, the one scale the output side cannot see (it reads torque through the
+        shaft stiffness): the node values x_j are rho kappa_j, the ECU filter's gain gamma = g / rho.
+        Inverse-variance fusion in logs of three references: the ECU (log rho = log g - log gamma, g = 1 +-
+        s_gain), the map's level (log rho = information-weighted mean of log x_j, kappa = 1 +- s_map) and
+        the shaft's calibration (log rho = 0 +- s_stiff)."""
+        kf = self.kf
+        num = 0.0
+        den = 1.0 / (s_stiff * s_stiff)
+        p0 = self.sigma0 * self.sigma0
+        sw = swx = sd = sdx = 0.0
+        for j in range(self.n):
+            p = kf.P[j * kf.m + j]
+            w = 1.0 / p - 1.0 / p0 if p > 0.0 else 0.0       # the information the data gave node j
+            if w > 0.0:
+                sw += w
+                swx += w * log(kf.x[j])
+                if self.nodes[j] < 1.0:
+                    sd += w
+                    sdx += w * log(kf.x[j])
+        if sw > 0.0:
+            v = s_map * s_map + 1.0 / sw
+            num += swx / sw / v
+            den += 1.0 / v
+        if var_gamma > 0.0 and gamma > 0.0:
+            v = s_gain * s_gain + var_gamma / (gamma * gamma)
+            num -= log(gamma) / v
+            den += 1.0 / v
+        self.rho = exp(num / den)
+        self.drive_info = sd
+        self.drive_level = exp(sdx / sd) / self.rho if sd > 0.0 else 1.0
 
     def sigma_at(self, sr: float) -> float:
         """1-sigma of kappa at sr (the nearer node's)."""
@@ -289,3 +331,40 @@ class RoadLoad:
         P = self.kf.P
         v = (P[3] - 2.0 * p / m * P[1] + (p / m) ** 2 * P[0]) / (m * m)
         return sqrt(v) if v > 0.0 else 0.0
+
+
+class ParameterEstimates:
+    """The learnt parameters as ParameterEst carries them (docs/conventions.md "Parameter estimates"), each
+    with its validity: learnt (its 1-sigma below REPORT_SHARE of its prior 1-sigma) by an `improved`
+    observer with its adaptation on. Anything else (another variant, the adaptation off, nothing learnt
+    yet) is sent invalid with the calibration's nominal value."""
+
+    def __init__(self, cal):
+        self.m_nominal, self.f_r = cal.vehicle.m_v, cal.vehicle.K_rr
+        self.clear()
+
+    def clear(self) -> None:
+        self.mass, self.grade, self.kappa, self.gain, self.bias, self.wheel_scale = \
+            self.m_nominal, 0.0, 1.0, 1.0, 0.0, 0.0
+        self.mass_ok = self.grade_ok = self.kappa_ok = self.ecu_ok = self.wheel_ok = False
+
+    def update_from(self, observer) -> None:
+        """Read the adaptation state of `observer` (any variant)."""
+        self.clear()
+        if not getattr(observer, "adapt_on", False):
+            return
+        conv, ecu, road = observer.conv, observer.ecu_ad, observer.road
+        rs = REPORT_SHARE
+        self.kappa = conv.drive_level       # the drive branch's level (the scale at one SR moves with it)
+        self.kappa_ok = conv.drive_info * (rs * conv.sigma0) ** 2 > 1.0
+        ekf = ecu.kf
+        self.gain, self.bias = ekf.x[0] * conv.rho, ekf.x[1]
+        self.ecu_ok = ekf.sigma(0) < rs * ecu.sigma_gain and ekf.sigma(1) < rs * ecu.sigma_bias
+        ckf = conv.kf
+        self.wheel_scale = conv.beta()
+        self.wheel_ok = ckf.sigma(conv.n + 1) < rs * conv.sigma_beta
+        self.mass = road.mass()
+        self.mass_ok = road.sigma_mass() < rs * road.sigma_m
+        have_ax = road.t_ax >= FILTER_SETTLE / road.w_grade
+        self.grade = road.grade(have_ax)
+        self.grade_ok = have_ax or (road.kf.n_upd > 0 and road.sigma_slope() < rs * road.sigma_s)

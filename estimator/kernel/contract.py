@@ -68,6 +68,7 @@ VARIANT_CODES = {"paper": 0, "improved": 1, "kalman": 2}
 CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG = "ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus"
 #: optional messages of issue 13 (sent when the output DBC has them; IDs from it)
 BOUNDS_MSG, DIAG_MSG = "TorqueEstBounds", "ClutchDiagnostics"
+PARAM_MSG = "ParameterEst"       # issue 13 item 3: the learnt parameters (estimator/kernel/adaptation.py)
 
 # ---- frame flags (input frames of the kernel)
 F_EXTENDED = 1

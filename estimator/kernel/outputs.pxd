@@ -2,6 +2,7 @@ cimport cython
 from dbc.layout cimport MessageLayout, SignalLayout, encode
 from estimator.kernel.diagnostics cimport ClutchDiagnostics
 from estimator.kernel.bounds cimport EstimateBounds
+from estimator.kernel.adaptation cimport ParameterEstimates
 
 cdef class OurMessage:
     cdef public MessageLayout layout
@@ -19,7 +20,8 @@ cdef class OutputFrames:
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
     cdef public object s_drop, c_split
-    cdef public OurMessage bounds, diag
+    cdef public OurMessage bounds, diag, params
+    cdef public SignalLayout p_m_ok, p_g_ok, p_k_ok, p_e_ok, p_w_ok, p_mass, p_grade, p_kappa, p_gain, p_bias, p_wheel
     cdef public SignalLayout b_step, b_T_c, b_T_c1, b_T_c2, b_T_o, b_T_L
     cdef public SignalLayout d_e_ok, d_th_ok, d_count, d_E1, d_E2, d_th1, d_th2
     cdef public list frames
@@ -30,5 +32,6 @@ cdef class OutputFrames:
                             int dbc_hash, int cal_hash, long long rx_dropped)
     cpdef void bounds_frame(self, long long t_us, int step, EstimateBounds b)
     cpdef void diag_frame(self, long long t_us, ClutchDiagnostics d)
+    cpdef void param_frame(self, long long t_us, ParameterEstimates p)
     cdef void _emit(self, OurMessage m, long long t_us)
     cpdef list take(self)

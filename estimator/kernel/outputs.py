@@ -16,7 +16,8 @@ from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (outputs.pxd)
     from dbc.layout import encode
-from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, STATUS_MSG
+from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, PARAM_MSG, STATUS_MSG
+from estimator.kernel.adaptation import ParameterEstimates
 from estimator.kernel.bounds import EstimateBounds
 from estimator.kernel.diagnostics import ClutchDiagnostics
 
@@ -57,7 +58,7 @@ def extra_ids(codec, out_codec, tx_ids) -> dict:
     for name, fid in zip((CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG), tx_ids):
         if name not in out_codec or out_codec.message(name).frame_id != fid:
             return out
-    for name in (BOUNDS_MSG, DIAG_MSG):
+    for name in (BOUNDS_MSG, DIAG_MSG, PARAM_MSG):
         if name not in out_codec:
             continue
         fid = out_codec.message(name).frame_id
@@ -89,7 +90,7 @@ class OutputFrames:
         self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
         # ---- optional messages (issue 13): None when not sent
         extra_ids = extra_ids or {}
-        self.bounds = self.diag = None
+        self.bounds = self.diag = self.params = None
         if BOUNDS_MSG in extra_ids and BOUNDS_MSG in codec:
             b = self.bounds = OurMessage(codec, BOUNDS_MSG, extra_ids[BOUNDS_MSG])
             self.b_step, self.b_T_c = b.signal("BoundsStep"), b.signal("ClutchTorqueLumpedSigma")
@@ -101,6 +102,14 @@ class OutputFrames:
             self.d_count = g.signal("ShiftCount")
             self.d_E1, self.d_E2 = g.signal("Clutch1ShiftSlipEnergy"), g.signal("Clutch2ShiftSlipEnergy")
             self.d_th1, self.d_th2 = g.signal("Clutch1ThermalLoad"), g.signal("Clutch2ThermalLoad")
+        if PARAM_MSG in extra_ids and PARAM_MSG in codec:
+            q = self.params = OurMessage(codec, PARAM_MSG, extra_ids[PARAM_MSG])
+            self.p_m_ok, self.p_g_ok = q.signal("MassValid"), q.signal("GradeValid")
+            self.p_k_ok, self.p_e_ok = q.signal("ConverterScaleValid"), q.signal("EngineTorqueCorrValid")
+            self.p_w_ok, self.p_mass = q.signal("WheelScaleValid"), q.signal("VehicleMassEst")
+            self.p_grade, self.p_kappa = q.signal("RoadGradeEst"), q.signal("ConverterCapacityDev")
+            self.p_gain, self.p_bias = q.signal("EngineTorqueGainDev"), q.signal("EngineTorqueBiasEst")
+            self.p_wheel = q.signal("WheelSpeedScaleEst")
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
         self.n_tx = 0
 
@@ -162,6 +171,24 @@ class OutputFrames:
         self.d_th2.value = d.load2()
         self._emit(self.diag, t_us)
 
+    def param_frame(self, t_us: int, p: ParameterEstimates) -> None:
+        """The learnt parameters (issue 13 item 3), each with its validity; grade, the scales' deviations
+        from 1 in %."""
+        if self.params is None:
+            return
+        self.p_m_ok.value = 1 if p.mass_ok else 0
+        self.p_g_ok.value = 1 if p.grade_ok else 0
+        self.p_k_ok.value = 1 if p.kappa_ok else 0
+        self.p_e_ok.value = 1 if p.ecu_ok else 0
+        self.p_w_ok.value = 1 if p.wheel_ok else 0
+        self.p_mass.value = p.mass
+        self.p_grade.value = 100.0 * p.grade
+        self.p_kappa.value = 100.0 * (p.kappa - 1.0)
+        self.p_gain.value = 100.0 * (p.gain - 1.0)
+        self.p_bias.value = p.bias
+        self.p_wheel.value = 100.0 * p.wheel_scale
+        self._emit(self.params, t_us)
+
     def _emit(self, m: OurMessage, t_us: int) -> None:
         self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
         self.n_tx += 1
@@ -175,7 +202,7 @@ class OutputFrames:
     @property
     def counters(self) -> dict[str, int]:
         out = {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
-        for m in (self.bounds, self.diag):
+        for m in (self.bounds, self.diag, self.params):
             if m is not None:
                 out[m.name] = m.counter
         return out
@@ -185,13 +212,13 @@ class OutputFrames:
         self.clutch.counter = values.get(CLUTCH_MSG, 0) & 0x0F
         self.output.counter = values.get(OUTPUT_MSG, 0) & 0x0F
         self.status.counter = values.get(STATUS_MSG, 0) & 0x0F
-        for m in (self.bounds, self.diag):
+        for m in (self.bounds, self.diag, self.params):
             if m is not None:
                 m.counter = values.get(m.name, 0) & 0x0F
 
     def saturations(self) -> dict[str, int]:
         out = {}
-        for m in (self.clutch, self.output, self.status, self.bounds, self.diag):
+        for m in (self.clutch, self.output, self.status, self.bounds, self.diag, self.params):
             if m is None:
                 continue
             for s in m.layout.payload:

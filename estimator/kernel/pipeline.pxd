@@ -7,12 +7,16 @@ from estimator.kernel.inputs cimport InputMessage, InputStage
 from estimator.kernel.outputs cimport OutputFrames
 from estimator.kernel.diagnostics cimport ClutchDiagnostics
 from estimator.kernel.bounds cimport EstimateBounds
+from estimator.kernel.adaptation cimport ParameterEstimates
 
 cdef class Pipeline:
     cdef public object config, calibration, codec, out_codec, held, tap_ids, _timer, bus
     cdef public double frame_t
     cdef public bint has_frame
     cdef public str variant
+    cdef public int param_every
+    cdef public long param_id
+    cdef public ParameterEstimates params
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs
     cdef public dict tx_ids

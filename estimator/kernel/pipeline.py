@@ -50,6 +50,7 @@ from estimator.kernel.core import EstimatorCore
 from estimator.kernel.inputs import InputMessage, InputStage
 from estimator.kernel.bounds import EstimateBounds             # issue 13 (bounds)
 from estimator.kernel.diagnostics import ClutchDiagnostics     # issue 13 (diagnostics)
+from estimator.kernel.adaptation import ParameterEstimates      # issue 13 (parameter estimates)
 from estimator.kernel.outputs import OutputFrames, extra_ids
 
 __all__ = ["Pipeline", "STATE_NAMES", "VARIANT_CODES", "CLUTCH_MSG", "OUTPUT_MSG", "STATUS_MSG", "file_hash8"]
@@ -99,11 +100,14 @@ class Pipeline:
         self.bounds_id, self.diag_id = extra.get("TorqueEstBounds", -1), extra.get("ClutchDiagnostics", -1)
         self.tx_ids.update(extra)          # (SecOC signs them too: estimator/service/secoc.py LINK_NAMES)
         self.diag = ClutchDiagnostics.from_calibration(calibration)
+        self.param_id = extra.get("ParameterEst", -1)       # issue 13: the learnt parameters
+        self.params = ParameterEstimates(calibration)
         self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
         self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra)
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us
+        self.param_every = round(tx.parameter_period * 1e6) // self.period_us
         self.silence_us = round(config.timeouts.silence * 1e6)
         self.horizon_us = round(config.timeouts.horizon * 1e6)
         if dbc_hash is None:
@@ -286,7 +290,7 @@ class Pipeline:
         """One received frame (stamp in whole µs, flags F_*, n data bytes); output frames go to `out`."""
         self.n_frames_rx += 1
         if aid == self.clutch_id or aid == self.output_id or aid == self.status_id or aid == self.bounds_id \
-                or aid == self.diag_id:
+                or aid == self.diag_id or aid == self.param_id:
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1
@@ -451,6 +455,10 @@ class Pipeline:
             self._estimate_frames(g_us, True)
         if k % self.status_every == 0:
             self._status_frame(g_us)
+        if self.out.params is not None and k % self.param_every == 0:     # issue 13: learnt parameters
+            self.params.update_from(self.core.observer)
+            self.out.param_frame(g_us, self.params)
+            self.n_frames_tx += 1
 
     def _update_state(self) -> None:
         if not self.has_estimate or (not self.ever_valid and not self.timeout_mask):

@@ -1,7 +1,7 @@
 cimport cython
 from libc.math cimport exp
 from estimator.kernel._contract cimport *
-from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad
+from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
 from .base cimport Measurements, Observer
 from .split cimport split_pair
 from .turbine cimport ConverterMap
@@ -40,7 +40,7 @@ cdef class ImprovedObserver(Observer):
     cdef public bint adapt_on
     cdef public ConverterScales conv
     cdef public EngineTorqueBias ecu_ad
-    cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r
+    cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r, ad_s_gain, ad_s_map, ad_s_stiff
     cdef public RoadLoad road
     cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
     @cython.locals(v=cython.p_double, road=RoadLoad, pb=double, a=double, vv=double, y=double, r=double, ax=double)
@@ -48,7 +48,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(tau=double, ts=double, W=double, conv=ConverterScales)
     cdef void _open_twist(self, double t, double d_th)
     @cython.locals(conv=ConverterScales, tt=Track, te=Track, j=int, sr=double, i=double, u=double, y=double,
-                   r=double, T_ecu=double)
+                   r=double, T_ecu=double, ekf=ScalarKF)
     cdef void _adapt(self, Measurements meas, double t)
 
     @cython.locals(ga=double, gt=double, n=int, g_a=int, g_t=int, w_t=double, slip1=double, slip2=double,

@@ -191,6 +191,7 @@ class ImprovedObserver(Observer):
         self.ecu_ad = EngineTorqueBias(ad.ecu_gain_sigma, ad.ecu_bias_sigma, ad.ecu_gain_walk, ad.ecu_bias_walk)
         self.ad_interval, self.ad_r_abs, self.ad_r_rel = ad.min_interval, ad.noise_abs, ad.noise_rel
         self.ad_ecu_accel, self.ad_ecu_r = ad.ecu_max_engine_accel, ad.ecu_noise
+        self.ad_s_gain, self.ad_s_map, self.ad_s_stiff = ad.ecu_gain_sigma, ad.map_level_sigma, ad.stiffness_sigma
         ve = cal.vehicle
         self.road = RoadLoad(ve.m_v, ad.mass_sigma * ve.m_v, ve.K_rr, ad.grade_sigma, ad.grade_walk,
                              ad.grade_accel_filter, ad.road_filter, ad.road_interval)
@@ -537,7 +538,7 @@ class ImprovedObserver(Observer):
                 # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
                 self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
         if self.adapt_on:           # adaptation: kappa(SR) learnt from the output side
-            return self.conv.scale(sr) * T_p_map * TR
+            return self.conv.kappa(sr) * T_p_map * TR
         if coast:                   # the coast scale at this operating point
             i, w = self._coast_node(sr)
             kn = self.kappa_ecu_cn
@@ -586,6 +587,8 @@ class ImprovedObserver(Observer):
                 and conv.sigma_at(sr) < LEARNT_SHARE * conv.sigma0):
             r = self.ad_ecu_r
             self.ecu_ad.update(t, conv.scale(sr) * self.tc.T_p, T_ecu - self.J_e * te.slope, r * r)
+        ekf = self.ecu_ad.kf
+        conv.level(ekf.x[0], ekf.P[0] if ekf.n_upd else 0.0, self.ad_s_gain, self.ad_s_map, self.ad_s_stiff)
 
     def _adapt_road(self, meas: Measurements, t: float, h: float) -> None:
         """Road load (docs/observers.md "Adaptation"): on a wheel sample, with T_o converged, outside a
