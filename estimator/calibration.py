@@ -142,6 +142,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("lock_min_speed", 0.0, 2000.0, "rad/s"), _k("lock_tolerance", 0.0, 2000.0, "rad/s"),
         _k("ratio_min_speed", 0.0, 2000.0, "rad/s"), _k("ratio_tolerance", 0.0, 1.0),
         _k("wheel_min_speed", 0.0, 100.0, "m/s"), _k("wheel_tolerance", 0.0, 1.0),
+    ),
     # online adaptation of the car's uncertain parameters (issue 13; estimator/kernel/adaptation.py)
     "adaptation": (
         _BOOL("enabled"), _k("kappa_sigma", 0.001, 1.0), _k("kappa_limit", 0.0, 0.9),
