@@ -257,7 +257,7 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
     assert last["WheelSpeedScaleEst"] == pytest.approx(100.0 * obs.conv.beta(), abs=0.05)
     # the mass is sent with its own validity: here (the converter 24 % off, the level fused with a biased
     # ECU) it is 9-11 % high (1926-1950 vs 1762 kg) and its 1-sigma 63 kg, over 1/4 of the prior's 240: invalid
-    assert last["VehicleMassEst"] == pytest.approx(obs.road.mass(), rel=0.03)   # (its last second)
+    assert 1e3 * last["VehicleMassEst"] == pytest.approx(obs.road.mass(), rel=0.03)   # (its last second)
     assert last["MassValid"] == (obs.road.sigma_mass() < 0.25 * obs.road.sigma_m)
     assert last["GradeValid"] == 1 and last["RoadGradeEst"] == pytest.approx(5.64, abs=0.5)   # measured 5.95
     assert last["EngineTorqueGainDev"] == pytest.approx(100.0 * (ECU_GAIN - 1.0), abs=3.0)
@@ -267,4 +267,4 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
         rows, _ = replay_params(res, tmp_path, cal, variant)
         assert rows and all(sum(r[k] for k in ("MassValid", "GradeValid", "ConverterScaleValid",
                                                "EngineTorqueCorrValid", "WheelScaleValid")) == 0 for _, r in rows)
-        assert rows[-1][1]["VehicleMassEst"] == 1600.0 and rows[-1][1]["ConverterCapacityDev"] == 0.0
+        assert rows[-1][1]["VehicleMassEst"] == 1.6 and rows[-1][1]["ConverterCapacityDev"] == 0.0

@@ -18,7 +18,7 @@ from vehicle_sim.cli import main as sim_main  # noqa: E402
 KEY = bytes(range(16))
 TX = {"ClutchTorqueEst": 0x300, "OutputTorqueEst": 0x301, "EstimatorStatus": 0x310,
       "TorqueEstBounds": 0x302, "ClutchDiagnostics": 0x312,      # (issue 13: the optional messages, signed too)
-      "EstimatorPlausibility": 0x314}
+      "EstimatorPlausibility": 0x314, "ParameterEst": 0x313}
 
 
 def run(capsys, *argv):

@@ -188,8 +188,8 @@ class OutputFrames:
         self._emit(self.plaus, t_us)
 
     def param_frame(self, t_us: int, p: ParameterEstimates) -> None:
-        """The learnt parameters (issue 13 item 3), each with its validity; grade, the scales' deviations
-        from 1 in %."""
+        """The learnt parameters (issue 13 item 3), each with its validity; mass in t; grade, the scales'
+        deviations from 1 in %."""
         if self.params is None:
             return
         self.p_m_ok.value = 1 if p.mass_ok else 0
@@ -197,7 +197,7 @@ class OutputFrames:
         self.p_k_ok.value = 1 if p.kappa_ok else 0
         self.p_e_ok.value = 1 if p.ecu_ok else 0
         self.p_w_ok.value = 1 if p.wheel_ok else 0
-        self.p_mass.value = p.mass
+        self.p_mass.value = 1e-3 * p.mass
         self.p_grade.value = 100.0 * p.grade
         self.p_kappa.value = 100.0 * (p.kappa - 1.0)
         self.p_gain.value = 100.0 * (p.gain - 1.0)
