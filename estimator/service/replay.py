@@ -76,8 +76,8 @@ def csv_row(r) -> str:
 
 class EstimateCollector:
     """Pairs ClutchTorqueEst + OutputTorqueEst of one step (same step counter) into rows: kept in compact
-    columns (8 bytes a value: `arrays()`), and/or handed to `sink(row)` as they come (`keep=False`: only
-    that, nothing grows with the log)."""
+    columns (8 bytes a value: `arrays()`, EST_FIELDS + each frame's own flag FRAME_VALID_FIELDS), and/or
+    handed to `sink(row)` (EST_FIELDS) as they come (`keep=False`: only that, nothing grows with the log)."""
 
     def __init__(self, codec, tx_ids: dict[str, int], outputs: tuple | None = None, *, sink=None,
                  keep: bool = True):
@@ -116,7 +116,7 @@ class EstimateCollector:
             self.n += 1
             if self.sink is not None:
                 self.sink(row)
-            if self.keep:       # (+ each frame's own valid bit: FRAME_VALID_FIELDS)
+            if self.keep:
                 for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"])):
                     col.append(v)
         elif aid == self.status_id and self.keep:
