@@ -61,7 +61,7 @@ def test_kalman_bounds_come_from_its_covariance():
 
 def test_optional_messages_only_on_the_dbcs_id_plan_and_never_on_a_car_message_id():
     ours = (0x300, 0x301, 0x310)
-    assert set(extra_ids(CODEC, CODEC, ours)) == {"TorqueEstBounds", "ClutchDiagnostics"}
+    assert set(extra_ids(CODEC, CODEC, ours)) == {"TorqueEstBounds", "ClutchDiagnostics", "ParameterEst"}
     assert extra_ids(CODEC, CODEC, (0x400, 0x301, 0x310)) == {}
 
     class CarDbc:                         # an input DBC with a message of its own at 0x302
@@ -73,7 +73,7 @@ def test_optional_messages_only_on_the_dbcs_id_plan_and_never_on_a_car_message_i
                 name = "SomeCarMessage"
             return M
 
-    assert set(extra_ids(CarDbc(), CODEC, ours)) == {"ClutchDiagnostics"}
+    assert set(extra_ids(CarDbc(), CODEC, ours)) == {"ClutchDiagnostics", "ParameterEst"}
 
 
 @pytest.fixture(scope="module")

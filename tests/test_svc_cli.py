@@ -97,7 +97,7 @@ def test_replay_writes_candump_csv_and_report(capsys, sim_log, tmp_path):
 
     frames = list(open_log(out))
     ids = {m.arbitration_id for m in frames}
-    assert ids == {0x300, 0x301, 0x310, 0x302, 0x312, 0x314}  # + bounds, diagnostics, plausibility
+    assert ids == {0x300, 0x301, 0x310, 0x302, 0x312, 0x314, 0x313}  # + bounds, diagnostics, plausibility, parameters
     assert frames[0].timestamp < 0.1 and frames[-1].timestamp < 3.1          # input log's time base
     assert all(line.count("#") == 1 and line.startswith("(") for line in out.read_text().splitlines())
     rows = list(csv.DictReader(csvp.open()))

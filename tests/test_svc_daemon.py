@@ -13,7 +13,7 @@ import pytest
 from estimator.service.daemon import Daemon
 from estimator.service.setup import load_setup
 
-OURS = (0x300, 0x301, 0x310, 0x302, 0x312, 0x314)     # + bounds, diagnostics, plausibility
+OURS = (0x300, 0x301, 0x310, 0x302, 0x312, 0x314, 0x313)     # + bounds, diagnostics, plausibility, parameters
 
 
 def input_frames(duration):

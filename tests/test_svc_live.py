@@ -18,7 +18,7 @@ from estimator.service.replay import EstimateCollector, TruthCollector, run_repl
 from estimator.service.setup import load_setup
 
 CODEC = Codec()
-OURS = (0x300, 0x301, 0x310, 0x302, 0x312, 0x314)     # + bounds, diagnostics, plausibility
+OURS = (0x300, 0x301, 0x310, 0x302, 0x312, 0x314, 0x313)     # + bounds, diagnostics, plausibility, parameters
 
 
 def _arrays(duration):
