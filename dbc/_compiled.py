@@ -23,6 +23,7 @@ KERNEL_MODULES = (
     "estimator.kernel.checks",
     "estimator.kernel.plausibility",
     "estimator.kernel.inputs",
+    "estimator.kernel.adaptation",
     "estimator.kernel.observers.base",
     "estimator.kernel.observers.turbine",
     "estimator.kernel.observers.uio",

@@ -76,7 +76,8 @@ _BOOL = functools.partial(Key, kind="bool")
 #: physical range of every key: generous enough for any road vehicle with a DCT / converter, narrow
 #: enough that no value inside makes the observers divide by ~0 or overflow.
 CAR_SECTIONS = ("driveline", "vehicle", "torque_converter")
-GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "diagnostics", "bounds", "plausibility")
+GAIN_SECTIONS = ("uio", "smo", "improved", "validity", "diagnostics", "bounds", "plausibility",
+                 "adaptation")
 SCHEMA: dict[str, tuple[Key, ...]] = {
     "driveline": (
         _k("J_e", 0.01, 20.0, "kg m^2"), _k("J_t", 0.001, 5.0, "kg m^2"), _k("J_o", 0.001, 500.0, "kg m^2"),
@@ -142,6 +143,20 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("ratio_min_speed", 0.0, 2000.0, "rad/s"), _k("ratio_tolerance", 0.0, 1.0),
         _k("wheel_min_speed", 0.0, 100.0, "m/s"), _k("wheel_tolerance", 0.0, 1.0),
     ),
+    # online adaptation of the car's uncertain parameters (issue 13; estimator/kernel/adaptation.py)
+    "adaptation": (
+        _BOOL("enabled"), _k("kappa_sigma", 0.001, 1.0), _k("kappa_limit", 0.0, 0.9),
+        _k("kappa_walk", 0.0, 1.0, "1/s"), _k("offset_walk", 0.0, 1e10, "N^2 m^2/s"),
+        _k("noise_abs", 0.1, 1e5, "N m"), _k("noise_rel", 0.0, 10.0), _k("min_interval", 0.0, 1.0, "s"),
+        _k("ecu_gain_sigma", 0.001, 1.0), _k("ecu_bias_sigma", 0.01, 1000.0, "N m"),
+        _k("ecu_gain_walk", 0.0, 1.0, "1/s"), _k("ecu_bias_walk", 0.0, 1e4, "N^2 m^2/s"),
+        _k("ecu_max_engine_accel", 0.0, 1e4, "rad/s^2"), _k("ecu_noise", 0.01, 1e4, "N m"),
+        _k("wheel_scale_sigma", 0.0001, 0.5), _k("map_level_sigma", 0.001, 1.0), _k("stiffness_sigma", 0.001, 1.0),
+        _k("mass_sigma", 0.001, 1.0), _k("grade_sigma", 0.0001, 0.5), _k("grade_walk", 0.0, 1.0, "1/s"),
+        _k("grade_accel_filter", 0.001, 100.0, "rad/s"), _k("road_filter", 0.01, 1000.0, "rad/s"),
+        _k("road_interval", 0.0, 10.0, "s"), _k("road_noise_abs", 0.1, 1e5, "N m"), _k("road_noise_rel", 0.0, 10.0),
+        _k("brake_pressure_max", 0.0, 1e7, "Pa"),
+    ),
 }
 #: keys that moved out of the calibration: (section, key) -> (range, where they are now). Still read (range
 #: checked) into ``Calibration.legacy`` with a warning; used only where the new place does not set them.
@@ -202,6 +217,7 @@ class Calibration:
     diagnostics: Section
     bounds: Section
     plausibility: Section
+    adaptation: Section
     extra: dict[str, dict[str, Any]]
     hash: str           # sha256 hex of the file bytes
     source: str         # path or "<default>"

@@ -79,6 +79,7 @@ CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG = "ClutchTorqueEst", "OutputTorqueEst", "Esti
 #: optional messages of issue 13 (sent when the output DBC has them; IDs from it)
 BOUNDS_MSG, DIAG_MSG = "TorqueEstBounds", "ClutchDiagnostics"
 PLAUS_MSG = "EstimatorPlausibility"     # optional in an output DBC (sent with every status frame)
+PARAM_MSG = "ParameterEst"       # issue 13 item 3: the learnt parameters (estimator/kernel/adaptation.py)
 
 # ---- frame flags (input frames of the kernel)
 F_EXTENDED = 1
