@@ -10,6 +10,13 @@
    process (cluster start and interpreter start included), and the same logs through `estimator
    replay LOG --out OUT`, one process per log, one after another (what a shell loop does);
 4. the scheduler's overhead per task: T trivial tasks through the same LocalCluster;
+5. a bare process pool (concurrent.futures, W warm spawned processes, the same run_job, no Dask) run
+   alternately with 1 and 2: what this machine gives two processes at that moment, so that the loss of
+   Dask itself shows apart from the machine's load; with the time every process waited for a core
+   (/proc/PID/task/*/schedstat) and the CPU of the client process (scheduler, nannies, client);
+6. the engine's share of a task: for --breakdown logs, the CPU of hashing, of run_replay alone (the
+   candump scanner + kernel + the output log written) and of the whole task, and from it the engine's
+   cost per frame and what 2,000x on W cores needs of it;
 
 then parallel efficiency = T_seq / (W x T_par), aggregate x real time = hours of log / wall, the
 workers' peak memory, and the scaling model of docs/fleet-replay.md evaluated with these numbers
@@ -21,7 +28,8 @@ workers' peak memory, and the scaling model of docs/fleet-replay.md evaluated wi
 Logs: production-rate drives (benchmarks/bench_service.make_log: one scenario repeated to --minutes,
 no truth frames), one scenario per log (distinct content), cached in --cache. Timings on a shared machine
 are noisy: --repeat runs sequential and parallel alternately and reports each run and the best; the load
-average is printed before and after. Goals: efficiency >= 0.9, aggregate >= 2,000x real time (2 cores).
+average is printed before and after; the LocalCluster is the command's own (estimator.fleet.run.
+local_cluster: its Dask settings). Goals: efficiency >= 0.9, aggregate >= 2,000x real time (2 cores).
 """
 from __future__ import annotations
 
@@ -82,16 +90,38 @@ def sequential(logs: list[Path], out_dir: Path) -> dict:
     job, spec, settings = work[0]
     run_job(job, spec, settings, tempfile.mkdtemp(prefix="fleet-warm-"))            # warm-up, not timed
     rows, cpu = [], 0.0
+    w0 = wait_s([os.getpid()])
     t0 = time.perf_counter()
     for job, spec, settings in work:
         out = run_job(job, spec, settings, str(out_dir))
         rows.append(out["row"])
         cpu += out["timing"]["cpu"]
     wall = time.perf_counter() - t0
+    wait = wait_s([os.getpid()]) - w0
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise SystemExit(f"sequential: {bad[0]['path']}: {bad[0]['error']}")
-    return {"wall": wall, "cpu": cpu, "rows": rows, "log_s": sum(r["duration_s"] for r in rows)}
+    return {"wall": wall, "cpu": cpu, "rows": rows, "log_s": sum(r["duration_s"] for r in rows), "wait": wait}
+
+
+def wait_s(pids: list[int]) -> float:
+    """Seconds the threads of these processes have waited for a core so far (the kernel's run-queue
+    delay, /proc/PID/task/TID/schedstat field 2): what the machine's other load takes from them."""
+    total = 0
+    for pid in pids:
+        for tid in os.listdir(f"/proc/{pid}/task"):
+            try:
+                with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
+                    total += int(f.read().split()[1])
+            except (OSError, IndexError, ValueError):
+                pass
+    return total / 1e9
+
+
+def proc_cpu(pid: int) -> float:
+    import psutil
+
+    return sum(psutil.Process(pid).cpu_times()[:2])
 
 
 def tree_cpu() -> float:
@@ -109,10 +139,11 @@ def tree_cpu() -> float:
     return total
 
 
-def parallel(logs: list[Path], out_dir: Path, address: str) -> dict:
+def parallel(logs: list[Path], out_dir: Path, address: str, pids: list[int]) -> dict:
     from estimator.fleet.run import FleetOptions, fleet_replay
 
     shutil.rmtree(out_dir, ignore_errors=True)
+    w0, m0 = wait_s(pids), proc_cpu(os.getpid())
     cpu0 = tree_cpu()
     res = fleet_replay(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir), scheduler=address,
                                     rerun=True, plot=False, progress=False), say=lambda s: None)
@@ -120,7 +151,8 @@ def parallel(logs: list[Path], out_dir: Path, address: str) -> dict:
         bad = [r for r in res.rows if r["status"] != "ok"][0]
         raise SystemExit(f"parallel: {bad['path']}: {bad['error']}")
     busy = sum(t["stop"] - t["start"] for t in res.timings)
-    return {"wall": res.wall_s, "tree_cpu": tree_cpu() - cpu0, "startup": res.startup_s, "warmup": res.warmup_s, "rows": res.rows,
+    return {"wall": res.wall_s, "tree_cpu": tree_cpu() - cpu0, "wait": wait_s(pids) - w0,
+            "client_cpu": proc_cpu(os.getpid()) - m0, "startup": res.startup_s, "warmup": res.warmup_s, "rows": res.rows,
             "busy": busy, "cpu": sum(t["cpu"] for t in res.timings),
             "rss_mb": max(t.get("rss_mb") or 0.0 for t in res.timings),
             "log_s": sum(r["duration_s"] for r in res.rows), "workers": res.workers}
@@ -149,6 +181,83 @@ def scheduler_overhead(address: str, n: int) -> dict:
 
 def _noop(i):
     return i
+
+
+def _pool_warm(specs, sample):
+    from estimator.fleet.task import warm_up
+
+    warm_up(specs, sample)
+
+
+def make_pool(logs: list[Path], workers: int):
+    """W spawned processes, each warmed as a fleet worker is (estimator.fleet.task.warm_up)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    from estimator.fleet.run import FleetOptions, _sample, plan
+
+    work, _ = plan(FleetOptions(inputs=[str(p) for p in logs], out_dir=tempfile.mkdtemp()))
+    ex = ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_pool_warm,
+                             initargs=([work[0][1]], _sample(work)))
+    for _ in range(20):                     # until all are started and warmed (each takes one of the sleeps)
+        pids = set(ex.map(_pid_after, [0.5] * workers))
+        if len(pids) == workers:
+            break
+    return ex, sorted(pids)
+
+
+def _pid_after(s):
+    time.sleep(s)
+    return os.getpid()
+
+
+def pool_run(ex, logs: list[Path], out_dir: Path, pids: list[int]) -> dict:
+    """The same tasks through a bare process pool, largest first as the fleet submits them."""
+    from estimator.fleet.run import FleetOptions, _largest_first, plan
+    from estimator.fleet.task import run_job
+
+    shutil.rmtree(out_dir, ignore_errors=True)
+    work, _ = plan(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir)))
+    order = [work[i] for i in _largest_first(work)]
+    w0 = wait_s(pids)
+    t0 = time.perf_counter()
+    outs = list(ex.map(run_job, *zip(*order), [str(out_dir)] * len(order)))
+    wall = time.perf_counter() - t0
+    return {"wall": wall, "wait": wait_s(pids) - w0, "cpu": sum(o["timing"]["cpu"] for o in outs)}
+
+
+def breakdown(logs: list[Path], out_dir: Path) -> dict:
+    """CPU of a task's parts in this warm process (best of 2 per log): hashing, the engine (run_replay
+    with the output log written, no summary), the whole task (run_job)."""
+    from estimator.fleet import storage
+    from estimator.fleet.run import FleetOptions, plan
+    from estimator.fleet.task import _setup, run_job
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+
+    work, _ = plan(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir)))
+    setup = _setup(work[0][1])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out = str(out_dir / "engine.est.log")
+    tot = {"hash": 0.0, "engine": 0.0, "task": 0.0, "frames": 0, "log_s": 0.0}
+
+    def best(f):
+        b = None
+        for _ in range(2):
+            c = time.process_time()
+            r = f()
+            b = min(b, time.process_time() - c) if b is not None else time.process_time() - c
+        return b, r
+
+    for job, spec, settings in work:
+        tot["hash"] += best(lambda: storage.hash_file(job.path))[0]
+        c, res = best(lambda: run_replay([job.path], Pipeline.from_setup(setup), out_path=out, collect=False))
+        tot["engine"] += c
+        tot["frames"] += res.frames_in
+        tot["log_s"] += res.duration
+        tot["task"] += best(lambda: run_job(job, spec, settings, str(out_dir)))[0]
+    tot["logs"] = len(work)
+    return tot
 
 
 def cli_fleet(logs_dir: Path, out_dir: Path, workers: int) -> dict:
@@ -206,13 +315,14 @@ def main(argv=None) -> int:
     ap.add_argument("--cache", type=Path, default=Path(tempfile.gettempdir()) / "cte-fleet-bench")
     ap.add_argument("--no-cli", action="store_true", help="skip the measurements of the CLI as a process")
     ap.add_argument("--json", type=Path, help="write the figures here")
+    ap.add_argument("--breakdown", type=int, default=4, help="logs of the engine-share measurement (0: none)")
+    ap.add_argument("--no-pool", action="store_true", help="skip the bare process pool")
     a = ap.parse_args(argv)
 
-    import logging
-
-    from distributed import LocalCluster
+    from distributed import Client
 
     from dbc import _compiled
+    from estimator.fleet.run import local_cluster
 
     print(f"fleet replay benchmark: {a.logs} logs x {a.minutes:g} min, {a.workers} workers, compiled kernel "
           f"{_compiled.compiled()}, {os.cpu_count()} cores; load average {_load()}", flush=True)
@@ -220,20 +330,30 @@ def main(argv=None) -> int:
     logs = make_logs(cache, a.logs, a.minutes)
     size = sum(p.stat().st_size for p in logs)
     work = Path(tempfile.mkdtemp(prefix="cte-fleet-bench-"))
-    seqs, pars = [], []
-    with LocalCluster(n_workers=a.workers, threads_per_worker=1, processes=True, dashboard_address=":0",
-                      silence_logs=logging.ERROR) as cluster:
+    seqs, pars, pools = [], [], []
+    ex, pool_pids = (None, []) if a.no_pool else make_pool(logs, a.workers)
+    with local_cluster(a.workers) as cluster:
+        with Client(cluster.scheduler_address) as c:
+            pids = list(c.run(os.getpid).values())
         for i in range(a.repeat):
             s = sequential(logs, work / "seq")
-            p = parallel(logs, work / "par", cluster.scheduler_address)
+            p = parallel(logs, work / "par", cluster.scheduler_address, pids)
+            q = pool_run(ex, logs, work / "pool", pool_pids) if ex is not None else None
             if i == 0 and not same_bytes(s["rows"], p["rows"]):
                 raise SystemExit("parallel output logs differ from the sequential ones")
             seqs.append(s)
             pars.append(p)
-            print(f"  run {i + 1}: sequential {s['wall']:.2f} s wall ({s['cpu']:.2f} s CPU) | {a.workers} workers "
-                  f"{p['wall']:.2f} s wall, busy {p['busy']:.2f} s, CPU {p['cpu']:.2f} s -> efficiency "
-                  f"{s['wall'] / (a.workers * p['wall']):.3f}; load {_load()}", flush=True)
+            if q:
+                pools.append(q)
+            qs = (f" | pool {q['wall']:.2f} s -> {s['wall'] / (a.workers * q['wall']):.3f}") if q else ""
+            print(f"  run {i + 1}: sequential {s['wall']:.2f} s wall ({s['cpu']:.2f} s CPU, waited {s['wait']:.1f} s "
+                  f"for a core) | {a.workers} workers {p['wall']:.2f} s wall, busy {p['busy']:.2f} s, CPU "
+                  f"{p['cpu']:.2f} s, waited {p['wait']:.1f} s, client process {p['client_cpu']:.2f} s CPU -> "
+                  f"efficiency {s['wall'] / (a.workers * p['wall']):.3f}{qs}; load {_load()}", flush=True)
         ov = scheduler_overhead(cluster.scheduler_address, a.tasks)
+    if ex is not None:
+        ex.shutdown()
+    bd = breakdown(logs[:a.breakdown], work / "bd") if a.breakdown else None
     cli = loop = None
     if not a.no_cli:
         cli = cli_fleet(cache, work / "cli", a.workers)
@@ -278,7 +398,31 @@ def main(argv=None) -> int:
     print(f"per-log cost: {per_log_hour:.2f} s of one worker per hour of log; worker idle per task in the fleet "
           f"{idle * 1e3:.1f} ms; scheduler {ov['per_task_bulk_s'] * 1e3:.2f} ms per task in bulk "
           f"({ov['tasks']} no-op tasks), {ov['round_trip_s'] * 1e3:.2f} ms one task round trip; "
-          f"first run's worker warm-up (import of the replay) {pars[0]['warmup']:.2f} s")
+          f"first run's worker warm-up (imports, setup, a 64 KiB replay) {pars[0]['warmup']:.2f} s")
+    if pools:
+        q_best = min(pools, key=lambda q: q["wall"])
+        eq = s_best["wall"] / (a.workers * q_best["wall"])
+        runs = ", ".join(f"{s_['wall'] / (a.workers * q_['wall']):.3f}" for s_, q_ in zip(seqs, pools))
+        print(f"bare process pool ({a.workers} warm processes, same tasks, no Dask): best {q_best['wall']:.2f} s -> "
+              f"efficiency {eq:.3f} (runs: {runs}); "
+              f"Dask / bare pool wall: {p_best['wall'] / q_best['wall']:.3f}")
+    print(f"waited for a core (other load): sequential {s_best['wait']:.1f} s of {s_best['wall']:.1f} s; workers "
+          f"{p_best['wait']:.1f} s of {a.workers} x {p_best['wall']:.1f} s; client process (scheduler, nannies, client) "
+          f"{p_best['client_cpu']:.2f} s CPU, workers outside their tasks {p_best['tree_cpu'] - p_best['cpu'] - p_best['client_cpu']:.2f} s")
+    if bd:
+        fpl = bd["frames"] / bd["logs"]
+        eng_f = bd["engine"] / bd["frames"]
+        rest = (bd["task"] - bd["engine"]) / bd["logs"]
+        print(f"task breakdown ({bd['logs']} logs, CPU, this process): whole task {bd['task'] / bd['logs'] * 1e3:.0f} ms "
+              f"per log = engine (run_replay: scanner + kernel + output log) {bd['engine'] / bd['logs'] * 1e3:.0f} ms "
+              f"({bd['engine'] / bd['task'] * 100:.0f} %) + hash {bd['hash'] / bd['logs'] * 1e3:.0f} ms + summary/row "
+              f"{(rest - bd['hash'] / bd['logs']) * 1e3:.0f} ms; engine {eng_f * 1e6:.2f} us per frame "
+              f"({fpl:,.0f} frames per log)")
+        for e in (1.0, 0.9):
+            budget = a.workers * e * (bd["log_s"] / bd["logs"]) / GOAL_SPEED - rest
+            print(f"  {GOAL_SPEED:,.0f}x on {a.workers} cores at efficiency {e:.1f} needs <= "
+                  f"{a.workers * e * (bd['log_s'] / bd['logs']) / GOAL_SPEED * 1e3:.0f} ms per log all in, i.e. the engine "
+                  f"<= {budget / fpl * 1e6:.2f} us per frame (now {eng_f * 1e6:.2f})")
     print(f"worker peak RSS: {p_best['rss_mb']:.0f} MiB (logs of {size / a.logs / 1e6:.1f} MB each)")
     start = cli["startup"] if cli and cli["startup"] is not None else pars[0]["startup"]
     cpu_hour = s_best["cpu"] / (log_s / 3600)                  # CPU s per hour of log: an idle core's wall
@@ -296,7 +440,11 @@ def main(argv=None) -> int:
                "sequential_wall": [s["wall"] for s in seqs], "parallel_wall": [p["wall"] for p in pars],
                "efficiency": effs, "cpu_efficiency": cpu_eff, "speed": speed_par, "per_log_hour_s": per_log_hour, "cpu_per_log_hour_s": s_best["cpu"] / (log_s / 3600), "idle_per_task_s": idle,
                "scheduler": ov, "rss_mb": p_best["rss_mb"], "startup_s": p_best["startup"],
-               "cli": cli, "replay_loop": loop, "load": os.getloadavg()}
+               "cli": cli, "replay_loop": loop, "load": os.getloadavg(),
+               "pool_wall": [q["wall"] for q in pools], "seq_wait": [x["wait"] for x in seqs],
+               "par_wait": [x["wait"] for x in pars], "client_cpu": [x["client_cpu"] for x in pars],
+               "tree_cpu": [x["tree_cpu"] for x in pars], "task_cpu": [x["cpu"] for x in pars],
+               "seq_cpu": [x["cpu"] for x in seqs], "breakdown": bd}
         a.json.write_text(json.dumps(doc, indent=1, default=str))
     shutil.rmtree(work, ignore_errors=True)
     return 0

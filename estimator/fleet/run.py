@@ -21,10 +21,12 @@ from dataclasses import dataclass, field
 
 from estimator.errors import EXIT_LOG, EstimatorError
 from estimator.fleet import table
-from estimator.fleet.inputs import InputError, Job, expand, normalize
+from estimator.fleet.inputs import InputError, Job, expand, is_url, normalize
 from estimator.fleet.settings import SetupSpec, code_identity, settings_hash
 from estimator.fleet.task import base_row, run_job
 
+#: distinct setups each worker loads before the first task (more are loaded by the first task needing them)
+WARM_SETUPS = 8
 #: how long --scheduler ADDRESS may take to answer
 CONNECT_TIMEOUT = "10s"
 #: how long --scheduler ADDRESS --workers N waits for N workers (s)
@@ -75,8 +77,8 @@ class FleetResult:
     resumed: int = 0
     failed: int = 0
     wall_s: float = 0.0
-    warmup_s: float | None = None         # the slowest worker's import of the replay (compiled kernel)
-    startup_s: float = 0.0                # cluster start (or connect) + that import
+    warmup_s: float | None = None         # the slowest worker's warm-up (imports, setups, a short replay)
+    startup_s: float = 0.0                # cluster start (or connect) + that warm-up
     workers: int = 0
     files: dict = field(default_factory=dict)
     notes: list = field(default_factory=list)
@@ -112,16 +114,43 @@ def plan(opts: FleetOptions) -> tuple[list, list]:
     return out, notes
 
 
+#: Dask settings of the LocalCluster this command starts (a cluster at --scheduler keeps its own): the
+#: monitors' rates, whose callbacks share the two cores with the workers. Measured on 16 x 10-min logs:
+#: the client process (scheduler, nannies, client) took 2.1 s CPU per fleet with Dask's defaults (system
+#: monitor 500 ms, nanny memory monitor 100 ms, event-loop tick 20 ms, worker profiler 10 ms) and 0.8 s
+#: with these; the workers' CPU outside the tasks fell from 0.2-0.4 s to 0.1 s (docs/fleet-replay.md).
+LOCAL_CONFIG = {
+    "distributed.admin.system-monitor.interval": "2s",       # dashboard's CPU/memory/IO plots
+    "distributed.worker.memory.monitor-interval": "1s",      # the nanny's memory-limit check
+    "distributed.admin.tick.interval": "500ms",              # event-loop blocked detection
+    "distributed.worker.profile.enabled": False,             # the statistical task profiler
+}
+
+
+@contextmanager
+def local_cluster(workers: int | None = None):
+    """A LocalCluster of single-threaded worker processes (default one per core) with LOCAL_CONFIG, kept
+    for the cluster's life (the scheduler runs in this process)."""
+    import dask
+    from distributed import LocalCluster
+
+    n = workers or os.cpu_count() or 1
+    with dask.config.set(LOCAL_CONFIG):
+        # any free port (the scheduler's HTTP server; the dashboard there needs bokeh)
+        with LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
+                          silence_logs=logging.ERROR) as cluster:
+            yield cluster
+
+
 class _Cluster:
-    """A LocalCluster of single-threaded worker processes (default: one per core), or a Client of the
-    cluster at `address`."""
+    """`local_cluster` (default: one worker per core), or a Client of the cluster at `address`."""
 
     def __init__(self, address: str | None, workers: int | None):
         self.address, self.n = address, workers
-        self.cluster = self.client = None
+        self.local = self.client = None
 
     def __enter__(self):
-        from distributed import Client, LocalCluster
+        from distributed import Client
 
         if self.address:
             try:
@@ -137,31 +166,30 @@ class _Cluster:
                     raise InputError(f"the Dask cluster at {self.address} has {have} workers, not the {self.n} "
                                      f"asked for with --workers, after {WORKERS_TIMEOUT} s") from None
         else:
-            n = self.n or os.cpu_count() or 1
-            # any free port (the scheduler's HTTP server; the dashboard there needs bokeh)
-            self.cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=":0",
-                                        silence_logs=logging.ERROR)
-            self.client = Client(self.cluster)
+            self.local = local_cluster(self.n)
+            self.client = Client(self.local.__enter__())
         return self.client
 
     def __exit__(self, *exc):
         if self.client is not None:
             self.client.close()
-        if self.cluster is not None:
-            self.cluster.close()
+        if self.local is not None:
+            self.local.__exit__(None, None, None)
         return False
 
 
-def _warm() -> dict:
-    """On a worker: import what a replay needs (the compiled kernel, AOT-built) and say how long it took."""
+def _warm(specs: list, sample: str | None) -> dict:
+    """On a worker, before any task: import what a replay needs (the compiled kernel, AOT-built), load
+    each distinct setup of the fleet, and replay the head of one of its logs (lazy imports, first use of
+    the codecs and the output path), so that no task pays a first-use cost the sequential reference does
+    not; say how long it took."""
     t0 = time.perf_counter()
-    import estimator.fleet.summary  # noqa: F401
-    import estimator.kernel.pipeline  # noqa: F401
-    import estimator.service.replay  # noqa: F401
-    import estimator.service.setup  # noqa: F401
+    from estimator.fleet.task import warm_up
     from dbc import _compiled
 
-    return {"import_s": time.perf_counter() - t0, "compiled": _compiled.compiled(), "code": code_identity()}
+    imports = warm_up(specs, sample)
+    return {"import_s": imports, "warm_s": time.perf_counter() - t0, "compiled": _compiled.compiled(),
+            "code": code_identity()}
 
 
 def _has_bokeh() -> bool:
@@ -202,7 +230,8 @@ def fleet_replay(opts: FleetOptions, say=None) -> FleetResult:
     res = FleetResult(rows=[], timings=[], notes=notes)
     t_start = time.perf_counter()
     with _Cluster(opts.scheduler, opts.workers) as client:
-        info = client.run(_warm)
+        specs = list(dict.fromkeys(spec for _job, spec, _s in work))[:WARM_SETUPS]
+        info = client.run(_warm, specs, _sample(work))
         res.workers = len(info)
         if not info:
             raise InputError(f"no workers at {opts.scheduler}")
@@ -211,7 +240,7 @@ def fleet_replay(opts: FleetOptions, say=None) -> FleetResult:
             if i["code"] != mine:
                 raise InputError(f"worker {w} runs another build of clutch-torque-estimator than this client "
                                  "(version or kernel sources differ): install the same package on the workers")
-        res.warmup_s = max(i["import_s"] for i in info.values())
+        res.warmup_s = max(i["warm_s"] for i in info.values())
         link = getattr(client, "dashboard_link", None) if _has_bokeh() else None
         if link and opts.progress and not opts.scheduler:
             say(f"estimator fleet replay: {len(work)} jobs on {res.workers} workers; Dask dashboard {link}")
@@ -243,10 +272,12 @@ def _run(client, work, opts, prior, res, say, tpath) -> None:
     done = client.scatter([frozenset(prior)], broadcast=True)[0] if prior else frozenset()
     out_dir = opts.out_dir if opts.write_logs else None
     futs = {}
-    for i, (job, spec, settings) in enumerate(work):
+    for i in _largest_first(work):
+        job, spec, settings = work[i]
         f = client.submit(run_job, job, spec, settings, out_dir, done, pure=False, key=f"fleet-replay-{i}")
         futs[f] = (job, settings)
     last = time.monotonic()
+    every = opts.checkpoint_s
     covered = 0.0
     t0 = time.perf_counter()
     old = _sigterm_as_interrupt()
@@ -264,10 +295,13 @@ def _run(client, work, opts, prior, res, say, tpath) -> None:
                 b.advance(1)
                 wall = time.perf_counter() - t0
                 b.describe(f"fleet replay ({covered / wall:,.0f}x real time)" if wall > 0 else "fleet replay")
-                if time.monotonic() - last > opts.checkpoint_s:
+                if time.monotonic() - last > every:
+                    c0 = time.monotonic()
                     with _writing(opts.out_dir):
                         _checkpoint(res, prior, tpath)
                     last = time.monotonic()
+                    # a big table: at most ~5 % of the client's time goes into checkpoints
+                    every = max(opts.checkpoint_s, 20 * (last - c0))
     except KeyboardInterrupt:
         for f in futs:
             f.cancel()
@@ -278,6 +312,28 @@ def _run(client, work, opts, prior, res, say, tpath) -> None:
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
+
+
+def _largest_first(work) -> list[int]:
+    """Submission order: the largest logs first (local files by size; URLs after them in plan order),
+    so that the fleet does not end waiting for one long log started last. Rows are sorted by path
+    afterwards: the order changes nothing in the table."""
+    def size(i: int) -> int:
+        try:
+            return sum(os.path.getsize(f) for f in work[i][0].files if not is_url(f))
+        except OSError:
+            return 0
+
+    return sorted(range(len(work)), key=lambda i: -size(i))
+
+
+def _sample(work) -> str | None:
+    """A log of the fleet whose head the workers replay to warm up (the first plain candump one)."""
+    for job, _spec, _settings in work:
+        f = job.files[0]
+        if f.lower().endswith((".log", ".candump")):
+            return f
+    return None
 
 
 def _accept(out: dict, job: Job, settings: str, prior: dict, res: FleetResult) -> dict:

@@ -37,6 +37,53 @@ def _quiet() -> None:
         _QUIET = True
 
 
+#: bytes of a log's head replayed by warm_up
+WARM_BYTES = 1 << 16
+
+
+def warm_up(specs: list, sample: str | None) -> float:
+    """Before a worker's first task: import the replay, load `specs` (kept for the tasks) and replay the
+    first WARM_BYTES of the candump log `sample` to a scratch file (the first use of the scanner, the
+    codecs, the output path and the summary). Never raises: a setup or log that fails here fails in its
+    task, as a row. Returns the seconds the imports took."""
+    t0 = time.perf_counter()
+    import estimator.fleet.summary  # noqa: F401
+    import estimator.kernel.pipeline  # noqa: F401
+    import estimator.service.replay  # noqa: F401
+    import estimator.service.setup  # noqa: F401
+
+    imports = time.perf_counter() - t0
+    _quiet()
+    for spec in specs:
+        try:
+            _setup(spec)
+        except Exception:  # noqa: BLE001 - the task says it
+            pass
+    if sample and specs:
+        d = tempfile.mkdtemp(prefix="fleet-warm-")
+        try:
+            from estimator.fleet.inputs import fs_of, is_url
+
+            if is_url(sample):
+                fs, p = fs_of(sample)
+                with fs.open(p, "rb") as f:
+                    head = f.read(WARM_BYTES)
+            else:
+                with open(sample, "rb") as f:
+                    head = f.read(WARM_BYTES)
+            src = os.path.join(d, "warm.log")
+            with open(src, "wb") as f:
+                f.write(head[:head.rfind(b"\n") + 1])
+            _replay(Job(files=(src,)), specs[0], [src], os.path.join(d, "warm.est.log"), {})
+        except Exception:  # noqa: BLE001 - a warm-up only
+            pass
+        finally:
+            import shutil
+
+            shutil.rmtree(d, ignore_errors=True)
+    return imports
+
+
 def out_name(job: Job, content: str, settings: str) -> str:
     """est/<name>.<content hash 10>.<settings hash 6>.est.log: stable whatever else is in the fleet."""
     base = job.recording or os.path.basename(job.path.rstrip("/")) or "log"
