@@ -90,32 +90,39 @@ def sequential(logs: list[Path], out_dir: Path) -> dict:
     job, spec, settings = work[0]
     run_job(job, spec, settings, tempfile.mkdtemp(prefix="fleet-warm-"))            # warm-up, not timed
     rows, cpu = [], 0.0
-    w0 = wait_s([os.getpid()])
+    w0 = waits([os.getpid()])
     t0 = time.perf_counter()
     for job, spec, settings in work:
         out = run_job(job, spec, settings, str(out_dir))
         rows.append(out["row"])
         cpu += out["timing"]["cpu"]
     wall = time.perf_counter() - t0
-    wait = wait_s([os.getpid()]) - w0
+    wait = waited(w0, [os.getpid()])
     bad = [r for r in rows if r["status"] != "ok"]
     if bad:
         raise SystemExit(f"sequential: {bad[0]['path']}: {bad[0]['error']}")
     return {"wall": wall, "cpu": cpu, "rows": rows, "log_s": sum(r["duration_s"] for r in rows), "wait": wait}
 
 
-def wait_s(pids: list[int]) -> float:
-    """Seconds the threads of these processes have waited for a core so far (the kernel's run-queue
+def waits(pids: list[int]) -> dict:
+    """Seconds each thread of these processes has waited for a core so far (the kernel's run-queue
     delay, /proc/PID/task/TID/schedstat field 2): what the machine's other load takes from them."""
-    total = 0
+    out = {}
     for pid in pids:
         for tid in os.listdir(f"/proc/{pid}/task"):
             try:
                 with open(f"/proc/{pid}/task/{tid}/schedstat") as f:
-                    total += int(f.read().split()[1])
+                    out[pid, tid] = int(f.read().split()[1]) / 1e9
             except (OSError, IndexError, ValueError):
                 pass
-    return total / 1e9
+    return out
+
+
+def waited(before: dict, pids: list[int]) -> float:
+    """Sum over the processes of the wait of their most-delayed thread since `before` (the replaying
+    thread: a worker's event-loop threads wait at the same time, they are not added)."""
+    now = waits(pids)
+    return sum(max([now[k] - before.get(k, 0.0) for k in now if k[0] == pid] or [0.0]) for pid in pids)
 
 
 def proc_cpu(pid: int) -> float:
@@ -143,7 +150,7 @@ def parallel(logs: list[Path], out_dir: Path, address: str, pids: list[int]) -> 
     from estimator.fleet.run import FleetOptions, fleet_replay
 
     shutil.rmtree(out_dir, ignore_errors=True)
-    w0, m0 = wait_s(pids), proc_cpu(os.getpid())
+    w0, m0 = waits(pids), proc_cpu(os.getpid())
     cpu0 = tree_cpu()
     res = fleet_replay(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir), scheduler=address,
                                     rerun=True, plot=False, progress=False), say=lambda s: None)
@@ -151,7 +158,7 @@ def parallel(logs: list[Path], out_dir: Path, address: str, pids: list[int]) -> 
         bad = [r for r in res.rows if r["status"] != "ok"][0]
         raise SystemExit(f"parallel: {bad['path']}: {bad['error']}")
     busy = sum(t["stop"] - t["start"] for t in res.timings)
-    return {"wall": res.wall_s, "tree_cpu": tree_cpu() - cpu0, "wait": wait_s(pids) - w0,
+    return {"wall": res.wall_s, "tree_cpu": tree_cpu() - cpu0, "wait": waited(w0, pids),
             "client_cpu": proc_cpu(os.getpid()) - m0, "startup": res.startup_s, "warmup": res.warmup_s, "rows": res.rows,
             "busy": busy, "cpu": sum(t["cpu"] for t in res.timings),
             "rss_mb": max(t.get("rss_mb") or 0.0 for t in res.timings),
@@ -219,11 +226,11 @@ def pool_run(ex, logs: list[Path], out_dir: Path, pids: list[int]) -> dict:
     shutil.rmtree(out_dir, ignore_errors=True)
     work, _ = plan(FleetOptions(inputs=[str(p) for p in logs], out_dir=str(out_dir)))
     order = [work[i] for i in _largest_first(work)]
-    w0 = wait_s(pids)
+    w0 = waits(pids)
     t0 = time.perf_counter()
     outs = list(ex.map(run_job, *zip(*order), [str(out_dir)] * len(order)))
     wall = time.perf_counter() - t0
-    return {"wall": wall, "wait": wait_s(pids) - w0, "cpu": sum(o["timing"]["cpu"] for o in outs)}
+    return {"wall": wall, "wait": waited(w0, pids), "cpu": sum(o["timing"]["cpu"] for o in outs)}
 
 
 def breakdown(logs: list[Path], out_dir: Path) -> dict:
@@ -409,6 +416,17 @@ def main(argv=None) -> int:
     print(f"waited for a core (other load): sequential {s_best['wait']:.1f} s of {s_best['wall']:.1f} s; workers "
           f"{p_best['wait']:.1f} s of {a.workers} x {p_best['wall']:.1f} s; client process (scheduler, nannies, client) "
           f"{p_best['client_cpu']:.2f} s CPU, workers outside their tasks {p_best['tree_cpu'] - p_best['cpu'] - p_best['client_cpu']:.2f} s")
+    def corrected(seq, par):
+        """T_seq / (W x T_par) with each replaying thread's waits for a core taken out (the client
+        process's own CPU put back, shared by the W cores): an estimate for an idle machine."""
+        ts = seq["wall"] - seq["wait"]
+        tp = par["wall"] - par["wait"] / a.workers + par.get("client_cpu", 0.0) / a.workers
+        return ts / (a.workers * tp)
+
+    cor = [corrected(s_, p_) for s_, p_ in zip(seqs, pars)]
+    print(f"efficiency with the waits for a core taken out (estimate for an idle machine): Dask "
+          f"{', '.join(f'{c:.3f}' for c in cor)}"
+          + (f"; bare pool {', '.join(f'{corrected(s_, q_):.3f}' for s_, q_ in zip(seqs, pools))}" if pools else ""))
     if bd:
         fpl = bd["frames"] / bd["logs"]
         eng_f = bd["engine"] / bd["frames"]
@@ -429,11 +447,15 @@ def main(argv=None) -> int:
     print(f"scaling model, 10,000 one-hour logs (docs/fleet-replay.md, \"Scaling model\"), cluster start "
           f"{start:.1f} s; per log-hour: {per_log_hour:.1f} s as measured here (wall, this load) | "
           f"{cpu_hour:.1f} s on an idle core (CPU):")
+    goal_hour = a.workers * 3600 / GOAL_SPEED                # a worker's s per log-hour at the 2,000x goal
+    print(f"  (third column: a task at the goal's cost, {goal_hour:.1f} s per log-hour = {GOAL_SPEED:,.0f}x on "
+          f"{a.workers} workers)")
     for n in (2, 16, 64, 256, 1024):
         t = model(per_log_hour + idle, ov["per_task_bulk_s"], start, 10_000, 1.0, n)
         ti = model(cpu_hour, ov["per_task_bulk_s"], start, 10_000, 1.0, n)
+        tg = model(goal_hour, ov["per_task_bulk_s"], start, 10_000, 1.0, n)
         print(f"  {n:5d} workers: {t / 3600:7.2f} h ({10_000 * 3600 / t:9,.0f}x real time) | "
-              f"{ti / 3600:7.2f} h ({10_000 * 3600 / ti:9,.0f}x)")
+              f"{ti / 3600:7.2f} h ({10_000 * 3600 / ti:9,.0f}x) | {tg / 3600:7.2f} h ({10_000 * 3600 / tg:9,.0f}x)")
     print(f"load average {_load()}")
     if a.json:
         doc = {"logs": a.logs, "minutes": a.minutes, "workers": a.workers, "log_s": log_s, "frames": frames,
@@ -441,10 +463,11 @@ def main(argv=None) -> int:
                "efficiency": effs, "cpu_efficiency": cpu_eff, "speed": speed_par, "per_log_hour_s": per_log_hour, "cpu_per_log_hour_s": s_best["cpu"] / (log_s / 3600), "idle_per_task_s": idle,
                "scheduler": ov, "rss_mb": p_best["rss_mb"], "startup_s": p_best["startup"],
                "cli": cli, "replay_loop": loop, "load": os.getloadavg(),
-               "pool_wall": [q["wall"] for q in pools], "seq_wait": [x["wait"] for x in seqs],
+               "pool_wall": [q["wall"] for q in pools], "pool_wait": [q["wait"] for q in pools],
+               "pool_cpu": [q["cpu"] for q in pools], "seq_wait": [x["wait"] for x in seqs],
                "par_wait": [x["wait"] for x in pars], "client_cpu": [x["client_cpu"] for x in pars],
                "tree_cpu": [x["tree_cpu"] for x in pars], "task_cpu": [x["cpu"] for x in pars],
-               "seq_cpu": [x["cpu"] for x in seqs], "breakdown": bd}
+               "seq_cpu": [x["cpu"] for x in seqs], "breakdown": bd, "corrected_efficiency": cor}
         a.json.write_text(json.dumps(doc, indent=1, default=str))
     shutil.rmtree(work, ignore_errors=True)
     return 0

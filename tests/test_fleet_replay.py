@@ -288,3 +288,45 @@ def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
     assert n > 3900 and sm.acc.n_clutch > 3900 and len(held) > 50       # 40 s at 100 Hz, many blocks
     assert max(held) < 400                                              # < 4 s of 100 Hz samples
     assert sm.columns()["T_c_nrmse_shift"] is not None
+
+
+def _worker_state():
+    import dask
+
+    from estimator.fleet import task
+
+    return {"setups": len(task._SETUPS), "profile": dask.config.get("distributed.worker.profile.enabled"),
+            "monitor": dask.config.get("distributed.worker.memory.monitor-interval")}
+
+
+def test_own_cluster_workers_warm_before_the_first_task(logs, tmp_path):
+    """The command's LocalCluster: workers with its quieter monitors, each warmed (setups loaded, a log's
+    head replayed) by the fleet's start-up, before any task; a warm-up never fails the fleet."""
+    from distributed import Client
+
+    from estimator.fleet.run import LOCAL_CONFIG, _warm, local_cluster
+    from estimator.fleet.settings import SetupSpec
+    from estimator.fleet.task import warm_up
+
+    with local_cluster(1) as lc, Client(lc) as c:
+        (before,) = c.run(_worker_state).values()
+        assert before == {"setups": 0, "profile": LOCAL_CONFIG["distributed.worker.profile.enabled"],
+                          "monitor": LOCAL_CONFIG["distributed.worker.memory.monitor-interval"]}
+        bad = SetupSpec(calibration=str(tmp_path / "no-such.toml"))
+        (info,) = c.run(_warm, [SetupSpec(), bad], str(logs / "a.log")).values()
+        assert info["warm_s"] >= info["import_s"] > 0 and info["compiled"] in (True, False)
+        (after,) = c.run(_worker_state).values()
+        assert after["setups"] == 1                        # the default setup; the bad one left to its task
+    assert warm_up([SetupSpec()], str(tmp_path / "missing.log")) >= 0.0
+
+
+def test_largest_logs_are_submitted_first(tmp_path):
+    from estimator.fleet.inputs import Job
+    from estimator.fleet.run import _largest_first
+
+    sizes = {"a.log": 10, "b.log": 3000, "c.log": 200}
+    for name, n in sizes.items():
+        (tmp_path / name).write_bytes(b"x" * n)
+    work = [(Job(files=(str(tmp_path / n),)), None, "") for n in sorted(sizes)]
+    work.append((Job(files=("memory://fleet/d.log",)), None, ""))
+    assert _largest_first(work) == [1, 2, 0, 3]

@@ -74,7 +74,7 @@ def summary(res) -> str:
     lines = [f"estimator fleet replay: {len(rows)} logs ({res.replayed - res.failed} replayed, {res.resumed} "
              f"resumed, {res.failed} failed) on {res.workers} workers: {_span(covered)} of log, {frames:,} frames "
              f"in {res.wall_s:.1f} s wall = {speed:,.0f}x real time aggregate (+ {res.startup_s:.1f} s cluster start"
-             + (f", worker import {res.warmup_s:.2f} s)" if res.warmup_s is not None else ")")]
+             + (f", worker warm-up {res.warmup_s:.2f} s)" if res.warmup_s is not None else ")")]
     vs = [r["valid_share"] for r in ok if r.get("valid_share") is not None]
     if vs:
         lines.append(f"  valid estimates per log: median {_pct(statistics.median(vs))}, min {_pct(min(vs))}; "
