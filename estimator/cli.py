@@ -315,7 +315,7 @@ def _replay_progress(logs, pipe):
 def cmd_replay(a) -> int:
     from estimator.kernel.pipeline import Pipeline
     from estimator.service.outputs import OutputError
-    from estimator.service.replay import LogError, report, run_replay, write_csv
+    from estimator.service.replay import LogError, report, run_replay
 
     s = _load(a)
     _setup_logging(s.config.logging.level if not a.log_level else a.log_level)
@@ -339,10 +339,10 @@ def cmd_replay(a) -> int:
     _checked(plan.directory, a.report, "--report")
     t0 = time.perf_counter()
     try:
-        with _interruptible(plan, "replay"), plan.writing(out) as tmp, _replay_progress(a.logs, pipe):
-            # estimates decoded back only where an output needs them (CSV, report): memory stays flat
+        with _interruptible(plan, "replay"), plan.writing(out) as tmp, plan.writing(csv_path) as tmp_csv, \
+                _replay_progress(a.logs, pipe):    # estimates held only for --report; --csv streams them
             res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
-                             collect=bool(a.csv or a.report), signer=signer)
+                             collect=bool(a.report), csv_path=tmp_csv, signer=signer)
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
@@ -373,17 +373,11 @@ def cmd_replay(a) -> int:
     skipped = {k: v for k, v in res.log_stats.items() if v and k not in ("frames", "lines")}
     if skipped:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
-    if csv_path:
-        try:
-            with plan.writing(csv_path) as tmp:
-                write_csv(tmp, res.estimates)
-        except OSError as e:
-            raise CliError(f"cannot write {a.csv}: {e.strerror or e}", EXIT_LOG) from None
     if a.report:
         if res.truth is None:
             print("estimator replay: no SimTruth frames in the log: no accuracy report (`estimator plot` "
                   "still draws the estimates)", file=sys.stderr)
-        elif len(res.estimates["t"]) == 0:
+        elif pipe.n_estimates == 0:
             print("estimator replay: no estimates: no accuracy report", file=sys.stderr)
         else:
             try:
@@ -466,12 +460,18 @@ def cmd_demo(a) -> int:
 
 
 def _optional_tx_ids(c) -> dict:
-    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py)."""
+    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py,
+    Pipeline.tx_ids)."""
     from dbc.codec import Codec
     from estimator.kernel.outputs import extra_ids
 
+    from estimator.kernel.contract import PLAUS_MSG
+
     oc = Codec(c.files.output_dbc or None)
-    return extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    ids = extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    if PLAUS_MSG in oc and c.tx.plausibility_id >= 0:      # as OutputFrames sends it (issue 12)
+        ids[PLAUS_MSG] = c.tx.plausibility_id
+    return ids
 
 
 def cmd_verify(a) -> int:
@@ -482,7 +482,7 @@ def cmd_verify(a) -> int:
     _setup_logging(a.log_level or "warning")
     c = load_config(a.config)
     tx = {CLUTCH_MSG: c.tx.clutch_id, OUTPUT_MSG: c.tx.output_id, STATUS_MSG: c.tx.status_id}
-    tx.update(_optional_tx_ids(c))        # issue 13: TorqueEstBounds, ClutchDiagnostics (signed as well)
+    tx.update(_optional_tx_ids(c))        # TorqueEstBounds, ClutchDiagnostics, EstimatorPlausibility (signed too)
     key = read_key(a.secoc_key)
     failed = 0
     for path in a.logs:

@@ -39,12 +39,13 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members of the same values (_contract.pxd)
     from math import isfinite
 
-    from estimator.kernel.contract import (F_ERROR, F_EXTENDED, F_FD, F_REMOTE, STATE_DEGRADED, STATE_FAULT,
-                                           STATE_INIT, STATE_OK, STATE_SILENT)
+    from estimator.kernel.contract import (F_ERROR, F_EXTENDED, F_FD, F_REMOTE, K_ERROR_FRAME, K_REMOTE,
+                                           P_FROZEN, P_INCONSISTENT, P_NOT_AVAILABLE, P_RATE, STATE_DEGRADED,
+                                           STATE_FAULT, STATE_INIT, STATE_OK, STATE_SILENT)
 if not cython.compiled:                # compiled: cimported C functions (pipeline.pxd)
     from dbc.layout import round_half_even
-from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, STATE_NAMES, STATUS_MSG,
-                                       VARIANT_CODES)
+from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, PLAUS_MSG, STATE_NAMES,
+                                       STATUS_MSG, VARIANT_CODES)
 from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.core import EstimatorCore
 from estimator.kernel.inputs import InputMessage, InputStage
@@ -89,7 +90,7 @@ class Pipeline:
             from estimator.service.signal_map import load_signal_map
 
             signal_map = load_signal_map(config.files.signal_map or None)
-        self.inputs = InputStage.from_config(config, codec, signal_map)
+        self.inputs = InputStage.from_config(config, codec, signal_map, calibration)
         self.bus = BusProfile.from_signal_map(signal_map, calibration)   # what the bus carries, its delays
         tx = config.tx
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
@@ -100,7 +101,10 @@ class Pipeline:
         self.tx_ids.update(extra)          # (SecOC signs them too: estimator/service/secoc.py LINK_NAMES)
         self.diag = ClutchDiagnostics.from_calibration(calibration)
         self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
-        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra)
+        self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra, tx.plausibility_id)
+        self.plaus_id = self.out.plaus.frame_id if self.out.plaus is not None else -1
+        if self.plaus_id >= 0:
+            self.tx_ids[PLAUS_MSG] = self.plaus_id
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us
@@ -286,7 +290,7 @@ class Pipeline:
         """One received frame (stamp in whole µs, flags F_*, n data bytes); output frames go to `out`."""
         self.n_frames_rx += 1
         if aid == self.clutch_id or aid == self.output_id or aid == self.status_id or aid == self.bounds_id \
-                or aid == self.diag_id:
+                or aid == self.diag_id or aid == self.plaus_id:
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1
@@ -368,6 +372,10 @@ class Pipeline:
             self.n_frames_ignored += 1     # not ours (11/29-bit IDs are different frames)
             if self.tap_ids and aid in self.tap_ids:
                 self.tapped.append((t, aid, bytes(data[:n])))
+            return
+        if flags & (F_REMOTE | F_ERROR):    # no data: counted as remote / error frame, never as a DLC error
+            self.inputs.not_data(m, K_REMOTE if flags & F_REMOTE else K_ERROR_FRAME)
+            self.n_frames_rejected += 1
             return
         k = self.inputs.take(m, data, n, t)
         if k < 0:
@@ -504,6 +512,10 @@ class Pipeline:
         self.n_frames_tx += 1
         if self.out.diag is not None:       # issue 13: clutch diagnostics with the status
             self.out.diag_frame(t_us, self.diag)
+        if self.out.plaus is not None:      # EstimatorPlausibility: failures by kind (docs/dbc.md)
+            pl = self.inputs.plaus
+            self.out.plausibility_frame(t_us, self.inputs.implausible_mask(), pl.total(P_NOT_AVAILABLE),
+                                        pl.total(P_RATE), pl.total(P_INCONSISTENT), pl.total(P_FROZEN))
             self.n_frames_tx += 1
 
 

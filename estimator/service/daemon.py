@@ -25,7 +25,7 @@ ticking meanwhile so estimates go invalid, and it resumes by itself when frames 
 Bus input never stops the daemon: an unexpected exception while processing one frame or tick (a bug the
 input triggered) is counted (`internal_error`: metrics, the `stopped:` line), logged in one rate-limited
 line (the traceback at debug level), the observers restart (estimates invalid until they re-converge)
-and the loop goes on.
+and the loop goes on. Implausible inputs (estimator/kernel/plausibility.py) are logged rate-limited too.
 """
 from __future__ import annotations
 
@@ -559,6 +559,8 @@ class Daemon:
         if t != msg.timestamp:
             msg.timestamp = t
         rejected = self.pipeline.n_frames_rejected
+        plaus = self.pipeline.inputs.plaus
+        events = plaus.n_events
         out = self.pipeline.on_frame(msg)
         if self.signer is not None:
             out = self.signer.messages(out)
@@ -573,6 +575,9 @@ class Daemon:
         if self.pipeline.n_frames_rejected != rejected:
             self.ratelog.warn("rx_rejected", f"input frame 0x{msg.arbitration_id:X} rejected: "
                               f"{self.pipeline.inputs.last_error}")
+        if plaus.n_events != events:
+            self.ratelog.warn("implausible", f"implausible input: {plaus.last_text}, treated as stale "
+                              f"(since start: {plaus.totals()})")
         self._send(out)
 
     def _tick(self, mono: float) -> None:
