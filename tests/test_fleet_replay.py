@@ -317,7 +317,9 @@ def test_own_cluster_workers_warm_before_the_first_task(logs, tmp_path):
         assert info["warm_s"] >= info["import_s"] > 0 and info["compiled"] in (True, False)
         (after,) = c.run(_worker_state).values()
         assert after["setups"] == 1                        # the default setup; the bad one left to its task
-    assert warm_up([SetupSpec()], str(tmp_path / "missing.log")) >= 0.0
+        # (on the worker: a warm-up quiets the process's estimator loggers, as a worker wants)
+        (imports,) = c.run(warm_up, [SetupSpec()], str(tmp_path / "missing.log")).values()
+        assert imports >= 0.0
 
 
 def test_largest_logs_are_submitted_first(tmp_path):
