@@ -24,6 +24,7 @@ import logging
 import zlib
 from array import array
 from collections import Counter
+from itertools import islice
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -474,7 +475,7 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
         with f:
             head = f.read(BLOCK)
             first = head.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
-            lines = list(_lines_of(first))[:200]
+            lines = list(islice(_lines_of(first), 200))
             mode = reader.time_mode if reader.time_mode != "auto" else reader._relative_mode(lines)
             reader._delta = mode == "delta"
             reader._acc = 0
