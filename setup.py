@@ -27,6 +27,7 @@ import _compiled as _kernel_list  # noqa: E402  (dbc/_compiled.py: stdlib only, 
 
 sys.path.pop(0)
 NOTICE = "clutch-torque-estimator: compiled kernel not built ({}); installing plain Python (same results, slower)"
+SOURCE_HASHES: dict[str, str] = {}      # taken before cythonize (_extensions), written after a good build
 
 
 def _extensions():
@@ -39,6 +40,9 @@ def _extensions():
         print(NOTICE.format("Cython not available"), file=sys.stderr)
         return []
     _kernel_list.write_generated_pxd(ROOT)
+    # the sources as Cython reads them now: a source edited while the build runs then no longer matches the
+    # record, and the package runs the .py files (hashing after the build recorded the edit as built)
+    SOURCE_HASHES.update(_kernel_list.source_hashes(ROOT))
     from setuptools import Extension
 
     exts = [Extension(mod, [str(Path(*mod.split(".")).with_suffix(".py"))],
@@ -71,7 +75,7 @@ class OptionalBuildExt(build_ext):
         except Exception as e:  # noqa: BLE001 - no compiler, missing headers, ...
             self._undo(f"{type(e).__name__}: {str(e).splitlines()[0] if str(e) else ''}")
             return
-        info = _kernel_list.source_hashes(ROOT)
+        info = SOURCE_HASHES or _kernel_list.source_hashes(ROOT)
         for base in {Path(self.build_lib), ROOT} if self.inplace else {Path(self.build_lib)}:
             target = base / "dbc" / _kernel_list.BUILD_INFO
             if target.parent.is_dir():
