@@ -25,12 +25,13 @@ Definitions (docs/accuracy.md):
 """
 from __future__ import annotations
 
+import math
 from typing import Iterable, Mapping
 
 import numpy as np
 
 __all__ = ["evaluate", "resample_zoh", "windows", "lag_xcorr", "WINDOWS", "DEFAULT_SIGNALS",
-           "TORQUE_SIGNALS"]
+           "TORQUE_SIGNALS", "lag_from_curves", "window_figures", "window_summary"]
 
 WINDOWS = ("all", "steady", "shift", "torque", "inertia")
 TORQUE_SIGNALS = ("T_c", "T_c1", "T_c2", "T_o", "T_L")
@@ -113,12 +114,19 @@ def lag_xcorr(x_true: np.ndarray, x_est: np.ndarray, mask: np.ndarray, dt: float
     def corr(FU, FV):
         return np.fft.irfft(np.conj(FU) * FV, nfft)[lags % nfft]
 
-    r = corr(Fa, Fb)
-    ea = corr(rf(a * a, nfft), Fm)
-    eb = corr(Fm, rf(b * b, nfft))
-    npair = corr(Fm, Fm)
+    return lag_from_curves(corr(Fa, Fb), corr(rf(a * a, nfft), Fm), corr(Fm, rf(b * b, nfft)),
+                           corr(Fm, Fm), int(mask.sum()), float(np.dot(a, a)), lags, dt)
+
+
+def lag_from_curves(r: np.ndarray, ea: np.ndarray, eb: np.ndarray, npair: np.ndarray, n: int, aa: float,
+                    lags: np.ndarray, dt: float) -> float:
+    """The lag (s) from the masked cross-correlation's pieces at each candidate shift ``lags`` (samples):
+    ``r`` = sum of the mean-removed products, ``ea``/``eb`` = the energies of both ends of the pairs,
+    ``npair`` = the pairs counted, ``n`` = counted samples, ``aa`` = the truth's energy over them.
+    The one formula both `lag_xcorr` (whole arrays, FFT) and the streaming evaluator (running sums,
+    estimator/evaluate_stream.py) use."""
     den = np.sqrt(np.maximum(ea, 0.0) * np.maximum(eb, 0.0))
-    good = (den > 1e-12 * max(float(np.dot(a, a)), 1e-300)) & (npair > 0.5 * mask.sum())
+    good = (den > 1e-12 * max(aa, 1e-300)) & (npair > 0.5 * n)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where(good, r / np.where(good, den, 1.0), -np.inf)
     j = int(np.argmax(c))
@@ -130,6 +138,21 @@ def lag_xcorr(x_true: np.ndarray, x_est: np.ndarray, mask: np.ndarray, dt: float
         if den < 0:
             frac = 0.5 * (c[j - 1] - c[j + 1]) / den
     return float((lags[j] + frac) * dt)
+
+
+def window_figures(n: int, sq: float, mx: float, nw: int, scale: float) -> dict:
+    """One signal's figures in one window from its sums: ``n`` counted samples of ``nw`` in the window,
+    ``sq`` = sum of squared errors, ``mx`` = max |error| (``lag_s`` is added by the caller)."""
+    rmse = math.sqrt(sq / n) if n else float("nan")
+    mx = mx if n else float("nan")
+    return {"nrmse": _none_if_nan(rmse / scale), "rmse": _none_if_nan(rmse), "max_err": _none_if_nan(mx),
+            "n": n, "valid_fraction": _none_if_nan(n / nw if nw else float("nan"))}
+
+
+def window_summary(nw: int, n_valid: int, dt: float) -> dict:
+    """A window's size, duration (``nw`` truth samples of ``dt``) and valid share."""
+    return {"n": nw, "duration_s": float(nw * dt),
+            "valid_fraction": _none_if_nan(float(n_valid) / nw if nw else float("nan"))}
 
 
 def _none_if_nan(x: float) -> float | None:
@@ -187,32 +210,14 @@ def evaluate(truth: Mapping[str, np.ndarray], est: Mapping[str, np.ndarray],
         per_win = {}
         for wname, w in wins.items():
             m = w & ok
-            nw = int(w.sum())
-            nm = int(m.sum())
-            if nm:
-                e = err[m]
-                rmse = float(np.sqrt(np.mean(e * e)))
-                mx = float(np.max(np.abs(e)))
-            else:
-                rmse = mx = float("nan")
-            per_win[wname] = {
-                "nrmse": _none_if_nan(rmse / scale),
-                "rmse": _none_if_nan(rmse),
-                "max_err": _none_if_nan(mx),
-                "lag_s": _none_if_nan(lag_xcorr(x, np.where(ok, xe, np.nan), m, dt, max_lag))
-                if lags else None,
-                "n": nm,
-                "valid_fraction": _none_if_nan(nm / nw if nw else float("nan")),
-            }
+            e = err[m]
+            nm = int(e.size)
+            per_win[wname] = window_figures(nm, float(np.dot(e, e)), float(np.max(np.abs(e))) if nm else 0.0,
+                                            int(w.sum()), scale)
+            per_win[wname]["lag_s"] = _none_if_nan(lag_xcorr(x, np.where(ok, xe, np.nan), m, dt, max_lag)) \
+                if lags else None
         out_sig[name] = {"scale": scale, "windows": per_win}
 
-    out_win = {}
-    for wname, w in wins.items():
-        nw = int(w.sum())
-        out_win[wname] = {
-            "n": nw,
-            "duration_s": float(nw * dt),
-            "valid_fraction": _none_if_nan(float((w & valid).sum()) / nw if nw else float("nan")),
-        }
+    out_win = {wname: window_summary(int(w.sum()), int((w & valid).sum()), dt) for wname, w in wins.items()}
     return {"signals": out_sig, "windows": out_win,
             "valid_fraction": float(valid.mean()), "dt": dt, "margin_s": margin}
