@@ -342,7 +342,7 @@ def cmd_replay(a) -> int:
         with _interruptible(plan, "replay"), plan.writing(out) as tmp, plan.writing(csv_path) as tmp_csv, \
                 _replay_progress(a.logs, pipe):    # estimates held only for --report; --csv streams them
             res = run_replay(a.logs, pipe, out_path="-" if a.out == "-" else tmp, channel=a.channel,
-                             collect=bool(a.report), csv_path=tmp_csv, signer=signer)
+                             collect=False, score=bool(a.report), csv_path=tmp_csv, signer=signer)
     except LogError as e:
         raise CliError(str(e) + _partial_note(plan), EXIT_LOG) from None
     except OutputError as e:
@@ -374,7 +374,7 @@ def cmd_replay(a) -> int:
     if skipped:
         print(f"estimator replay: log reader counts: {dict(sorted(skipped.items()))}", file=sys.stderr)
     if a.report:
-        if res.truth is None:
+        if not res.has_truth:
             print("estimator replay: no SimTruth frames in the log: no accuracy report (`estimator plot` "
                   "still draws the estimates)", file=sys.stderr)
         elif pipe.n_estimates == 0:
@@ -504,12 +504,12 @@ def cmd_report(a) -> int:
     _checked(plan.directory, out_dir, "--out-dir")
     try:
         with _interruptible(plan, "report"), _replay_progress(a.logs, pipe):
-            res = run_replay(a.logs, pipe, channel=a.channel)
+            res = run_replay(a.logs, pipe, channel=a.channel, collect=False, score=True)
     except LogError as e:
         raise CliError(str(e), EXIT_LOG) from None
-    if len(res.estimates["t"]) == 0:
+    if res.n_estimates == 0:
         raise CliError("no estimates (no input frames of the signal map?)", EXIT_CONFIG)
-    if res.truth is None:
+    if not res.has_truth:
         logs = " ".join(a.logs)
         raise CliError(f"no SimTruth frames in {logs}: no accuracy to score (a vehicle-sim --log without "
                        f"--no-truth has them); what it can still do: `estimator plot {logs} --out-dir DIR` "

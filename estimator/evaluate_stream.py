@@ -31,7 +31,6 @@ import math
 from typing import Iterable, Mapping
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
 from estimator.evaluate import (_EPS_SCALE, TORQUE_SIGNALS, WINDOWS, _none_if_nan, lag_from_curves,
                                 window_figures, window_summary)
@@ -174,8 +173,8 @@ class StreamEval:
             if t.size - k > self.max_pending:          # the estimates lag too far: score by what is known
                 self.forced += t.size - self.max_pending - k
                 k = t.size - self.max_pending
-            if k < min(self.block, t.size) and self.D is None:
-                return                                 # the first block fixes dt's search range
+            if k < min(self.block, t.size) and (self.D is None or k < self.block // 8):
+                return          # the first block fixes dt's search range; then score in blocks of some size
         while k > 0:
             n = min(k, self.block)
             self._score(n)
@@ -266,15 +265,16 @@ class StreamEval:
                 if m.any():
                     fm = me.astype(float)
                     fu, fv = np.where(me, ue, 0.0), np.where(me, ve, 0.0)
-                    Wm, Wu, Wv = (sliding_window_view(z, D + 1)[:k] for z in (fm, fu, fv))
-                    Wuu, Wvv = (sliding_window_view(z, D + 1)[:k] for z in (fu * fu, fv * fv))
                     gm, gu, gv = fm[D:], fu[D:], fv[D:]
-                    # row j of W holds samples j-D..j (ext index j..j+D): column D-d is the earlier end, d back
-                    g = np.stack([gm, gv, gv * gv, gu, gu * gu]) @ Wm       # F = m
-                    fwd_u, fwd_uv = np.stack([gm, gv]) @ Wu                  # F = m u (earlier truth)
-                    bwd_v, bwd_uv = np.stack([gm, gu]) @ Wv                  # F = m v (earlier estimate)
-                    fwd_uu = gm @ Wuu
-                    bwd_vv = gm @ Wvv
+
+                    def cor(F, G):      # [Σ_j F[j - D + s] G[j] for s in 0..D]: s = D - d, the earlier end d back
+                        return np.correlate(F, G, "valid")     # (direct sums; no BLAS threads)
+
+                    g = [cor(fm, G) for G in (gm, gv, gv * gv, gu, gu * gu)]  # F = m
+                    fwd_u, fwd_uv = cor(fu, gm), cor(fu, gv)                 # F = m u (earlier truth)
+                    bwd_v, bwd_uv = cor(fv, gm), cor(fv, gu)                 # F = m v (earlier estimate)
+                    fwd_uu = cor(fu * fu, gm)
+                    bwd_vv = cor(fv * fv, gm)
                     if a.lag is None:
                         a.lag = _Lag(D)
                     L = a.lag
@@ -296,7 +296,6 @@ class StreamEval:
                                      (L.Puv, bwd_uv)):
                         arr[bwd] += val[rev]
                         arr[D] -= val[rev][0]            # d = 0 was added by both
-                    # ((the d = 0 terms of the forward and backward sums are the same pairs))
                 self.look[name, w] = me[-D:]
             self.look[name] = (ue[-D:], ve[-D:])
 

@@ -49,6 +49,9 @@ class PlotData:
     truth: dict | None = None
     measured: dict | None = None
     title: str = ""
+    #: precomputed {"phase": {1: [(t0, t1)...], 2: [...]}, "invalid": [...]} where est/truth are bounded
+    #: (decimated) series whose samples no longer give the spans (replay --report: estimator/envelope.py)
+    spans: dict | None = None
 
     def t0(self) -> float:
         firsts = [a["t"][0] for a in (self.est, self.truth) if a is not None and len(a["t"])]
@@ -80,6 +83,8 @@ def spans(t: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
 
 def shift_spans(data: PlotData) -> dict:
     """{phase key: [(t0, t1), ...]} from the truth's phase, else from the bus's gear signals."""
+    if data.spans is not None and "phase" in data.spans:
+        return data.spans["phase"]
     if data.truth is not None and "phase" in data.truth and len(data.truth["t"]):
         t, ph = np.asarray(data.truth["t"], float), np.asarray(data.truth["phase"])
         return {p: spans(t, ph == p) for p in (1, 2)}
@@ -131,7 +136,8 @@ def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range
             (hi_,) = ax.step(te[s] - t0, np.where(valid, np.nan, x)[s], where="post", color=INVALID_COLOR,
                              lw=0.7, label="estimate, invalid")
             handles.append(hi_)
-            for a, b in spans(te, ~valid):
+            inv = data.spans["invalid"] if data.spans is not None and "invalid" in data.spans else spans(te, ~valid)
+            for a, b in inv:
                 ax.axvspan(a - t0, b - t0, ymin=0, ymax=0.025, color=INVALID_COLOR, lw=0, zorder=1)
         (hv,) = ax.step(te[s] - t0, np.where(valid, x, np.nan)[s], "r--", where="post", lw=1.0,
                         label="estimate")

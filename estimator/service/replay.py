@@ -176,6 +176,12 @@ class TruthCollector:
     def __bool__(self) -> bool:
         return len(self.data[TRUTH_CLUTCH]["t"]) > 1 and len(self.data[TRUTH_DRIVELINE]["t"]) > 1
 
+    def take(self) -> dict[str, dict[str, array]]:
+        """The columns collected since the last take (and forget them: `replay --report` streams)."""
+        out = self.data
+        self.data = {name: {k: array("d") for k in cols} for name, cols in out.items()}
+        return out
+
     def arrays(self) -> dict[str, np.ndarray]:
         import numpy as np
 
@@ -242,6 +248,7 @@ class _Output:
         self.truth, self.pipeline = truth, pipeline     # SimTruth frames the pipeline tapped
         self.channel = None
         self.signer = None
+        self.scored = None              # a ReportCollector (replay --report): told after each block
         self.f = self.writer = None
         self.stdout = out_path == "-"
         if self.stdout:                 # streamed: candump lines to stdout as they come
@@ -269,6 +276,8 @@ class _Output:
                 feed(t, aid, data)
             self.pipeline.tapped.clear()
         if not frames:
+            if self.scored is not None:
+                self.scored.block()
             return
         if self.signer is not None:
             frames = self.signer.tuples(frames)
@@ -276,6 +285,9 @@ class _Output:
             self._write(frames)
         except OSError as e:
             raise _WriteError(e) from None
+        finally:
+            if self.scored is not None:
+                self.scored.block()
 
     def _write(self, frames: list) -> None:
         self.res.frames_out += len(frames)
@@ -322,6 +334,19 @@ class ReplayResult:
     metrics: dict | None = None
     pipeline: Pipeline | None = None
     log_stats: Counter = field(default_factory=Counter)
+    scored: object | None = None        # run_replay(score=True): a report_stream.ReportCollector
+
+    @property
+    def has_truth(self) -> bool:
+        """The log had SimTruth frames to score (collected arrays or the streamed report)."""
+        return self.truth is not None or (self.scored is not None and self.scored.has_truth)
+
+    @property
+    def n_estimates(self) -> int:
+        """Estimate rows decoded from our output (collected or streamed)."""
+        if self.estimates is not None:
+            return len(self.estimates["t"])
+        return self.scored.n_est if self.scored is not None else 0
 
     @property
     def duration(self) -> float:
@@ -330,26 +355,37 @@ class ReplayResult:
 
 
 def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_channel=None,
-               collect: bool = True, progress=None, csv_path=None, signer=None, sink=None) -> ReplayResult:
+               collect: bool = True, progress=None, csv_path=None, signer=None, sink=None,
+               score: bool = False) -> ReplayResult:
     """Replay `logs` through `pipeline`; write the output frames to `out_path` (candump, or a python-can
     format by its extension). `collect`: keep the decoded estimates (and SimTruth frames) for a report
     (compact columns: they grow with the log); `csv_path`: write the estimates there as they come (held
     nowhere). Without either, nothing grows with the log. `progress(done_bytes, total_bytes)` is called
     after each block of a log, if given. `signer` (estimator.service.secoc.Signer): an EstimatorAuth frame
     after each of our frames. `sink(frames)`, if given, is called with each block of output frames as they
-    are written ((t_us, id, is_extended, data) tuples; bounded-memory summaries, estimator/fleet)."""
+    are written ((t_us, id, is_extended, data) tuples; bounded-memory summaries, estimator/fleet).
+    `score`: what `report()` needs, collected in bounded memory as the log streams (res.scored, the metrics
+    and the figures' series: estimator/service/report_stream.py) instead of the whole series."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
     codec = pipeline.out_codec
     core = pipeline.core
     rows = CsvSink(csv_path) if csv_path else None
-    est = EstimateCollector(codec, pipeline.tx_ids, (core.has_T_c, core.has_T_c12, core.has_T_o), sink=rows,
-                            keep=collect) if collect or rows else None
-    truth = TruthCollector(codec) if collect else None
+    truth = TruthCollector(codec) if collect or score else None
+    scored = None
+    row_sink = rows
+    if score:
+        from estimator.service.report_stream import ReportCollector
+
+        scored = ReportCollector(truth)
+        row_sink = scored.row if rows is None else (lambda r: (rows(r), scored.row(r)))
+    est = EstimateCollector(codec, pipeline.tx_ids, (core.has_T_c, core.has_T_c12, core.has_T_o), sink=row_sink,
+                            keep=collect) if collect or row_sink else None
     if truth is not None and truth.ids:
         pipeline.tap(truth.ids)
     out = _Output(out_path, est, res, sink, truth if truth is not None and truth.ids else None, pipeline)
     out.channel = out_channel
     out.signer = signer
+    out.scored = scored
     rx0 = pipeline.n_frames_rx
     sizes = [_size(p) for p in logs]
     done = 0
@@ -392,7 +428,10 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
         for t, aid, data in pipeline.tapped:
             truth.feed_frame(t, aid, data)
         pipeline.tapped.clear()
-        if truth:
+        if scored is not None:
+            scored.finish()
+            res.scored = scored
+        elif truth:
             res.truth = truth.arrays()
     return res
 
@@ -508,7 +547,8 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
 
 
 def report(res: ReplayResult, out_dir, title: str = "", plots: bool = True) -> str:
-    """Accuracy table (returned), metrics.json and figures in out_dir (truth needed)."""
+    """Accuracy table (returned), metrics.json and figures in out_dir (truth needed): from the streamed
+    collector where run_replay(score=True) made one, else from the collected arrays."""
     import sys
 
     from estimator import report as rep
@@ -516,11 +556,17 @@ def report(res: ReplayResult, out_dir, title: str = "", plots: bool = True) -> s
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    res.metrics = evaluate(res.truth, res.estimates)
+    sc = res.scored
+    res.metrics = sc.metrics() if sc is not None else evaluate(res.truth, res.estimates)
     rep.write_json(res.metrics, out_dir / "metrics.json")
     if plots:
         try:
-            rep.plot_figures(res.truth, res.estimates, out_dir)
+            if sc is not None:          # bounded series (min/max envelopes, spans)
+                from estimator.plot import write_figures
+
+                write_figures(sc.plot_data(), out_dir)
+            else:
+                rep.plot_figures(res.truth, res.estimates, out_dir)
         except ImportError:
             print("note: matplotlib not installed (extra `plot`): no figures", file=sys.stderr)
     return rep.format_table(res.metrics, title=title or None)
