@@ -2,7 +2,8 @@
 """Bounded memory (issue 12 item 4), measured as a user meets it.
 
     .venv/bin/python benchmarks/memory.py                        # replay RSS 10 min vs 2 h + 1 h daemon soak
-    .venv/bin/python benchmarks/memory.py --short 10 --long 120  # the replay part (minutes of log)
+    .venv/bin/python benchmarks/memory.py --short 10 --long 120 --no-soak   # the replay part (minutes of log)
+    .venv/bin/python benchmarks/memory.py --no-soak --variants report       # one variant of the command
     .venv/bin/python benchmarks/memory.py --soak 3600 --no-replay
 
 Replay: `estimator replay LOG --out OUT [--csv CSV | --report DIR]` as a process on a 10-minute
@@ -70,7 +71,10 @@ def peak_rss_mb(cmd: list[str]) -> tuple[float, int, str]:
     return m["peak_rss_mb"], m["code"], m["stderr"].splitlines()[-1] if m["stderr"] else ""
 
 
-def replay_section(short: float, long: float, tmp: Path) -> list[dict]:
+VARIANTS = ("out", "csv", "report")
+
+
+def replay_section(short: float, long: float, tmp: Path, variants=VARIANTS) -> list[dict]:
     rows, period = drive_lines()
     logs = {}
     for minutes in (short, long):
@@ -78,10 +82,10 @@ def replay_section(short: float, long: float, tmp: Path) -> list[dict]:
         n = tiled_log(p, minutes, rows, period)
         logs[minutes] = p
         print(f"   log {p.name}: {n} frames, {p.stat().st_size / 1e6:.0f} MB", flush=True)
-    variants = {"--out only": [], "--csv": ["--csv", str(tmp / "est.csv")],
-                "--report": ["--report", str(tmp / "report")]}
+    extras = {"out": ("--out only", []), "csv": ("--csv", ["--csv", str(tmp / "est.csv")]),
+              "report": ("--report", ["--report", str(tmp / "report")])}
     out = []
-    for name, extra in variants.items():
+    for name, extra in (extras[v] for v in variants):
         res = {}
         for minutes, log in logs.items():
             cmd = [sys.executable, "-m", "estimator", "replay", str(log), "--out", str(tmp / "est.log"), *extra]
@@ -176,13 +180,22 @@ def main() -> int:
     ap.add_argument("--long", type=float, default=120.0, help="minutes of the long log (default 120)")
     ap.add_argument("--soak", type=float, default=3600.0, help="s of drive time of the daemon soak (0: none)")
     ap.add_argument("--warmup", type=float, default=60.0, help="s of drive time before the first RSS sample")
+    ap.add_argument("--no-soak", action="store_true", help="the replay part only (= --soak 0)")
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help=f"replay variants, comma-separated from {','.join(VARIANTS)} (default all)")
     ap.add_argument("--no-replay", action="store_true")
     a = ap.parse_args()
+    variants = [v for v in a.variants.split(",") if v]
+    bad = [v for v in variants if v not in VARIANTS]
+    if bad:
+        ap.error(f"--variants: unknown {', '.join(bad)} (choose from {', '.join(VARIANTS)})")
+    if a.no_soak:
+        a.soak = 0.0
     print(f"## Memory (load {os.getloadavg()[0]:.1f}, {os.cpu_count()} CPUs)", flush=True)
     ok = True
     if not a.no_replay:
         with tempfile.TemporaryDirectory() as tmp:
-            rows = replay_section(a.short, a.long, Path(tmp))
+            rows = replay_section(a.short, a.long, Path(tmp), variants)
         print(f"\n| `estimator replay` | {a.short:g} min log | {a.long:g} min log | ratio | goal <= {RATIO_GOAL} |")
         print("|---|---|---|---|---|")
         for r in rows:
