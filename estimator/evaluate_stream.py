@@ -10,7 +10,9 @@ Same definitions as evaluate() (docs/accuracy.md; the figures come from its `win
 
 - a truth sample is scored once the estimate after it has arrived (causal zero-order hold) and the truth
   has moved `margin` past it (the ±margin dilation of the shift window); until then it waits in a buffer
-  (a few seconds of samples: bounded by the distance between the two streams, at most ``max_pending``);
+  (a few seconds of samples: bounded by the distance between the two streams, at most ``max_pending``;
+  beyond, the oldest are scored with what is known); the estimates kept are those after the oldest
+  pending instant (before any truth: the latest ``max_pending``);
 - scale = peak |truth| (a running maximum; NRMSE = sqrt(sum e² / n) / scale at the end);
 - dt = median of the truth's sample intervals: a histogram of the exact interval values (a sim log at a
   fixed period has a few dozen distinct ones); above ``max_bins`` distinct values they are rounded to 1 ns
@@ -158,6 +160,12 @@ class StreamEval:
         for k in self.signals:
             self.ex[k] = np.concatenate([self.ex[k], np.asarray(values[k], dtype=float)])
         self._advance(False)
+        if not self.pt.size:
+            self._drop(0)
+            if self.t_last == -math.inf and self.et.size > self.max_pending:    # no truth yet: the latest ones
+                j = self.et.size - self.max_pending
+                self.et, self.ev = self.et[j:], self.ev[j:]
+                self.ex = {k: v[j:] for k, v in self.ex.items()}
 
     # ------------------------------------------------------------------------------------ scoring
     def _advance(self, final: bool) -> None:
@@ -303,7 +311,7 @@ class StreamEval:
         self.pt, self.pphase = self.pt[k:], self.pphase[k:]
         for name in self.signals:
             self.px[name] = self.px[name][k:]
-        t_next = self.pt[0] if self.pt.size else math.inf
+        t_next = self.pt[0] if self.pt.size else self.t_last     # (later truth instants come after t_last)
         if self.et.size > 1:    # keep the latest estimate at or before the next instant, and later ones
             j = max(int(np.searchsorted(self.et, t_next, side="right")) - 1, 0)
             if j:

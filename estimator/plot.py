@@ -98,6 +98,14 @@ def shift_spans(data: PlotData) -> dict:
     return {}
 
 
+def _bands(ax, sp, t0: float, y: tuple[float, float], **kw) -> None:
+    """Vertical bands over the time spans `sp` from y[0] to y[1] (axes fraction) as one collection (as
+    axvspan draws them, but one artist for thousands of shifts: a 2-hour log's figures stay small)."""
+    if sp:
+        ax.broken_barh([(a - t0, b - a) for a, b in sp], (y[0], y[1] - y[0]), transform=ax.get_xaxis_transform(),
+                       **kw)
+
+
 def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range, phases: dict) -> list:
     """One figure's content on `ax`; returns the legend handles drawn."""
     from matplotlib.patches import Patch
@@ -116,9 +124,8 @@ def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range
     handles = []
     for ph, sp in phases.items():
         color, label = PHASE_COLORS[ph]
-        for a, b in sp:
-            if (hi is None or a <= hi) and (lo is None or b >= lo):
-                ax.axvspan(a - t0, b - t0, color=color, lw=0, zorder=0)
+        _bands(ax, [(a, b) for a, b in sp if (hi is None or a <= hi) and (lo is None or b >= lo)], t0,
+               (0, 1), color=color, lw=0, zorder=0)
         if sp:
             handles.append(Patch(color=color, label=label))
     if data.truth is not None and key in data.truth:
@@ -137,8 +144,7 @@ def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range
                              lw=0.7, label="estimate, invalid")
             handles.append(hi_)
             inv = data.spans["invalid"] if data.spans is not None and "invalid" in data.spans else spans(te, ~valid)
-            for a, b in inv:
-                ax.axvspan(a - t0, b - t0, ymin=0, ymax=0.025, color=INVALID_COLOR, lw=0, zorder=1)
+            _bands(ax, inv, t0, (0, 0.025), color=INVALID_COLOR, lw=0, zorder=1)
         (hv,) = ax.step(te[s] - t0, np.where(valid, x, np.nan)[s], "r--", where="post", lw=1.0,
                         label="estimate")
         handles.append(hv)

@@ -19,6 +19,9 @@ from estimator.service.replay import TRUTH_CLUTCH, TRUTH_DRIVELINE, TruthCollect
 
 __all__ = ["ReportCollector"]
 
+#: clutch-truth instants waiting for the driveline sample after them (beyond: scored with the last one)
+MAX_PENDING = 1 << 17
+
 
 class ReportCollector:
     """What `replay --report` scores and draws, as the log streams (bounded memory): the estimate rows
@@ -85,6 +88,7 @@ class ReportCollector:
         if not t.size or not td.size:
             return
         k = t.size if final else int(np.searchsorted(t, td[-1], side="right"))
+        k = max(k, t.size - MAX_PENDING)     # the driveline truth stopped: the rest held at its last value
         if not k:
             return
         tk = t[:k]

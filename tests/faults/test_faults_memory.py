@@ -20,16 +20,18 @@ def drive():
     return memory.drive_lines()
 
 
-@pytest.mark.parametrize("extra", [False, True], ids=["out", "csv"])
+@pytest.mark.parametrize("extra", ["out", "csv", "report"])
 def test_replay_peak_rss_does_not_grow_with_the_log(tmp_path, drive, extra):
     """5 vs 30 minutes of production-rate log (both several read blocks long): peak RSS within 1.2x. Before
-    the fix the estimates (and SimTruth frames as dicts) were kept for the whole log: 2 vs 12 min gave 2.6x."""
+    the fix the estimates (and SimTruth frames as dicts) were kept for the whole log: 2 vs 12 min gave 2.6x;
+    `--report` kept the whole series until it streamed its metrics and figures: 10 min vs 2 h gave 3.6x."""
     rows, period = drive
     rss = {}
     for minutes in (5, 30):
         log = tmp_path / f"d{minutes}.log"
         memory.tiled_log(log, minutes, rows, period)
-        args = ["--csv", str(tmp_path / "e.csv")] if extra else []
+        args = {"out": [], "csv": ["--csv", str(tmp_path / "e.csv")],
+                "report": ["--report", str(tmp_path / "rep")]}[extra]
         cmd = [sys.executable, "-m", "estimator", "replay", str(log), "--out", str(tmp_path / "e.log"), *args]
         rss[minutes], code, tail = memory.peak_rss_mb(cmd)
         assert code == 0, tail
