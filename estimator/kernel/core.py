@@ -10,16 +10,22 @@ Pure and deterministic: time comes only from the samples' own timestamps.
   already been computed ("late", only possible if the caller advanced past it before updating) is applied
   at the next step and counted in ``counters["late"]``.
 * Stretches without samples go through ``observer.coast`` (closed form / tight prediction).
-* Validity: an estimate is valid only if every measurement the variant needs is fresh (a sample within
-  ``timeout`` of the step time and no ``mark_invalid`` since) and the observer has run ``settle_time``
-  since the start / reset / the end of an invalid period. When inputs go stale the observer is reset (it
-  re-initialises from the next fresh samples); no stale estimate is ever marked valid.
+* Validity, per output: every measurement the variant needs is fresh (a sample within ``timeout`` of the
+  step time and no ``mark_invalid`` since), the observer has run ``settle_time`` since its start / reset,
+  and the observer's own convergence says so (``ok_c`` / ``ok_o``: innovations, residuals, covariance;
+  docs/observers.md "Validity").
+* Stale inputs **hold**: the observer is not reset but keeps stepping (it predicts on its model and
+  corrects on the inputs that still arrive), flagged invalid. Inputs back within ``hold_time``
+  (``[validity] hold_time``) resume without re-settling; only a longer gap resets the observer (it then
+  re-initialises from the next fresh samples and settles again). No stale estimate is ever marked valid.
 * Availability (issue 11 item 4): the core runs on a bus (``bus``, estimator/kernel/busprofile.py; default
   our own DBC's, every measurement). Each output depends on exactly the inputs it needs (T_c: engine and
   turbine speed; T_o, T_L: output-shaft and driven wheel speeds; the split T_c1/T_c2: both plus gears).
   The variant's required inputs are those of its ``required`` the bus carries; an output the bus cannot
-  give is *not available*: always 0 and never valid (``valid_T_c`` / ``valid_T_c12`` / ``valid_T_o``);
-  ``valid`` is then the validity of the outputs that are available (False when none is).
+  give is *not available*: always 0 and never valid. Per output, valid = available and converged:
+  ``valid_T_c`` (= ``valid_c``, the clutch frame's flag) = T_c available and ``ok_c``; ``valid_T_c12``
+  (the split) = T_c1/T_c2 available and ``ok_c``; ``valid_T_o`` (= ``valid_o``, the output frame's flag:
+  T_o, T_L) = available and ``ok_o``; ``valid`` = every available output is valid (False when none is).
 
 Two entry points over the same loop: ``advance_to(now)`` (the pipeline: returns the number of steps, the
 last step's estimate in ``last_*``) and ``advance(now)`` (tests, evaluation: every step's `Estimate`).
@@ -39,7 +45,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, core.pxd)
     from math import ceil, floor
 
-    from estimator.kernel.contract import N_MEAS, QUEUE_CAPACITY
+    from estimator.kernel.contract import N_MEAS, QUEUE_CAPACITY, QUEUE_DROP
 from estimator.kernel.busprofile import BusProfile
 from estimator.kernel.contract import MEASUREMENT_INDEX, MEASUREMENT_NAMES
 from estimator.kernel.observers.base import Measurements, observer_class
@@ -59,16 +65,19 @@ class Estimate(NamedTuple):
     omega_t_hat: float
     omega_o_hat: float
     omega_w_hat: float
-    valid_T_c: bool = False      # per output (valid = those available are); not available: never valid
+    valid_T_c: bool = False      # per output: available on the bus and converged (valid_c of the observer)
     valid_T_c12: bool = False
     valid_T_o: bool = False      # T_o and T_L
+    valid_c: bool = False        # the clutch frame's flag (= valid_T_c)
+    valid_o: bool = False        # the output frame's flag (T_o, T_L; = valid_T_o)
 
 
 class EstimatorCore:
     """See module docstring. ``variant`` in estimator.kernel.observers.base.VARIANTS."""
 
     def __init__(self, cal, variant: str = "improved", dt: float = 1e-3,
-                 timeout: float | None = None, settle_time: float | None = None, bus=None):
+                 timeout: float | None = None, settle_time: float | None = None,
+                 hold_time: float | None = None, bus=None):
         if not (isinstance(dt, (int, float)) and 0.0 < dt <= 0.1):
             raise ValueError(f"observer step dt must be in (0, 0.1] s, got {dt!r}")
         self.cal = cal
@@ -79,6 +88,7 @@ class EstimatorCore:
         self.timeout = float(cal.validity.timeout if timeout is None else timeout)
         self.settle_time = float(max(self.observer.settle_time,
                                      cal.validity.settle_time if settle_time is None else settle_time))
+        self.hold_time = float(cal.validity.hold_time if hold_time is None else hold_time)
         self.required = tuple(self.observer.required) or (0,)
         self.n_required = len(self.required)
         if not cython.compiled:
@@ -86,6 +96,7 @@ class EstimatorCore:
         for j in range(self.n_required):
             self.req[j] = self.required[j]
         self.samples = self.late = self.nonfinite = self.dropped = 0
+        self.n_resets = 0           # observer resets after an input stale for longer than the hold
         if not cython.compiled:
             self.q_t = [0.0] * QUEUE_CAPACITY
             self.q_i = [0] * QUEUE_CAPACITY
@@ -110,6 +121,8 @@ class EstimatorCore:
         """Forget every sample and the grid anchor; the next sample starts a new grid."""
         self.observer.reset()
         self.meas = Measurements()
+        for i in range(N_MEAS):         # not on the bus: never waited for (Measurements.late)
+            self.meas.absent[i] = i not in self.bus.available
         self.q_pos = 0              # first unprocessed sample of the queue
         self.q_len = 0
         self.t_last = -math.inf     # latest timestamp put into the queue
@@ -118,6 +131,8 @@ class EstimatorCore:
         self.t0 = 0.0
         self.k = 0                  # index of the next step to compute
         self.fresh_state = False
+        self.holding = False        # inputs stale, observer coasting (not reset) since stale_since
+        self.stale_since = 0.0
         self.settle_start = 0.0
         self.tf_known = False       # cached freshness limit
         self.tf = 0.0
@@ -158,14 +173,16 @@ class EstimatorCore:
     def _make_room(self) -> None:
         """The queue is full: drop the processed samples; if none, step up to just before the latest one
         (samples arrive in time order, so no result changes; only the caller does not see those steps);
-        if still none (a flood of samples without time moving on), drop the oldest (counted)."""
+        if still none (a flood of samples without time moving on, or before the grid is anchored), drop the
+        oldest eighth at once (counted): one at a time, a lasting flood shifted the whole queue per sample
+        (16,384 moves: a fuzzed 20k-line log took > 5 min in plain Python)."""
         if self.q_pos == 0 and self.anchored:
             k = self._k_first_at_or_after(self.q_t[self.q_len - 1]) - 1
             if k >= self.k:
                 self.advance_to(self.t0 + k * self.dt)
         if self.q_pos == 0:
-            self.q_pos = 1
-            self.dropped += 1
+            self.q_pos = QUEUE_DROP
+            self.dropped += QUEUE_DROP
         n = self.q_len - self.q_pos
         for j in range(n):
             self.q_t[j] = self.q_t[self.q_pos + j]
@@ -238,6 +255,7 @@ class EstimatorCore:
             self.k = 0
             self.meas.t0 = self.t0
             self.meas.dt = self.dt
+            self.meas.timeout = self.timeout
             self.anchored = True
         if now != now:
             raise ValueError("advance(now): now must be a time in seconds, got nan")
@@ -256,6 +274,7 @@ class EstimatorCore:
                 # ---- a step with new samples
                 while pos < self.q_len and self.q_t[pos] <= t_k:
                     i = self.q_i[pos]
+                    meas.note_interval(i, self.q_t[pos])
                     meas.value[i] = self.q_v[pos]
                     meas.stamp[i] = self.q_t[pos]
                     meas.valid[i] = True
@@ -311,15 +330,27 @@ class EstimatorCore:
         meas.t = t_k
         meas.k = k
         if not fresh:
-            if self.fresh_state:
-                self.observer.reset()
-            self.fresh_state = False
-            meas.clear_new()
-            self._keep_invalid(k, t_k)
+            if self.fresh_state:            # an input just went stale: hold, do not reset
+                self.fresh_state = False
+                self.holding = True
+                self.stale_since = t_k
+            if self.holding and t_k - self.stale_since > self.hold_time:
+                self.observer.reset()       # stale for longer than the hold: start over when back
+                self.n_resets += 1
+                self.holding = False
+            if self.holding:                # coast on the model (corrects on what still arrives)
+                self.observer.step(meas, self.dt)
+                meas.clear_new()
+                self._keep(k, t_k, False)
+            else:
+                meas.clear_new()
+                self._keep_invalid(k, t_k)
         else:
             if not self.fresh_state:
                 self.fresh_state = True
-                self.settle_start = t_k
+                if not self.holding:        # a start or a reset: settle again
+                    self.settle_start = t_k
+                self.holding = False
             self.observer.step(meas, self.dt)
             meas.clear_new()
             self._keep(k, t_k, True)
@@ -327,11 +358,14 @@ class EstimatorCore:
             record.append(self.last_estimate())
 
     def _keep(self, k: int, t_k: float, fresh: bool) -> None:
-        """The step just computed is the last one: its estimate."""
+        """The step just computed is the last one: its estimate. Valid per output: fresh inputs, the
+        settling time since the start / reset, and the observer's own convergence (ok, ok_c, ok_o)."""
         o = self.observer
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = fresh and o.ok and t_k - self.settle_start >= self.settle_time
+        base = fresh and o.ok and t_k - self.settle_start >= self.settle_time
+        self.last_valid_c = base and o.ok_c
+        self.last_valid_o = base and o.ok_o
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
         self._availability()
@@ -345,17 +379,20 @@ class EstimatorCore:
         if not self.has_T_o:
             self.T_o = self.T_L = 0.0
             self.omega_o_hat = self.omega_w_hat = 0.0
-        v = self.last_valid and (self.has_T_c or self.has_T_o)
-        self.last_valid = v
-        self.valid_T_c = v and self.has_T_c
-        self.valid_T_c12 = v and self.has_T_c12
-        self.valid_T_o = v and self.has_T_o
+        self.valid_T_c = self.last_valid_c and self.has_T_c
+        self.valid_T_c12 = self.last_valid_c and self.has_T_c12
+        self.valid_T_o = self.last_valid_o and self.has_T_o
+        self.last_valid_c = self.valid_T_c          # the frames' flags: available and converged
+        self.last_valid_o = self.valid_T_o
+        self.last_valid = ((self.has_T_c or self.has_T_o) and (self.valid_T_c or not self.has_T_c)
+                           and (self.valid_T_o or not self.has_T_o))
 
     def _keep_invalid(self, k: int, t_k: float) -> None:
-        """A step with a stale input: zeros, invalid (the observer was not stepped)."""
+        """A step with a stale input beyond the hold: zeros, invalid (the observer was not stepped)."""
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = self.valid_T_c = self.valid_T_c12 = self.valid_T_o = False
+        self.last_valid = self.last_valid_c = self.last_valid_o = False
+        self.valid_T_c = self.valid_T_c12 = self.valid_T_o = False
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
 
@@ -365,4 +402,4 @@ class EstimatorCore:
             return None
         return Estimate(self.last_k, self.last_t, self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L,
                         self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat,
-                        self.valid_T_c, self.valid_T_c12, self.valid_T_o)
+                        self.valid_T_c, self.valid_T_c12, self.valid_T_o, self.last_valid_c, self.last_valid_o)
