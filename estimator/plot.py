@@ -20,6 +20,7 @@ from the actual gear. matplotlib (extra `plot`) is imported only when drawing (A
 """
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -202,6 +203,7 @@ def write_figures(data: PlotData, out_dir, fmt: str = "png", prefix: str = "", t
         p = out_dir / f"{prefix}fig{num}_{key}.{fmt}"
         fig.savefig(p, dpi=dpi)
         plt.close(fig)
+        gc.collect()        # a closed figure is a cycle: freed now, not ~10 MB a figure later (replay --report)
         paths.append(p)
     return paths
 
