@@ -20,6 +20,7 @@ from the actual gear. matplotlib (extra `plot`) is imported only when drawing (A
 """
 from __future__ import annotations
 
+import gc
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -49,6 +50,9 @@ class PlotData:
     truth: dict | None = None
     measured: dict | None = None
     title: str = ""
+    #: precomputed {"phase": {1: [(t0, t1)...], 2: [...]}, "invalid": [...]} where est/truth are bounded
+    #: (decimated) series whose samples no longer give the spans (replay --report: estimator/envelope.py)
+    spans: dict | None = None
 
     def t0(self) -> float:
         firsts = [a["t"][0] for a in (self.est, self.truth) if a is not None and len(a["t"])]
@@ -80,6 +84,8 @@ def spans(t: np.ndarray, on: np.ndarray) -> list[tuple[float, float]]:
 
 def shift_spans(data: PlotData) -> dict:
     """{phase key: [(t0, t1), ...]} from the truth's phase, else from the bus's gear signals."""
+    if data.spans is not None and "phase" in data.spans:
+        return data.spans["phase"]
     if data.truth is not None and "phase" in data.truth and len(data.truth["t"]):
         t, ph = np.asarray(data.truth["t"], float), np.asarray(data.truth["phase"])
         return {p: spans(t, ph == p) for p in (1, 2)}
@@ -91,6 +97,14 @@ def shift_spans(data: PlotData) -> dict:
         idx = np.clip(np.searchsorted(tt, ta, side="right") - 1, 0, len(tt) - 1)
         return {"shift": spans(np.asarray(ta, float), np.asarray(gt)[idx] != np.asarray(ga))}
     return {}
+
+
+def _bands(ax, sp, t0: float, y: tuple[float, float], **kw) -> None:
+    """Vertical bands over the time spans `sp` from y[0] to y[1] (axes fraction) as one collection (as
+    axvspan draws them, but one artist for thousands of shifts: a 2-hour log's figures stay small)."""
+    if sp:
+        ax.broken_barh([(a - t0, b - a) for a, b in sp], (y[0], y[1] - y[0]), transform=ax.get_xaxis_transform(),
+                       **kw)
 
 
 def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range, phases: dict) -> list:
@@ -111,9 +125,8 @@ def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range
     handles = []
     for ph, sp in phases.items():
         color, label = PHASE_COLORS[ph]
-        for a, b in sp:
-            if (hi is None or a <= hi) and (lo is None or b >= lo):
-                ax.axvspan(a - t0, b - t0, color=color, lw=0, zorder=0)
+        _bands(ax, [(a, b) for a, b in sp if (hi is None or a <= hi) and (lo is None or b >= lo)], t0,
+               (0, 1), color=color, lw=0, zorder=0)
         if sp:
             handles.append(Patch(color=color, label=label))
     if data.truth is not None and key in data.truth:
@@ -131,8 +144,8 @@ def _draw(ax, data: PlotData, key: str, kind: str, unit: str, t0: float, t_range
             (hi_,) = ax.step(te[s] - t0, np.where(valid, np.nan, x)[s], where="post", color=INVALID_COLOR,
                              lw=0.7, label="estimate, invalid")
             handles.append(hi_)
-            for a, b in spans(te, ~valid):
-                ax.axvspan(a - t0, b - t0, ymin=0, ymax=0.025, color=INVALID_COLOR, lw=0, zorder=1)
+            inv = data.spans["invalid"] if data.spans is not None and "invalid" in data.spans else spans(te, ~valid)
+            _bands(ax, inv, t0, (0, 0.025), color=INVALID_COLOR, lw=0, zorder=1)
         (hv,) = ax.step(te[s] - t0, np.where(valid, x, np.nan)[s], "r--", where="post", lw=1.0,
                         label="estimate")
         handles.append(hv)
@@ -190,6 +203,7 @@ def write_figures(data: PlotData, out_dir, fmt: str = "png", prefix: str = "", t
         p = out_dir / f"{prefix}fig{num}_{key}.{fmt}"
         fig.savefig(p, dpi=dpi)
         plt.close(fig)
+        gc.collect()        # a closed figure is a cycle: freed now, not ~10 MB a figure later (replay --report)
         paths.append(p)
     return paths
 
