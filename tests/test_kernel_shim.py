@@ -38,6 +38,8 @@ def test_the_shim_has_every_cython_name_the_kernel_uses():
 def test_the_shims_cast_truncates_like_cython(value, expected):
     shim = _shim()
     assert shim.cast(shim.int, value) == expected and shim.cast(shim.longlong, value) == expected
-    cython = pytest.importorskip("cython")
-    if not cython.compiled:
-        assert cython.cast(cython.int, value) == expected
+    if importlib.util.find_spec("cython") is not None:     # the real one's pure-Python mode agrees
+        import cython
+
+        if not cython.compiled:
+            assert cython.cast(cython.int, value) == expected
