@@ -463,9 +463,8 @@ def _optional_tx_ids(c) -> dict:
     """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py,
     Pipeline.tx_ids)."""
     from dbc.codec import Codec
-    from estimator.kernel.outputs import extra_ids
-
     from estimator.kernel.contract import PLAUS_MSG
+    from estimator.kernel.outputs import extra_ids
 
     oc = Codec(c.files.output_dbc or None)
     ids = extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
