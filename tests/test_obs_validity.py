@@ -200,3 +200,71 @@ def test_T_c_is_valid_before_the_twist_loop_has_converged(cal, samples):
     t_c, t_o = first_valid_after(ests, "valid_c", 0.0), first_valid_after(ests, "valid_o", 0.0)
     assert t_c <= 0.26 and t_c + 0.1 < t_o < 1.0
     assert all(e.valid == (e.valid_c and e.valid_o) for e in ests)
+
+
+# ------------------------------------------------------------------ the usual interval is re-learnt
+def _burst_start(samples, every=2, t_burst=0.2, gap=0.003):
+    """Every `every`-th sample of each measurement (a slower bus), and the ones before `t_burst` stamped in a
+    burst `gap` apart from `t_burst` on (a receive backlog, a gateway forwarding what it buffered), each with
+    the drive's value at its new stamp."""
+    seen: dict[str, int] = {}
+    kept = []
+    series: dict[str, list] = {}
+    for ts, nm, val in samples:
+        series.setdefault(nm, []).append((ts, val))
+        n = seen.get(nm, 0)
+        seen[nm] = n + 1
+        if n % every == 0:
+            kept.append((ts, nm, val))
+    early: dict[str, int] = {}
+    out = []
+    for ts, nm, val in kept:
+        if ts < t_burst:
+            j = early.get(nm, 0)
+            early[nm] = j + 1
+            ts = t_burst + gap * j
+            val = min(series[nm], key=lambda s: abs(s[0] - ts))[1]
+        out.append((ts, nm, val))
+    out.sort(key=lambda s: s[0])
+    return out
+
+
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_a_burst_at_the_start_does_not_fix_the_usual_interval(cal, samples, variant):
+    """Frames 3 ms apart at the start, then every 20 / 40 ms: the usual interval (Measurements.h_avg, the
+    observers' "overdue" test) is learnt afresh after RELEARN_AFTER intervals at the new rate. It was
+    fixed at the burst's 3 ms for good: every later sample overdue, never valid (the VM fault suite).
+    Valid after the start as on the same bus without the burst. (A burst of *old* values stamped new, as
+    the VM suite's sender catching up sends, costs kalman 1.4 s of invalid estimates: its innovations stay
+    inconsistent that long; paper and improved are valid as without it.)"""
+    slow = _burst_start(samples, t_burst=-1.0)           # the same slower bus, no burst
+    burst = _burst_start(samples)
+    ref = run_core(EstimatorCore(cal, variant), slow)
+    ests = run_core(EstimatorCore(cal, variant), burst)
+    t, v = flags(ests, "valid_c")
+    tr, vr = flags(ref, "valid_c")
+    win, winr = (t > 0.7) & (t < 1.15), (tr > 0.7) & (tr < 1.15)
+    assert vr[winr].mean() > 0.9, f"{variant}: the reference itself is not valid ({vr[winr].mean():.2f})"
+    assert v[win].mean() >= vr[winr].mean() - 0.02, f"{variant}: {v[win].mean():.2f} valid vs {vr[winr].mean():.2f}"
+    t, vo = flags(ests, "valid_o")
+    assert vo[t > 1.6].any(), f"{variant}: T_o never valid after a start burst"
+
+
+def test_one_gap_or_one_burst_keeps_the_usual_interval(cal):
+    """A single long interval (a gap) or two short ones (a burst) are not the new rate: an input 3 usual
+    intervals old is still overdue afterwards."""
+    from estimator.kernel.contract import MEASUREMENT_INDEX
+    from estimator.kernel.observers.base import Measurements
+
+    i = MEASUREMENT_INDEX["omega_t"]
+    for extra in ([0.5], [0.501, 0.502], [0.6, 0.601, 0.602]):
+        m = Measurements()
+        m.dt = 0.001
+        ts = [0.01 * j for j in range(1, 30)] + [0.29 + x for x in extra] + [0.9 + 0.01 * j for j in range(3)]
+        for s in ts:
+            m.note_interval(i, s)
+            m.set("omega_t", 0.0, stamp=s)
+        m.t = ts[-1] + 0.035                            # 3.5 usual intervals after the last sample
+        assert m.late(i), extra
+        m.t = ts[-1] + 0.025
+        assert not m.late(i), extra

@@ -1,6 +1,7 @@
 cimport cython
 
 cdef double LATE_FACTOR
+cdef int RELEARN_AFTER
 from estimator.kernel._contract cimport *
 
 cdef class Measurements:
@@ -12,10 +13,11 @@ cdef class Measurements:
     cdef bint valid[N_MEAS]
     cdef bint is_new[N_MEAS]
     cdef double h_avg[N_MEAS]
+    cdef int n_odd[N_MEAS]
     cdef bint absent[N_MEAS]
     cdef int new[4 * N_MEAS]
     cpdef void add_new(self, int i)
-    @cython.locals(h=double, a=double)
+    @cython.locals(h=double, a=double, n=int)
     cpdef void note_interval(self, int i, double ts)
     cpdef bint late(self, int i)
     @cython.locals(a=double, lim=double)
