@@ -42,7 +42,9 @@ cdef class EstimatorCore:
     cpdef long long advance_to(self, double now)
     @cython.locals(t0=double, dt=double, obs=Observer, meas=Measurements, k_first=cython.longlong,
                    k_now=cython.longlong, k=cython.longlong, t_k=double, pos=int, i=int, n=cython.longlong,
-                   n_s=cython.longlong, n_f=cython.longlong, t_fresh=double, j=cython.longlong)
+                   n_s=cython.longlong, n_f=cython.longlong, t_fresh=double, j=cython.longlong, ts=double,
+                   q_t=cython.p_double, q_i=cython.p_int, q_v=cython.p_double, q_len=int, m_value=cython.p_double,
+                   m_stamp=cython.p_double, m_valid=cython.p_bint)
     cdef long long _run(self, double now, list record) except? -1
     @cython.locals(meas=Measurements)
     cdef void _one(self, long long k, double t_k, bint fresh, list record)

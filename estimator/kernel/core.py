@@ -220,7 +220,8 @@ class EstimatorCore:
         t0, dt = self.t0, self.dt
         if x == INF:
             return 1 << 62
-        k = cython.cast(cython.longlong, floor((x - t0) / dt))
+        # (plain Python: math.floor is an int already; Cython's shadow cast() would cost ~2 % of a replay)
+        k = cython.cast(cython.longlong, floor((x - t0) / dt)) if cython.compiled else floor((x - t0) / dt)
         while t0 + (k + 1) * dt <= x:
             k += 1
         while t0 + k * dt > x:
@@ -230,7 +231,7 @@ class EstimatorCore:
     def _k_first_at_or_after(self, x: float) -> int:
         """Smallest k with t0 + k*dt >= x (exact in floating point)."""
         t0, dt = self.t0, self.dt
-        k = cython.cast(cython.longlong, ceil((x - t0) / dt))
+        k = cython.cast(cython.longlong, ceil((x - t0) / dt)) if cython.compiled else ceil((x - t0) / dt)
         while t0 + (k - 1) * dt >= x:
             k -= 1
         while t0 + k * dt < x:
@@ -264,20 +265,28 @@ class EstimatorCore:
             return 0
         k_first = self.k
         k_now = self._k_last_at_or_before(now)
+        q_t = self.q_t                  # the queue (no sample is put while it runs)
+        q_i = self.q_i
+        q_v = self.q_v
+        q_len = self.q_len
         while True:
             k = self.k
             t_k = t0 + k * dt
             if t_k > now:
                 break
             pos = self.q_pos
-            if pos < self.q_len and self.q_t[pos] <= t_k:
+            if pos < q_len and q_t[pos] <= t_k:
                 # ---- a step with new samples
-                while pos < self.q_len and self.q_t[pos] <= t_k:
-                    i = self.q_i[pos]
-                    meas.note_interval(i, self.q_t[pos])
-                    meas.value[i] = self.q_v[pos]
-                    meas.stamp[i] = self.q_t[pos]
-                    meas.valid[i] = True
+                m_value = meas.value
+                m_stamp = meas.stamp
+                m_valid = meas.valid
+                while pos < q_len and q_t[pos] <= t_k:
+                    i = q_i[pos]
+                    ts = q_t[pos]
+                    meas.note_interval(i, ts)
+                    m_value[i] = q_v[pos]
+                    m_stamp[i] = ts
+                    m_valid[i] = True
                     meas.add_new(i)
                     pos += 1
                 self.samples += pos - self.q_pos
@@ -289,8 +298,8 @@ class EstimatorCore:
                 continue
             # ---- a stretch without samples: steps k .. k+n-1
             n = k_now - k + 1
-            if pos < self.q_len and t0 + (k + n - 1) * dt >= self.q_t[pos]:
-                n_s = self._k_first_at_or_after(self.q_t[pos]) - k      # steps before the next sample
+            if pos < q_len and t0 + (k + n - 1) * dt >= q_t[pos]:
+                n_s = self._k_first_at_or_after(q_t[pos]) - k      # steps before the next sample
                 if n_s < n:
                     n = n_s if n_s > 1 else 1
             if not self.tf_known:           # stamps unchanged since the last event step

@@ -133,7 +133,7 @@ class ClutchDiagnostics:
             engaged = 1.0 <= g_a <= n
             P_on = 0.0
             if engaged:
-                P_on = P1 if cython.cast(cython.longlong, g_a) % 2 == 1 else P2
+                P_on = P1 if (cython.cast(cython.longlong, g_a) if cython.compiled else int(g_a)) % 2 == 1 else P2
             if shifting or not engaged or P_on >= self.p_end:
                 self.t_quiet = t
             if t - self.t_quiet >= self.end_hold or t - self.t_open >= self.max_event:

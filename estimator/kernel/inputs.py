@@ -28,7 +28,7 @@ from dbc.layout import MessageLayout
 if not cython.compiled:                # compiled: cimported C functions (inputs.pxd)
     from math import fabs
 
-    from dbc.layout import round_half_even
+    round_half_even = round            # the builtin round() of a float is dbc.layout.round_half_even, in C
 from estimator.kernel.checks import MessageCheck
 from estimator.kernel.contract import E2E_KINDS, KIND_NAMES, MEASUREMENT_INDEX, MEASUREMENT_NAMES
 from estimator.kernel.plausibility import Plausibility

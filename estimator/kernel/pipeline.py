@@ -42,8 +42,8 @@ if not cython.compiled:                # compiled: C enum members of the same va
     from estimator.kernel.contract import (F_ERROR, F_EXTENDED, F_FD, F_REMOTE, K_ERROR_FRAME, K_REMOTE,
                                            P_FROZEN, P_INCONSISTENT, P_NOT_AVAILABLE, P_RATE, STATE_DEGRADED,
                                            STATE_FAULT, STATE_INIT, STATE_OK, STATE_SILENT)
-if not cython.compiled:                # compiled: cimported C functions (pipeline.pxd)
-    from dbc.layout import round_half_even
+if not cython.compiled:                # compiled: cimported C functions (pipeline.pxd); plain Python: the builtin
+    round_half_even = round            # round() of a float is dbc.layout.round_half_even (ties to even), in C
 from estimator.kernel.contract import (CLUTCH_MSG, MEASUREMENT_NAMES, OUTPUT_MSG, PLAUS_MSG, STATE_NAMES,
                                        STATUS_MSG, VARIANT_CODES)
 from estimator.kernel.busprofile import BusProfile

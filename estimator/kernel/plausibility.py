@@ -217,8 +217,9 @@ class Plausibility:
         n = 0
         if not self.on:
             return 0
+        g = self._steady_gear(t)        # (once for the clutch-lock and the gear-ratio check)
         for c in range(N_CROSS):
-            r = self._check(c, t)
+            r = self._check(c, t, g)
             if r < 0:                   # does not apply now: the debounce restarts, the verdict stays
                 self.x_failing[c] = False
             elif r == 1:
@@ -250,8 +251,22 @@ class Plausibility:
     def _usable(self, i: int, t: float) -> bool:
         return self.has[i] and self.good[i] and t - self.vt[i] <= self.stale
 
-    def _check(self, c: int, t: float) -> int:
-        """1 passes, 0 fails, -1 does not apply (inputs missing, stale, implausible, or off)."""
+    def _steady_gear(self, t: float) -> int:
+        """The forward gear the clutch-lock and gear-ratio checks apply to at `t`: gear actual = target,
+        steady for lock_settle, its input shaft usable; 0 if none (they do not apply)."""
+        if not (self._usable(GEAR_ACTUAL, t) and self._usable(GEAR_TARGET, t)):
+            return 0
+        # (plain Python: int() truncates as the C cast; Cython's shadow cast() costs ~4 % of a replay)
+        g = cython.cast(cython.int, self.val[GEAR_ACTUAL]) if cython.compiled else int(self.val[GEAR_ACTUAL])
+        if g != self.val[GEAR_TARGET] or g < 1 or g > self.n_gears or t - self.gear_t < self.lock_settle:
+            return 0
+        if not self._usable(OMEGA_S1 if g % 2 == 1 else OMEGA_S2, t):
+            return 0
+        return g
+
+    def _check(self, c: int, t: float, g: int) -> int:
+        """1 passes, 0 fails, -1 does not apply (inputs missing, stale, implausible, or off); `g`: the
+        steady gear (_steady_gear), 0 if none."""
         if c == X_WHEELS:
             a, b = self.wheel_a, self.wheel_b
             if self.wheel_tol <= 0.0 or not (self._usable(OMEGA_OUT, t) and self._usable(a, t)
@@ -262,31 +277,31 @@ class Plausibility:
             top = v_out if v_out > v_w else v_w
             if top < self.wheel_min_speed:
                 return -1
+            if fabs(v_out - v_w) <= self.wheel_tol * top:
+                return 1
             self._involve(c, OMEGA_OUT, a, b)
-            return 1 if fabs(v_out - v_w) <= self.wheel_tol * top else 0
+            return 0
         # clutch lock and gear ratio: a forward gear, steady for lock_settle
-        if not (self._usable(GEAR_ACTUAL, t) and self._usable(GEAR_TARGET, t)):
-            return -1
-        g = cython.cast(cython.int, self.val[GEAR_ACTUAL])
-        if g != self.val[GEAR_TARGET] or g < 1 or g > self.n_gears or t - self.gear_t < self.lock_settle:
+        if g == 0:
             return -1
         shaft = OMEGA_S1 if g % 2 == 1 else OMEGA_S2
-        if not self._usable(shaft, t):
-            return -1
         if c == X_LOCK:
             if self.lock_tol <= 0.0 or not self._usable(OMEGA_T, t) or self.val[shaft] < self.lock_min_speed:
                 return -1
+            if fabs(self.val[OMEGA_T] - self.val[shaft]) <= self.lock_tol:
+                return 1
             self._involve(c, OMEGA_T, shaft, -1)
-            return 1 if fabs(self.val[OMEGA_T] - self.val[shaft]) <= self.lock_tol else 0
+            return 0
         if self.ratio_tol <= 0.0 or not self._usable(OMEGA_OUT, t) or self.val[OMEGA_OUT] < self.ratio_min_speed:
             return -1
         expect = self.ratios[g] * self.val[OMEGA_OUT]
-        if not self.x_flag[c]:
-            self._involve(c, shaft, OMEGA_OUT, GEAR_ACTUAL)
-        return 1 if fabs(self.val[shaft] - expect) <= self.ratio_tol * expect else 0
+        if fabs(self.val[shaft] - expect) <= self.ratio_tol * expect:
+            return 1
+        self._involve(c, shaft, OMEGA_OUT, GEAR_ACTUAL)
+        return 0
 
     def _involve(self, c: int, a: int, b: int, d: int) -> None:
-        """The measurements check `c` marks when it fails (kept while it is flagged)."""
+        """The measurements check `c` marks when it fails (kept while it is flagged; read only once it is)."""
         if self.x_flag[c]:
             return
         self.x_inv[3 * c] = a

@@ -81,7 +81,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
-    @cython.locals(g=double)
+    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint)
     cdef void _validity(self, Measurements meas)
     cdef bint _ref_fresh(self, Measurements meas)
     cpdef void step(self, Measurements meas, double dt)

@@ -693,14 +693,17 @@ class ImprovedObserver(Observer):
         """ok_c / ok_o of the current step: the observer's own convergence, and no input it leans on
         overdue (Measurements.late: well before the core's timeout)."""
         g = GAP_FACTOR
-        if (meas.late_by(OMEGA_OUT, g) or meas.late_by(self.wheel_a, g) or meas.late_by(OMEGA_T, g)
-                or meas.late_by(OMEGA_E, g)):
+        late_o, late_w = meas.late(OMEGA_OUT), meas.late(self.wheel_a)
+        late_t, late_e = meas.late(OMEGA_T), meas.late(OMEGA_E)
+        # a gap (late by GAP_FACTOR > LATE_FACTOR intervals) is late first: late_by(g) only where late
+        if ((late_o and meas.late_by(OMEGA_OUT, g)) or (late_w and meas.late_by(self.wheel_a, g))
+                or (late_t and meas.late_by(OMEGA_T, g)) or (late_e and meas.late_by(OMEGA_E, g))):
             self.need_ref = True
         self.ok_o = (self.ok_o_state and not self.need_ref and meas.t - self.t_closed <= self.open_max
-                     and not meas.late(OMEGA_OUT) and not meas.late(self.wheel_a) and not meas.late(self.wheel_b))
+                     and not late_o and not late_w and not meas.late(self.wheel_b))
         # the clutch frame: T_c once the UIO has corrected a few times since (re)start or a turbine gap;
         # in a split, T_c1/T_c2 lean on T_o too
-        self.ok_c = (self.n_uio >= self.n_uio_min and not meas.late(OMEGA_T) and not meas.late(OMEGA_E)
+        self.ok_c = (self.n_uio >= self.n_uio_min and not late_t and not late_e
                      and (self.mode_kind != MODE_SPLIT or self.ok_o or not self.has_out))
 
     def step(self, meas: Measurements, dt: float) -> None:

@@ -33,7 +33,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
     from dbc import _cython_shim as cython
 
 if not cython.compiled:                # compiled: cimported C functions (uio.pxd)
-    from dbc.layout import round_half_even
+    round_half_even = round            # the builtin round() of a float is dbc.layout.round_half_even, in C
 
 
 def continuous_gains(J_t: float, omega_n: float, zeta: float) -> tuple[float, float]:
