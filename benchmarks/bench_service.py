@@ -4,8 +4,9 @@
    start-up included), the first run and the median of the warm ones, for a 10-minute and (--hour) a
    1-hour production-rate drive, each variant; next to the naive loop as a process in the same run
    (python-can's LogReader + cantools decode_message per frame: no checks, no observers); the plain-Python
-   kernel (CTE_PURE_PYTHON=1: what an install without a C compiler runs); optionally (--former REV) the
-   former reference engine of an older commit, run from a git worktree.
+   kernel (CTE_PURE_PYTHON=1: what an install without a C compiler runs) beside the former reference engine
+   (--former REV, default a8d4b27: the pure-Python Pipeline when issue 10 was filed; run from a git worktree),
+   alternating, with the goal line plain CPU <= former CPU (--plain-only: just these and the naive loop).
 2. in-process: the pipeline's CPU per input frame (scalar front end: can.Message in, can.Message out, as
    the daemon calls it) and the replay engine's (batch front end: run_replay of the 10-minute log, --out
    written, best of three, no process start-up).
@@ -14,7 +15,8 @@
    the thread), the sender thread's own share apart, and recv() -> send() latency (median / p99).
 
     .venv/bin/python benchmarks/bench_service.py [--hour] [--variants improved,paper,kalman]
-        [--warm 3] [--former REV] [--plain-max-min MIN] [--live-s 20] [--skip-process] [--skip-live]
+        [--warm 3] [--former REV|none] [--plain-max-min MIN] [--plain-only] [--live-s 20] [--skip-process]
+        [--skip-live]
 
 Goals (issue 10): replay process wall vs naive: 1-hour >= 8x, 10-minute >= 3x (first run included); plain
 Python no slower than the former reference; pipeline CPU <= 20 us per input frame; daemon <= 5 % of a core
@@ -41,6 +43,8 @@ import can  # noqa: E402
 from dbc.codec import Codec  # noqa: E402
 
 VARIANTS = ("paper", "improved", "kalman")
+#: the reference engine of the issue's plain-Python goal (pure-Python Pipeline, before the one kernel source)
+FORMER_REFERENCE = "a8d4b27"
 CACHE = ROOT / ".cache" / "bench"
 NAIVE = r"""
 import sys, can, cantools
@@ -174,15 +178,38 @@ def process_section(minutes_list, variants, warm: int, former: str | None, plain
             if minutes > plain_max:
                 print(f"   {'  plain Python kernel':<34} (skipped on this log: --plain-max-min {plain_max:g})")
                 continue
-            plain_env = dict(os.environ, CTE_PURE_PYTHON="1")
-            row("  same, plain Python kernel (improved)",
-                first_and_warm(estimator_cmd(log, out, "improved"), min(warm, 1), env=plain_env))
-            if former:
-                wt = former_worktree(former)
-                env = dict(os.environ, PYTHONPATH=str(wt))
-                cmd = estimator_cmd(log, out, "improved") + ["--engine", "python"]
-                row(f"  former reference ({former}), improved", first_and_warm(cmd, min(warm, 1), env=env, cwd=wt))
+            plain_section(log, out, warm, former, row)
     return rows
+
+
+def plain_section(log: Path, out: Path, warm: int, former: str | None, row) -> None:
+    """The plain-Python kernel (CTE_PURE_PYTHON=1) next to the former reference engine (`former`, the
+    pure-Python Pipeline of the issue's time) on the same log, runs alternating, and the goal line:
+    plain CPU <= former CPU (issue 10: "the plain-Python fallback no slower than today's reference")."""
+    plain_env = dict(os.environ, CTE_PURE_PYTHON="1")
+    plain_cmd = estimator_cmd(log, out, "improved")
+    if not former:
+        row("  same, plain Python kernel (improved)", first_and_warm(plain_cmd, min(warm, 1), env=plain_env))
+        return
+    wt = former_worktree(former)
+    former_env = dict(os.environ, PYTHONPATH=str(wt))
+    former_cmd = estimator_cmd(log, out, "improved") + ["--engine", "python"]
+    plain, ref = [], []
+    for _ in range(1 + max(1, min(warm, 2))):         # alternating: both see the same load
+        plain.append(timed(plain_cmd, plain_env, ROOT))
+        ref.append(timed(former_cmd, former_env, wt))
+
+    def summary(runs) -> dict:
+        return {"first": runs[0][0], "warm": statistics.median(r[0] for r in runs[1:]),
+                "cpu": statistics.median(r[1] for r in runs[1:]), "stderr": runs[-1][2]}
+
+    p, f = summary(plain), summary(ref)
+    row("  same, plain Python kernel (improved)", p)
+    row(f"  former reference ({former}), improved", f)
+    verdict = "met" if p["cpu"] <= f["cpu"] else "NOT met"
+    print(f"   plain Python kernel vs former reference {former}: CPU {p['cpu']:.2f} s vs {f['cpu']:.2f} s "
+          f"(x{p['cpu'] / f['cpu']:.2f}; runs {', '.join(f'{r[1]:.1f}' for r in plain)} vs "
+          f"{', '.join(f'{r[1]:.1f}' for r in ref)} s), goal <= x1.00: {verdict}")
 
 
 # ----------------------------------------------------------------------------------- in-process
@@ -330,7 +357,11 @@ def main() -> int:
     ap.add_argument("--hour", action="store_true", help="also the 1-hour log")
     ap.add_argument("--variants", default=",".join(VARIANTS))
     ap.add_argument("--warm", type=int, default=3, help="warm runs after the first (median taken)")
-    ap.add_argument("--former", metavar="REV", help="also time the former reference engine of this commit")
+    ap.add_argument("--former", metavar="REV", default=FORMER_REFERENCE,
+                    help="the former reference engine timed beside the plain-Python kernel (default "
+                         f"{FORMER_REFERENCE}: the pure-Python Pipeline when issue 10 was filed; 'none': not run)")
+    ap.add_argument("--plain-only", action="store_true",
+                    help="section 1 with only the naive loop, the plain-Python kernel and the former reference")
     ap.add_argument("--plain-max-min", type=float, default=1e9, metavar="MIN",
                     help="the plain-Python kernel (and --former) only on logs up to MIN minutes")
     ap.add_argument("--live-s", type=float, default=20.0)
@@ -338,8 +369,12 @@ def main() -> int:
     ap.add_argument("--skip-live", action="store_true")
     a = ap.parse_args()
     variants = [v for v in a.variants.split(",") if v]
+    former = None if a.former.lower() == "none" else a.former
+    if a.plain_only:
+        process_section([10.0], [], a.warm, former)
+        return 0
     if not a.skip_process:
-        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, a.former, a.plain_max_min)
+        process_section([10.0] + ([60.0] if a.hour else []), variants, a.warm, former, a.plain_max_min)
     in_process_section(variants)
     if not a.skip_live:
         live_section(a.live_s)

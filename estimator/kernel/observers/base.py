@@ -138,6 +138,8 @@ class Measurements:
         return self.t - self.stamp[i] > lim
 
     def clear_new(self) -> None:
+        if self.n_new == 0:             # (most steps: plain Python then makes no range object)
+            return
         for j in range(self.n_new):
             self.is_new[self.new[j]] = False
         self.n_new = 0
