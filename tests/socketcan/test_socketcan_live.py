@@ -122,18 +122,47 @@ def _interp(rows, t):
     return a, b, w
 
 
+#: an input this many of its median periods old is overdue to the observers (LATE_FACTOR); after it is back
+#: they re-converge within RECOVER_S (docs/observers.md "Validity": 30-80 ms measured, kalman ~300 ms)
+OVERDUE_PERIODS = 3.0
+RECOVER_S = 0.4
+
+
+def overdue_windows(rec_in, t0: float) -> list[tuple[float, float]]:
+    """Where the daemon's received input stream had a gap its observers rightly call overdue (canplayer
+    starved in a loaded TCG guest: 116 ms gaps in a 10 ms stream measured), from OVERDUE_PERIODS after the
+    last frame before the gap to RECOVER_S after the first one after it; times since t0."""
+    stamps: dict[int, list[float]] = {}
+    for f in rec_in:
+        stamps.setdefault(f.can_id, []).append(f.t - t0)
+    out = []
+    for ts in stamps.values():
+        gaps = sorted(b - a for a, b in zip(ts, ts[1:]))
+        if len(gaps) < 10:
+            continue
+        med = gaps[len(gaps) // 2]
+        out += [(a + OVERDUE_PERIODS * med, b + RECOVER_S) for a, b in zip(ts, ts[1:]) if b - a > OVERDUE_PERIODS * med]
+    return out
+
+
 def agreement(run: LiveRun, drive_log: Path, ref_log: Path) -> dict:
     """Live estimates (their pipeline stamps from the recording) against the replay of the original log,
-    both on time since the first input frame."""
+    both on time since the first input frame. EstimateValid is compared outside the windows where the
+    received stream itself had an overdue input (the replay of the original log has none there; the
+    identity covers those steps)."""
     rec_in = [f for f in run.recording if f.can_id in INPUT_IDS and f.direction != "T"]
     rec_out = [f for f in run.recording if f.can_id in TX_IDS and f.direction != "R"]
     drive_in = [f for f in read_candump(drive_log) if f.can_id in INPUT_IDS]
     live = _rows(rec_out, rec_in[0].t)
     ref = _rows(read_candump(ref_log), drive_in[0].t)
-    errs, agree, n = [], 0, 0
+    windows = overdue_windows(rec_in, rec_in[0].t)
+    errs, agree, n, excused = [], 0, 0, 0
     for t, valid, sig in live:
         hit = _interp(ref, t)
         if hit is None:
+            continue
+        if any(a <= t <= b for a, b in windows):
+            excused += 1
             continue
         a, b, w = hit
         ref_valid = a[1] if w < 0.5 else b[1]
@@ -144,7 +173,7 @@ def agreement(run: LiveRun, drive_log: Path, ref_log: Path) -> dict:
                 errs.append(abs(sig[name] - (a[2][name] * (1 - w) + b[2][name] * w)))
     errs.sort()
     return {
-        "compared": n, "valid_agree": agree / n if n else 0.0, "torque_samples": len(errs),
+        "compared": n, "excused_overdue": excused, "valid_agree": agree / n if n else 0.0, "torque_samples": len(errs),
         "rms_nm": math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else math.inf,
         "p95_nm": errs[int(0.95 * (len(errs) - 1))] if errs else math.inf,
         "max_nm": errs[-1] if errs else math.inf,
@@ -195,7 +224,10 @@ def check_live(run: LiveRun, drive_log: Path, ref_log: Path) -> tuple[list[str],
         if ag["rms_nm"] > TOL_RMS_NM or ag["p95_nm"] > TOL_P95_NM:
             problems.append(f"live vs replay of the original log: RMS {ag['rms_nm']:.1f} N·m (tol {TOL_RMS_NM}), "
                             f"p95 {ag['p95_nm']:.1f} N·m (tol {TOL_P95_NM})")
-        if ag["valid_agree"] < MIN_VALID_AGREE:
+        if ag["compared"] < 50:
+            problems.append(f"only {ag['compared']} steps with timely inputs to compare ({ag['excused_overdue']} "
+                            f"excused: the received stream had overdue inputs there)")
+        elif ag["valid_agree"] < MIN_VALID_AGREE:
             problems.append(f"EstimateValid agrees with the replay on {ag['valid_agree']:.1%} of the steps "
                             f"(< {MIN_VALID_AGREE:.0%})")
     return problems, nums
