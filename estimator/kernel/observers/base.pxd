@@ -17,7 +17,7 @@ cdef class Measurements:
     cdef bint absent[N_MEAS]
     cdef int new[4 * N_MEAS]
     cpdef void add_new(self, int i)
-    @cython.locals(h=double, a=double, n=int)
+    @cython.locals(h=double, a=double)
     cpdef void note_interval(self, int i, double ts)
     cpdef bint late(self, int i)
     @cython.locals(a=double, lim=double)

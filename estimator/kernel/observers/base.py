@@ -42,8 +42,8 @@ from estimator.kernel.contract import MEASUREMENT_NAMES
 
 #: a sample is overdue after this many of its usual intervals (Measurements.late)
 LATE_FACTOR = 3.0
-#: this many intervals in a row outside [usual / LATE_FACTOR, usual * LATE_FACTOR], on the same side, and the
-#: usual interval is learnt afresh (the rate changed, or the first intervals were a burst)
+#: this many intervals in a row longer than LATE_FACTOR usual ones, and the usual interval is learnt afresh
+#: (the rate changed, or the first intervals were a burst)
 RELEARN_AFTER = 3
 
 __all__ = ["MEASUREMENT_NAMES", "Measurements", "Observer", "ObserverOutput", "VARIANTS", "UnknownVariant",
@@ -72,7 +72,7 @@ class Measurements:
             self.valid = [False] * N_MEAS
             self.is_new = [False] * N_MEAS
             self.h_avg = [0.0] * N_MEAS
-            self.n_odd = [0] * N_MEAS           # intervals in a row off the usual one: > 0 longer, < 0 shorter
+            self.n_odd = [0] * N_MEAS           # intervals in a row longer than LATE_FACTOR usual ones
             self.absent = [False] * N_MEAS      # not on the bus (the core sets it): never late
             self.new = [0] * (4 * N_MEAS)
         for i in range(N_MEAS):
@@ -93,11 +93,10 @@ class Measurements:
 
     def note_interval(self, i: int, ts: float) -> None:
         """Before a sample of i stamped ts is taken: learn its usual interval ``h_avg`` (a low-pass of the
-        intervals). One interval more than LATE_FACTOR times the usual (a gap) or less than 1/LATE_FACTOR of
-        it (two frames in a burst) is not learnt; RELEARN_AFTER of them in a row on the same side are the new
-        rate and are learnt afresh. Without that, a burst at the start (a sender catching up, a receive
-        backlog) fixed a usual interval of a few ms for good: every later sample then counted as overdue
-        and the estimates never became valid (VM fault suite, 4x decimated input)."""
+        intervals). One interval more than LATE_FACTOR times the usual (a gap) is not learnt; RELEARN_AFTER
+        of them in a row are the new rate and are learnt afresh. Without that, a burst at the start (a sender
+        catching up, a receive backlog) fixed a usual interval of a few ms for good: every later sample then
+        counted as overdue and the estimates never became valid (VM fault suite, 4x decimated input)."""
         h = ts - self.stamp[i]
         a = self.h_avg[i]
         if h <= 0.0 or h >= 1.0:
@@ -106,15 +105,8 @@ class Measurements:
             self.h_avg[i] = h
             self.n_odd[i] = 0
         elif h >= LATE_FACTOR * a:
-            n = self.n_odd[i] + 1 if self.n_odd[i] > 0 else 1
-            self.n_odd[i] = n
-            if n >= RELEARN_AFTER:
-                self.h_avg[i] = h
-                self.n_odd[i] = 0
-        elif h * LATE_FACTOR <= a:
-            n = self.n_odd[i] - 1 if self.n_odd[i] < 0 else -1
-            self.n_odd[i] = n
-            if n <= -RELEARN_AFTER:
+            self.n_odd[i] += 1
+            if self.n_odd[i] >= RELEARN_AFTER:
                 self.h_avg[i] = h
                 self.n_odd[i] = 0
         else:
