@@ -67,9 +67,9 @@ def without(samples, name, a, b):
 def test_a_short_turbine_gap_holds_the_observer_and_recovers_within_100_ms(cal, samples, variant):
     """omega_t missing 0.85-0.95 s (before the shift at 1.2 s): invalid from the first overdue sample
     (3 usual intervals) until it is back, not reset meanwhile, T_c valid again <= 100 ms after it returns
-    (the goal; measured: improved 20 ms = 3 UIO corrections, paper 75 ms = its UIO's 2 % settling).
-    kalman: 380 ms measured, the goal not met: its innovations stay inconsistent (NIS > 30) that long
-    while its pump-torque and speed states re-converge (T_c 38 % off 10 ms after the return)."""
+    (the goal; measured: improved 20 ms = 3 UIO corrections, paper 75 ms = its UIO's 2 % settling,
+    kalman 10 ms = its second turbine sample back, both consistent with the covariance grown over the gap;
+    it was 380 ms while the converter map took the held turbine speed through the gap)."""
     clean = run_core(EstimatorCore(cal, variant), samples)
     cut = without(samples, "omega_t", 0.85, 0.95)
     last = max(s[0] for s in cut if s[1] == "omega_t" and s[0] < 0.85)
@@ -82,7 +82,7 @@ def test_a_short_turbine_gap_holds_the_observer_and_recovers_within_100_ms(cal, 
     assert not vc[(t > last + core.timeout) & (t < back)].any()    # invalid while stale
     assert not vc[(t > last + 0.035) & (t < back)].any()           # ... from the first overdue sample
     rec = first_valid_after(ests, "valid_c", back) - back
-    assert rec <= (0.400 if variant == "kalman" else 0.100), f"{variant}: valid again {1e3 * rec:.0f} ms after"
+    assert rec <= 0.100, f"{variant}: valid again {1e3 * rec:.0f} ms after"
     # and what it claims then is right (the clean run's estimate within 10 % of the peak T_c)
     peak = max(abs(x.T_c) for x in clean)
     e = {round(x.t, 6): x for x in ests}

@@ -231,14 +231,12 @@ def test_implausible_turbine_speed_turns_estimates_invalid(tmp_path, drive, engi
     assert r.input_counts()           # counted, by some kind
 
 
-@pytest.mark.parametrize("variant", ["improved", "paper", pytest.param("kalman", marks=pytest.mark.xfail(
-    strict=True, reason="issue 11.2: kalman valid again 300 ms after the input returns (goal <= 100 ms): its "
-                        "innovations stay inconsistent while its states re-converge"))])
+@pytest.mark.parametrize("variant", ["improved", "paper", "kalman"])
 def test_estimates_valid_again_within_100_ms_after_a_short_input_gap(tmp_path, drive, variant):
     """TransmissionSpeeds silent for 100 ms at 1.5 s: invalid meanwhile, and from 100 ms after its first
     frame back valid exactly when the clean drive's estimates are. The observer is held, not reset
-    (issue 11.2): measured valid again 30 ms (improved), 80 ms (paper), 300 ms (kalman) after the return;
-    before: 810 / 260 / 510 ms."""
+    (issue 11.2): measured valid again 30 ms (improved), 80 ms (paper), 20 ms (kalman) after the return;
+    before: 810 / 260 / 510 ms (kalman 300 ms with the hold, before it coasted on its own turbine speed)."""
     lines = [f for f in drive if not (f.can_id == TRANS_SPEEDS and 1.5 < f.t < 1.6)]
     back = next(f.t for f in lines if f.can_id == TRANS_SPEEDS and f.t > 1.5)
     ref = {e["t"]: e["valid"] for e in run_case(tmp_path, drive, "python", "--variant", variant).estimates()}

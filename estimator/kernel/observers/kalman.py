@@ -37,6 +37,17 @@ whose gear is engaged, ``omega_w,meas = ω_w·(1 + b_w)`` (mean of the
 driven axle's ``v_w_*`` / r_w; the only nonlinear row, linearised = the "extended" part),
 ``a_x = r_w·dω_w/dt + g_a`` (dω_w/dt from eq. 6, linear in the state) and, outside
 shifts, the pseudo-measurement ``T_ck = 0`` of the released clutch.
+
+Input gaps (issue 11.2: held, not reset; valid again <= 100 ms after the return): a Kalman filter with
+intermittent measurements. Every step predicts, x̂⁻ = Φ x̂ + Γ u and P⁻ = Φ P Φᵀ + Q_d, whether a sample came
+or not, so over a gap P grows by the model's own process noise and nothing else has to be added. Two
+things make the coasting honest: the converter map is evaluated at the filter's own speed estimate once
+a speed's samples stop (the held value froze the speed ratio and drove the turbine estimate off), and
+the first innovations of the returned input, ν²/s against the grown P⁻, are the test of it (Consistency):
+each within the entry threshold and the consistency from before the gap is resumed; one outside and the
+estimate has to show consistency afresh. Φ leaves out the converter's ∂T_t/∂ω_t (the map's torque
+falls as the turbine catches up: a stabilising feedback), so P grows somewhat faster over a gap than
+the linearised model would: the gate errs towards "not consistent".
 """
 from __future__ import annotations
 
@@ -63,7 +74,7 @@ from estimator.kernel.observers.turbine import ConverterMap
 if TYPE_CHECKING:  # pragma: no cover
     from estimator.calibration import Calibration
 
-__all__ = ["KalmanTuning", "KalmanObserver", "load_tuning", "expm", "discretize", "kf_update",
+__all__ = ["KalmanTuning", "KalmanObserver", "Consistency", "load_tuning", "expm", "discretize", "kf_update",
            "TUNING_PATH", "STATE_NAMES"]
 
 G = 9.81
@@ -79,6 +90,12 @@ NIS_GAIN = 0.1
 NIS_START = 100.0
 NIS_ON_C, NIS_OFF_C = 30.0, 300.0
 NIS_ON_O, NIS_OFF_O = 10.0, 20.0
+#: after an input gap, this many samples of each input that was overdue are checked one by one against
+#: the entry threshold (Consistency.hold)
+N_BACK = 2
+#: an input older than this many of its usual intervals is not put into the converter map: the filter's own
+#: speed estimate is (KalmanObserver.step)
+STALE_FACTOR = 1.5
 NX = 11
 #: the states of the output side (shaft, wheels, load, wheel-scale bias, accelerometer offset)
 OUT_SIDE = [IO, IW, ITH, IL, IB, IG]
@@ -210,6 +227,80 @@ def kf_update(x: np.ndarray, P: np.ndarray, z: float, h: np.ndarray | int, r: fl
 
 
 # --------------------------------------------------------------------------------------------------
+class Consistency:
+    """Validity from the filter's own consistency, held through an input gap (one per output side).
+
+    ``nis``: the normalised innovation squares ν²/s of the side's measurements, low-passed with NIS_GAIN
+    per sample; ``cons``: inside the band (valid below ``on``, invalid again above ``off``).
+
+    An input gap (``hold`` with an input overdue) is a Kalman filter with intermittent measurements: no
+    correction, the prediction goes on and P grows by the model's process noise over the gap (the prediction
+    step runs every step), so the first innovation of a returned input, ν = z − h x̂⁻, with s = h P⁻ hᵀ + r
+    of that grown P⁻, is itself the test of the coasting: if the state drifted further than P claims, ν²/s is
+    large. The gap's own statistic is no evidence either way (the missing input gave none), so:
+
+    - while an input is overdue: not claimed (``cons`` False); the hysteresis state from before the gap
+      is kept aside;
+    - after its return, the first N_BACK samples of each overdue input are checked one by one: each ν²/s
+      must be below ``on`` (a 5.5 σ gate for the clutch side) against the grown P;
+    - all passed: the state from before the gap is resumed (the filter coasted within its claimed
+      uncertainty: its statistic is as it would have been without the gap); one failed: the statistic is
+      raised to at least that sample's ν²/s, the hysteresis is off, and it has to come below ``on`` again,
+      as at the start (a gap that threw the estimate off is never resumed as valid).
+    """
+
+    def __init__(self, on: float, off: float):
+        self.on, self.off = on, off
+        self.reset()
+
+    def reset(self) -> None:
+        self.nis = NIS_START
+        self.cons = self.cons_pre = self.gap = self.failed = False
+        self.left0 = self.left1 = 0
+
+    def add(self, p: float, which: int) -> None:
+        """One normalised innovation square ``p`` of input ``which`` (0/1) of this side."""
+        self.nis += NIS_GAIN * (p - self.nis)
+        if self.seen(which) and p >= self.on:
+            self.failed = True
+            self.nis = max(self.nis, p)
+
+    def seen(self, which: int) -> bool:
+        """A sample of input ``which`` arrived (counted or not): True if it is one to check after a gap."""
+        if which == 0 and self.left0 > 0:
+            self.left0 -= 1
+            return True
+        if which == 1 and self.left1 > 0:
+            self.left1 -= 1
+            return True
+        return False
+
+    def hold(self, late0: bool, late1: bool) -> bool:
+        """After this step's updates: inputs 0/1 overdue or not. Returns the side's consistency (valid)."""
+        if late0 or late1:
+            if not self.gap:
+                self.gap = True
+                self.cons_pre = self.cons
+                self.failed = False
+            if late0:
+                self.left0 = N_BACK
+            if late1:
+                self.left1 = N_BACK
+            return False
+        if self.gap:
+            if self.left0 > 0 or self.left1 > 0:
+                return False            # back, not checked yet
+            self.gap = False
+            if self.failed:
+                self.cons = False
+                self.nis = max(self.nis, self.on)
+            else:
+                self.cons = self.cons_pre
+        self.cons = self.nis < (self.off if self.cons else self.on)
+        return self.cons
+
+
+# --------------------------------------------------------------------------------------------------
 class KalmanObserver(Observer):
     """The tuned EKF baseline behind the observer interface (estimator/kernel/observers/base.py)."""
 
@@ -268,8 +359,8 @@ class KalmanObserver(Observer):
         self.P_out = None           # the output side's prior covariance (held there without that side)
         self.initialised = False
         self.innovations: dict[str, list[float]] = {}   # normalised innovations (diagnostics/tests)
-        self.nis_c = self.nis_o = NIS_START      # low-passed normalised innovation squares (validity)
-        self.cons_c = self.cons_o = False         # ... inside their band (hysteresis states)
+        self.con_c = Consistency(NIS_ON_C, NIS_OFF_C)    # engine/turbine speeds: T_c and the split
+        self.con_o = Consistency(NIS_ON_O, NIS_OFF_O)    # output/wheel speeds: T_o
         self.record_innovations = False
         self.clear_output()
 
@@ -412,8 +503,13 @@ class KalmanObserver(Observer):
         # without the output side the clutches are decoupled from the (unmeasured) output states: the
         # model's A, Phi and P are block-diagonal, so those states cannot move T_c; held at their prior
         i1_m, i2_m = (i1, i2) if out else (0.0, 0.0)
-        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) else x[IE]
-        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) else x[IT]
+        # the converter map (eq. 8) at the measured speeds; a speed whose samples stopped (older than
+        # STALE_FACTOR usual intervals: a gap begins) at the filter's own estimate instead, so that through
+        # a gap the prediction is the model's, f(x̂) (the EKF's propagation), not that of a held value: with
+        # the held turbine speed the speed ratio froze while the engine sped up, the map's pump torque ran
+        # off, and the estimate of omega_t drifted 250 rad/s in 100 ms (T_c 38 % off after the return)
+        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) and not meas.late_by(OMEGA_E, STALE_FACTOR) else x[IE]
+        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) and not meas.late_by(OMEGA_T, STALE_FACTOR) else x[IT]
         T_p, tr, _ = self.converter(we, wt)
         T_e = v[T_E_ECU]
         has_te = meas.valid[T_E_ECU] and math.isfinite(T_e)
@@ -449,12 +545,14 @@ class KalmanObserver(Observer):
                 # a constant speed and its innovation is the engine's whole acceleration (15-45 sigma on
                 # the Hyundai C-CAN), which says nothing about T_c: not counted
                 if mi == OMEGA_T or has_te:
-                    self.nis_c += NIS_GAIN * (float(nu * nu / s) - self.nis_c)
+                    self.con_c.add(float(nu * nu / s), 0 if mi == OMEGA_E else 1)
+                else:
+                    self.con_c.seen(0)
                 if rec:
                     self.innovations.setdefault(name, []).append(nu / math.sqrt(s))
         if out and meas.is_new[OMEGA_OUT] and math.isfinite(v[OMEGA_OUT]):
             nu, s = kf_update(x, P, v[OMEGA_OUT] / self.i_f, IO, nz["r_o"])
-            self.nis_o += NIS_GAIN * (float(nu * nu / s) - self.nis_o)
+            self.con_o.add(float(nu * nu / s), 0)
             if rec:
                 self.innovations.setdefault("omega_o", []).append(nu / math.sqrt(s))
         # input-shaft speeds: a shaft whose gear is engaged turns at i_k·i_f·ω_o (rigid path; the path
@@ -474,7 +572,7 @@ class KalmanObserver(Observer):
                 h[IW] = 1.0 + x[IB]
                 h[IB] = x[IW]
                 nu, s = kf_update(x, P, z, h, nz["r_w"], z_hat=x[IW] * (1.0 + x[IB]))
-                self.nis_o += NIS_GAIN * (float(nu * nu / s) - self.nis_o)
+                self.con_o.add(float(nu * nu / s), 1)
                 if rec:
                     self.innovations.setdefault("omega_w", []).append(nu / math.sqrt(s))
         if out and meas.is_new[A_X] and meas.valid[A_X] and math.isfinite(v[A_X]):
@@ -500,25 +598,18 @@ class KalmanObserver(Observer):
         T_o = self.k_o * x[ITH] + self.b_o * (x[IO] - x[IW])
         T_L = self.c_roll + self.c_aero * x[IW] * x[IW] + x[IL]
         self.ok = math.isfinite(float(x.sum())) and (active != 0 or not self.has_gears)
-        # an input overdue (Measurements.late: as the pipeline's input timeouts) is a gap: the estimate
-        # is not claimed, and once the input is back its innovations have to show consistency again:
-        # the statistic is held at least at its entry threshold and the hysteresis is off, so the first
-        # innovation after the gap decides (the statistic from before the gap is no evidence about it:
-        # on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c 350 N m off, and
-        # was flagged valid with the hysteresis still on from before the gap)
+        # an input overdue (Measurements.late: as the pipeline's input timeouts) is a gap: the estimate is
+        # not claimed, and once the input is back its first innovations, against the covariance grown over
+        # the gap, decide whether the state before the gap is resumed (Consistency). The hysteresis must not
+        # simply carry over: on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c
+        # 350 N m off, and was flagged valid with the hysteresis still on from before the gap
         late_c = meas.late(OMEGA_T) or meas.late(OMEGA_E)
         late_o = out and meas.late(OMEGA_OUT)
-        if late_c:
-            self.nis_c = max(self.nis_c, NIS_ON_C)
-            self.cons_c = False
-        if late_o:
-            self.nis_o = max(self.nis_o, NIS_ON_O)
-            self.cons_o = False
-        self.cons_c = self.nis_c < (NIS_OFF_C if self.cons_c else NIS_ON_C)
-        self.cons_o = self.nis_o < (NIS_OFF_O if self.cons_o else NIS_ON_O)
+        cons_c = self.con_c.hold(meas.late(OMEGA_E), meas.late(OMEGA_T))
+        cons_o = self.con_o.hold(late_o, False)
         # without the output side T_o is not estimated and T_c does not lean on it
-        self.ok_o = out and self.cons_o and not late_o
-        self.ok_c = self.cons_c and not late_c and (self.ok_o or not out)     # T_c1, T_c2: coupled to T_o
+        self.ok_o = out and cons_o and not late_o
+        self.ok_c = cons_c and not late_c and (self.ok_o or not out)     # T_c1, T_c2: coupled to T_o
         self.T_c, self.T_c1, self.T_c2 = float(x[IC1] + x[IC2]), float(x[IC1]), float(x[IC2])
         self.T_o, self.T_L = float(T_o), float(T_L)
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = float(x[IT]), float(x[IO]), float(x[IW])
