@@ -223,6 +223,9 @@ class Calibration:
     source: str         # path or "<default>"
     warnings: tuple[str, ...] = ()   # unknown keys / sections (ignored), deprecated keys, one line each
     legacy: dict[str, float] = field(default_factory=dict)   # deprecated keys still given (DEPRECATED)
+    #: the packaged Kalman tuning (data/kalman_tuning.toml's [kalman], load_kalman_tuning) as plain numbers: the
+    #: base of the calibration's own [kalman] table (extra), read here so the kalman observer does no file I/O
+    kalman_tuning: dict[str, float] = field(default_factory=dict)
 
     # ---- derived quantities used by several observers -------------------------------------------
     @property
@@ -399,7 +402,33 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
     return Calibration(
         **{sec: Section(sec, vals) for sec, vals in sections.items()},
         extra=extra, hash=hashlib.sha256(raw).hexdigest(), source=source, warnings=tuple(warnings),
-        legacy=legacy)
+        legacy=legacy, kalman_tuning=dict(_packaged_kalman_tuning()))
+
+
+def kalman_tuning_path() -> Path:
+    return Path(str(resources.files("estimator") / "data" / "kalman_tuning.toml"))
+
+
+def load_kalman_tuning(path: str | Path | None = None):
+    """The Kalman variant's noise tuning (``KalmanTuning``) from a TOML ``[kalman]`` table: the packaged file
+    (written by tools/tune_kalman.py) when ``path`` is None, the built-in defaults if that is absent.
+
+    Unknown keys, non-numbers or an unreadable file raise ValueError with a one-line message."""
+    from estimator.kernel.observers.kalman import KalmanTuning, tuning_from_dict
+
+    p = kalman_tuning_path() if path is None else Path(path)
+    if path is None and not p.exists():
+        return KalmanTuning()
+    try:
+        data = tomllib.loads(p.read_text())
+    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ValueError(f"kalman tuning {p}: cannot read ({exc})") from None
+    return tuning_from_dict(data.get("kalman", {}), where=str(p))
+
+
+@functools.lru_cache(maxsize=1)
+def _packaged_kalman_tuning() -> dict[str, float]:
+    return load_kalman_tuning().as_dict()
 
 
 def default_calibration_path() -> Path:

@@ -9,16 +9,16 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import harness  # noqa: E402
-from estimator.calibration import load_calibration  # noqa: E402
-from estimator.kernel.observers.kalman import TUNING_PATH, KalmanTuning, load_tuning  # noqa: E402
+from estimator.calibration import kalman_tuning_path, load_calibration, load_kalman_tuning  # noqa: E402
+from estimator.kernel.observers.kalman import KalmanTuning  # noqa: E402
 
 pytest.importorskip("vehicle_sim.scenarios")
 
 
 def test_tuning_file_is_complete_and_differs_from_defaults():
-    text = TUNING_PATH.read_text()
+    text = kalman_tuning_path().read_text()
     assert "tools/tune_kalman.py" in text
-    tu = load_tuning()
+    tu = load_kalman_tuning()
     assert all(f"{f.name} =" in text for f in fields(KalmanTuning))
     assert tu != KalmanTuning()
 

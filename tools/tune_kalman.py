@@ -31,7 +31,10 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import harness  # noqa: E402
-from estimator.kernel.observers.kalman import TUNING_PATH, KalmanTuning, load_tuning  # noqa: E402
+from estimator.calibration import kalman_tuning_path, load_kalman_tuning as load_tuning  # noqa: E402
+from estimator.kernel.observers.kalman import KalmanTuning  # noqa: E402
+
+TUNING_PATH = kalman_tuning_path()
 
 #: coordinates searched, in this order (the rest keep their current values)
 COORDS = ("log_q_Tc", "log_q_Tc_shift", "log_r_t", "log_q_w", "log_r_o", "log_r_s", "log_r_w", "log_q_L",

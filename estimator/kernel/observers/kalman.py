@@ -3,7 +3,8 @@
 What a driveline engineer would pick instead of the paper's UIO + SMO: one filter over the *same*
 measurements and structural inputs the ``improved`` variant gets (gear state, ECU engine torque,
 converter map, road-load model, "a released clutch carries nothing"), with its noise covariances
-fitted on training scenarios by ``tools/tune_kalman.py`` (``estimator/data/kalman_tuning.toml``).
+fitted on training scenarios by ``tools/tune_kalman.py`` (``estimator/data/kalman_tuning.toml``, read with
+the calibration: ``estimator.calibration.load_kalman_tuning``; the observer gets the numbers).
 
 State (11), SI, signs of docs/conventions.md::
 
@@ -52,11 +53,8 @@ the linearised model would: the gate errs towards "not consistent".
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, fields, replace
-from importlib import resources
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
@@ -74,8 +72,8 @@ from estimator.kernel.observers.turbine import ConverterMap
 if TYPE_CHECKING:  # pragma: no cover
     from estimator.calibration import Calibration
 
-__all__ = ["KalmanTuning", "KalmanObserver", "Consistency", "load_tuning", "expm", "discretize", "kf_update",
-           "TUNING_PATH", "STATE_NAMES"]
+__all__ = ["KalmanTuning", "KalmanObserver", "Consistency", "tuning_from_dict", "expm", "discretize",
+           "kf_update", "STATE_NAMES"]
 
 G = 9.81
 STATE_NAMES = ("omega_e", "omega_t", "omega_o", "omega_w", "theta", "T_c1", "T_c2", "d_L", "d_p", "b_w",
@@ -99,7 +97,6 @@ STALE_FACTOR = 1.5
 NX = 11
 #: the states of the output side (shaft, wheels, load, wheel-scale bias, accelerometer offset)
 OUT_SIDE = [IO, IW, ITH, IL, IB, IG]
-TUNING_PATH = Path(str(resources.files("estimator") / "data" / "kalman_tuning.toml"))
 
 
 # --------------------------------------------------------------------------------------------------
@@ -134,24 +131,11 @@ class KalmanTuning:
         return replace(self, **kw)
 
 
-def load_tuning(path: str | Path | None = None) -> KalmanTuning:
-    """Tuning from TOML ``[kalman]`` table (the packaged file when ``path`` is None, defaults if absent).
-
-    Unknown keys or non-numbers raise ValueError with a one-line message.
-    """
-    p = TUNING_PATH if path is None else Path(path)
-    if path is None and not p.exists():
-        return KalmanTuning()
-    try:
-        data = tomllib.loads(p.read_text())
-    except (OSError, tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ValueError(f"kalman tuning {p}: cannot read ({exc})") from None
-    return tuning_from_dict(data.get("kalman", {}), where=str(p))
-
-
-def tuning_from_dict(table: dict[str, Any], where: str = "<dict>", base: KalmanTuning | None = None
+def tuning_from_dict(table: Mapping[str, Any], where: str = "<dict>", base: KalmanTuning | None = None
                      ) -> KalmanTuning:
-    """``base`` (default: the built-in defaults) with the entries of ``table`` replaced."""
+    """``base`` (default: the built-in defaults) with the entries of ``table`` replaced.
+
+    Unknown keys or non-numbers raise ValueError with a one-line message."""
     known = {f.name for f in fields(KalmanTuning)}
     kw = {}
     for k, v in table.items():
@@ -313,7 +297,10 @@ class KalmanObserver(Observer):
         self.cal = cal
         self.dt = float(dt)
         if tuning is None:
-            tuning = load_tuning()
+            # plain numbers: the packaged tuning file as the calibration loading read it
+            # (estimator.calibration: Calibration.kalman_tuning), the calibration's own [kalman] over it
+            packaged = getattr(cal, "kalman_tuning", None)
+            tuning = tuning_from_dict(packaged, where="packaged") if packaged else KalmanTuning()
             table = getattr(cal, "extra", {}).get("kalman")
             if table:  # a calibration file may carry its own [kalman] table over the packaged tuning
                 from estimator.calibration import CalibrationError
