@@ -91,9 +91,6 @@ NIS_ON_O, NIS_OFF_O = 10.0, 20.0
 #: after an input gap, this many samples of each input that was overdue are checked one by one against
 #: the entry threshold (Consistency.hold)
 N_BACK = 2
-#: an input older than this many of its usual intervals is not put into the converter map: the filter's own
-#: speed estimate is (KalmanObserver.step)
-STALE_FACTOR = 1.5
 NX = 11
 #: the states of the output side (shaft, wheels, load, wheel-scale bias, accelerometer offset)
 OUT_SIDE = [IO, IW, ITH, IL, IB, IG]
@@ -490,13 +487,15 @@ class KalmanObserver(Observer):
         # without the output side the clutches are decoupled from the (unmeasured) output states: the
         # model's A, Phi and P are block-diagonal, so those states cannot move T_c; held at their prior
         i1_m, i2_m = (i1, i2) if out else (0.0, 0.0)
-        # the converter map (eq. 8) at the measured speeds; a speed whose samples stopped (older than
-        # STALE_FACTOR usual intervals: a gap begins) at the filter's own estimate instead, so that through
-        # a gap the prediction is the model's, f(x̂) (the EKF's propagation), not that of a held value: with
-        # the held turbine speed the speed ratio froze while the engine sped up, the map's pump torque ran
-        # off, and the estimate of omega_t drifted 250 rad/s in 100 ms (T_c 38 % off after the return)
-        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) and not meas.late_by(OMEGA_E, STALE_FACTOR) else x[IE]
-        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) and not meas.late_by(OMEGA_T, STALE_FACTOR) else x[IT]
+        # the converter map (eq. 8) at the measured speeds; a speed that is overdue (Measurements.late, the
+        # gap test of the validity below) at the filter's own estimate instead, so that through a gap the
+        # prediction is the model's, f(x̂) (the EKF's propagation), not that of a held value: with the held
+        # turbine speed the speed ratio froze while the engine sped up, the map's pump torque ran off, and
+        # the estimate of omega_t drifted 250 rad/s in 100 ms (T_c 38 % off after the return). (At 1.5
+        # usual intervals instead of 3 the recovery is the same, but jittered stamps (fleet, sigma ~10 ms)
+        # then switch the map's input back and forth: 2 more confidently-wrong intervals on the reduced fleet)
+        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) and not meas.late(OMEGA_E) else x[IE]
+        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) and not meas.late(OMEGA_T) else x[IT]
         T_p, tr, _ = self.converter(we, wt)
         T_e = v[T_E_ECU]
         has_te = meas.valid[T_E_ECU] and math.isfinite(T_e)
