@@ -21,6 +21,12 @@ Fast path: for every non-multiplexed message whose signals are integers (either 
 specialised encode and decode function is generated once at construction (shifts and masks over
 ``int.from_bytes``); its output is identical to cantools' (tests check every message with random values).
 Other messages (multiplexed, float signals) go through cantools.
+
+Start-up without cantools: the specs derived from a DBC file (`MessageSpec`, `SignalSpec`: plain data)
+are kept as a JSON record keyed by the DBC's content hash (dbc/codec_cache.py); a later `Codec` of the
+same DBC builds from the record and imports cantools only when a message needs the slow path (`db`, the
+cantools Database, is then loaded on first use from the DBC text read at construction). A missing,
+stale, corrupt or unwritable cache only means the DBC is read by cantools as before.
 """
 from __future__ import annotations
 
@@ -29,7 +35,7 @@ import math
 import numbers
 import re
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -148,6 +154,31 @@ def _attr(msg, name):
     return None if a is None else a.value
 
 
+def _message_spec(m) -> MessageSpec:
+    """The spec of one cantools Message (plain data: what the codec, the layout and the cache hold)."""
+    sigs = tuple(_signal_spec(s) for s in m.signals)
+    cyc = m.cycle_time
+    spec = MessageSpec(
+        name=m.name, frame_id=m.frame_id, is_extended=bool(m.is_extended_frame), length=m.length,
+        cycle_time=(cyc / 1000.0) if cyc else None, senders=tuple(m.senders or ()), signals=sigs,
+        by_name={s.name: s for s in sigs},
+    )
+    did = _attr(m, "E2EDataID")
+    if did is not None:
+        crc = [s for s in sigs if s.byte_order == "little_endian" and s.start == 0 and s.length == 8
+               and not s.is_signed]
+        cnt = [s for s in sigs if s.byte_order == "little_endian" and s.start == 8 and s.length == 4
+               and not s.is_signed]
+        if not crc or not cnt or m.length < 2:
+            raise CodecError(f"message {m.name} has E2EDataID but no 8-bit CRC at bit 0 and 4-bit "
+                             "counter at bit 8")
+        spec.e2e = Profile2(int(did))
+        spec.crc_signal, spec.counter_signal = crc[0].name, cnt[0].name
+    spec.payload_signals = tuple(s.name for s in sigs if s.name not in (spec.crc_signal, spec.counter_signal))
+    spec.fast = bool(sigs) and not m.is_multiplexed() and not any(s.is_float for s in sigs) and not m.is_container
+    return spec
+
+
 def _bit_position(s: SignalSpec, length: int) -> int:
     """Shift of the signal's LSB in the frame integer (little-endian int for Intel, big-endian for Motorola)."""
     if s.byte_order == "little_endian":
@@ -167,10 +198,12 @@ def _raw_expr(s: SignalSpec, length: int, var: str) -> str:
 
 
 def _is_identity(sig) -> bool:
+    """Scale 1 and offset 0 as DBC integers (cantools then decodes to ints; `sig`: a SignalSpec, which
+    keeps the DBC's int/float types of scale and offset, or a cantools Signal)."""
     return (type(sig.scale) is int and type(sig.offset) is int and sig.scale == 1 and sig.offset == 0)
 
 
-def _gen_decoder(spec: MessageSpec, cmsgs: dict) -> Any:
+def _gen_decoder(spec: MessageSpec) -> Any:
     lines = ["def _dec(data, _fb=int.from_bytes):"]
     if any(s.byte_order == "little_endian" for s in spec.signals):
         lines.append("    x = _fb(data, 'little')")
@@ -178,9 +211,8 @@ def _gen_decoder(spec: MessageSpec, cmsgs: dict) -> Any:
         lines.append(f"    y = _fb(data[:{spec.length}], 'big')")
     items = []
     for s in spec.signals:
-        csig = cmsgs[s.name]
         raw = _raw_expr(s, spec.length, "x" if s.byte_order == "little_endian" else "y")
-        val = raw if _is_identity(csig) else f"{raw} * {csig.scale!r} + {csig.offset!r}"
+        val = raw if _is_identity(s) else f"{raw} * {s.scale!r} + {s.offset!r}"
         items.append(f"{s.name!r}: {val}")
     lines.append("    return {" + ", ".join(items) + "}")
     ns: dict = {}
@@ -188,7 +220,7 @@ def _gen_decoder(spec: MessageSpec, cmsgs: dict) -> Any:
     return ns["_dec"]
 
 
-def _gen_encoder(spec: MessageSpec, cmsgs: dict, fix) -> Any:
+def _gen_encoder(spec: MessageSpec, fix) -> Any:
     """Encoder f(signals, counter, strict) -> bytes with the payload assembled as ints."""
     L = spec.length
     has_be = any(s.byte_order == "big_endian" for s in spec.signals)
@@ -197,19 +229,19 @@ def _gen_encoder(spec: MessageSpec, cmsgs: dict, fix) -> Any:
     for i, s in enumerate(spec.signals):
         if s.name in (spec.crc_signal, spec.counter_signal):
             continue
-        csig = cmsgs[s.name]
         shift = _bit_position(s, L)
         mask = (1 << s.length) - 1
         tgt = "x" if s.byte_order == "little_endian" else "y"
         lines.append(f"    v = s[{s.name!r}]")
         lines.append(f"    if not ({s.lo!r} <= v <= {s.hi!r}): v = _fix({i}, v, strict)")
-        if _is_identity(csig):
+        if _is_identity(s):
             raw = "round(v)"
-        elif type(csig.scale) is int and type(csig.offset) is int:
-            consts[f"_c{i}"] = csig.conversion.numeric_scaled_to_raw
-            raw = f"_c{i}(v)"
+        elif type(s.scale) is int and type(s.offset) is int:
+            # cantools' integer conversion: the exact quotient when (v - offset) is a multiple of scale
+            lines.append(f"    q, r = divmod(v - {s.offset!r}, {s.scale!r})")
+            raw = f"round(q if r == 0 else (v - {s.offset!r}) / {s.scale!r})"
         else:
-            raw = f"round((v - {csig.offset!r}) / {csig.scale!r})" if csig.offset else f"round(v / {csig.scale!r})"
+            raw = f"round((v - {s.offset!r}) / {s.scale!r})" if s.offset else f"round(v / {s.scale!r})"
         lines.append(f"    {tgt} |= ({raw} & {mask}) << {shift}")
     if spec.e2e is not None:
         consts["_ids"] = spec.e2e.ids
@@ -230,36 +262,94 @@ def _gen_encoder(spec: MessageSpec, cmsgs: dict, fix) -> Any:
     return consts["_enc"]
 
 
-def _load(db):
+def _parse(text: str, strict: bool):
     import cantools
 
-    if db is None:
-        path = DBC_PATH
-    elif isinstance(db, (str, Path)):
-        path = resolve_dbc(db)      # a path, or a packaged DBC's name ("opendbc/hyundai_2015_ccan.dbc")
-    else:
-        return db, None, []
+    return cantools.database.load_string(text, database_format="dbc", strict=strict)
+
+
+def _first_line(e) -> str:
+    return str(e).splitlines()[0] if str(e) else type(e).__name__
+
+
+def _read_dbc(db) -> tuple[Path, bytes]:
+    path = DBC_PATH if db is None else resolve_dbc(db)   # a path, or a packaged name ("opendbc/...")
     try:
-        data = path.read_bytes()
+        return path, path.read_bytes()
     except OSError as e:
         raise CodecError(f"cannot read DBC {path}: {e.strerror or e}{missing_hint(path)}") from None
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        text = data.decode("cp1252", errors="replace")   # cantools' own default for DBC files
-    def first_line(e):
-        return str(e).splitlines()[0] if str(e) else type(e).__name__
 
-    warnings = []
+
+def _dbc_text(data: bytes) -> str:
     try:
-        loaded = cantools.database.load_string(text, database_format="dbc", strict=True)
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        return data.decode("cp1252", errors="replace")   # cantools' own default for DBC files
+
+
+def _parse_checked(path, text: str):
+    """(Database, strict, warnings): strict when cantools accepts it so, else non-strict with a warning."""
+    try:
+        return _parse(text, True), True, []
     except Exception as e:  # cantools raises many kinds; give one line
         try:  # real DBCs often have overlapping signals etc.: usable, but say so
-            loaded = cantools.database.load_string(text, database_format="dbc", strict=False)
-            warnings.append(f"DBC {path} loaded non-strict: {first_line(e)}")
+            return _parse(text, False), False, [f"DBC {path} loaded non-strict: {_first_line(e)}"]
         except Exception:
-            raise CodecError(f"invalid DBC {path}: {first_line(e)}") from None
-    return loaded, hashlib.sha256(data).digest(), warnings
+            raise CodecError(f"invalid DBC {path}: {_first_line(e)}") from None
+
+
+# -- the cache record (dbc/codec_cache.py): the specs as JSON data ------------------------------------
+_TUPLE_FIELDS = frozenset({"receivers", "mux_ids", "senders", "payload_signals"})
+_NOT_RECORDED = frozenset({"signals", "e2e", "by_name", "_enc", "_dec", "_fix"})   # rebuilt, not data
+
+
+def _record(specs, strict: bool, warnings: list[str]) -> dict:
+    msgs = []
+    for m in specs:
+        d = {f.name: getattr(m, f.name) for f in fields(MessageSpec) if f.name not in _NOT_RECORDED}
+        d["e2e_data_id"] = m.e2e.e2e_data_id if m.e2e is not None else None
+        d["signals"] = [{f.name: getattr(s, f.name) for f in fields(SignalSpec)} for s in m.signals]
+        for sd in d["signals"]:
+            sd["invalid_values"] = sorted(sd["invalid_values"])
+        msgs.append(d)
+    return {"strict": strict, "warnings": list(warnings), "messages": msgs}
+
+
+def _from_record(rec: dict) -> tuple[list[MessageSpec], bool, list[str]]:
+    """The specs of a record (KeyError / TypeError / ValueError on a record of another shape)."""
+    def tuples(d):
+        return {k: tuple(v) if k in _TUPLE_FIELDS else v for k, v in d.items()}
+
+    specs = []
+    for d in rec["messages"]:
+        d = dict(d)
+        sigs = tuple(SignalSpec(**{**tuples(sd), "invalid_values": frozenset(sd["invalid_values"])})
+                     for sd in d.pop("signals"))
+        did = d.pop("e2e_data_id")
+        specs.append(MessageSpec(**tuples(d), signals=sigs, by_name={s.name: s for s in sigs},
+                                 e2e=None if did is None else Profile2(did)))
+    if not isinstance(rec["strict"], bool) or not all(isinstance(w, str) for w in rec["warnings"]):
+        raise ValueError("bad strict/warnings fields")
+    return specs, rec["strict"], list(rec["warnings"])
+
+
+def _cached_specs(path, data: bytes):
+    """(specs, strict, warnings, Database or None) of a DBC file: from the cache record of its bytes when
+    there is one (no cantools), else parsed by cantools (and the record written for the next time)."""
+    from . import codec_cache
+
+    try:
+        key = codec_cache.cache_key(data)
+    except OSError:          # codec.py unreadable (a zip import): no cache
+        key = None
+    hit = codec_cache.read(key, _from_record) if key else None
+    if hit is not None:
+        return (*hit, None)
+    db, strict, warnings = _parse_checked(path, _dbc_text(data))
+    specs = [_message_spec(m) for m in db.messages]
+    if key:
+        codec_cache.write(key, _record(specs, strict, warnings))
+    return specs, strict, warnings, db
 
 
 def _crc_many(b, ids):
@@ -278,53 +368,50 @@ class Codec:
     """DBC codec with E2E profile 2 (see module docstring)."""
 
     def __init__(self, db=None):
-        self.db, self.sha256, self.warnings = _load(db)   # warnings: e.g. loaded non-strict
         self.saturations: Counter[str] = Counter()
+        self._text = None
+        if db is None or isinstance(db, (str, Path)):
+            self._path, data = _read_dbc(db)
+            specs, self._strict, self.warnings, self._db = _cached_specs(self._path, data)   # warnings: e.g.
+            self.sha256 = hashlib.sha256(data).digest()                                     # loaded non-strict
+            if self._db is None:
+                self._text = _dbc_text(data)    # for `db` on first use (the bytes read here, not a re-read)
+        else:                                   # a loaded cantools Database
+            self._db, self.sha256, self.warnings, self._path = db, None, [], None
+            specs = [_message_spec(m) for m in db.messages]
         self._by_id: dict[int, MessageSpec] = {}
         self._by_name: dict[str, MessageSpec] = {}
-        for m in self.db.messages:
-            spec = self._build(m)
+        for spec in specs:
+            self._prepare(spec)
             self._by_id[spec.frame_id] = spec
             self._by_name[spec.name] = spec
 
-    # -- construction ---------------------------------------------------------------------------------
-    def _build(self, m) -> MessageSpec:
-        sigs = tuple(_signal_spec(s) for s in m.signals)
-        cyc = m.cycle_time
-        spec = MessageSpec(
-            name=m.name, frame_id=m.frame_id, is_extended=bool(m.is_extended_frame), length=m.length,
-            cycle_time=(cyc / 1000.0) if cyc else None, senders=tuple(m.senders or ()), signals=sigs,
-            by_name={s.name: s for s in sigs},
-        )
-        did = _attr(m, "E2EDataID")
-        if did is not None:
-            crc = [s for s in sigs if s.byte_order == "little_endian" and s.start == 0 and s.length == 8
-                   and not s.is_signed]
-            cnt = [s for s in sigs if s.byte_order == "little_endian" and s.start == 8 and s.length == 4
-                   and not s.is_signed]
-            if not crc or not cnt or m.length < 2:
-                raise CodecError(f"message {m.name} has E2EDataID but no 8-bit CRC at bit 0 and 4-bit "
-                                 "counter at bit 8")
-            spec.e2e = Profile2(int(did))
-            spec.crc_signal, spec.counter_signal = crc[0].name, cnt[0].name
-        spec.payload_signals = tuple(s.name for s in sigs if s.name not in (spec.crc_signal, spec.counter_signal))
-        spec.fast = bool(sigs) and not m.is_multiplexed() and not any(s.is_float for s in sigs) and not m.is_container
-        cmsgs = {s.name: s for s in m.signals}
+    @property
+    def db(self):
+        """The cantools Database of the DBC (parsed on first use when the codec was built from its cache)."""
+        if self._db is None:
+            self._db = _parse(self._text, self._strict)
+            self._text = None
+        return self._db
 
-        def fix(i, v, strict, _sigs=sigs, _name=m.name):
-            s = _sigs[i]
+    # -- construction ---------------------------------------------------------------------------------
+    def _prepare(self, spec: MessageSpec) -> None:
+        """The saturation hook and the generated fast paths of one spec (from the spec's data alone)."""
+        sigs, name = spec.signals, spec.name
+
+        def fix(i, v, strict):
+            s = sigs[i]
             if not isinstance(v, numbers.Real) or v != v or v in (math.inf, -math.inf):
-                raise EncodeError(f"{_name}.{s.name}: not a finite number: {v!r}")
+                raise EncodeError(f"{name}.{s.name}: not a finite number: {v!r}")
             if strict:
-                raise EncodeError(f"{_name}.{s.name}={v!r} outside [{s.lo}, {s.hi}]")
+                raise EncodeError(f"{name}.{s.name}={v!r} outside [{s.lo}, {s.hi}]")
             self.saturations[s.name] += 1
             return s.lo if v < s.lo else s.hi
 
         spec._fix = fix
         if spec.fast:
-            spec._dec = _gen_decoder(spec, cmsgs)
-            spec._enc = _gen_encoder(spec, cmsgs, fix)
-        return spec
+            spec._dec = _gen_decoder(spec)
+            spec._enc = _gen_encoder(spec, fix)
 
     # -- lookup ---------------------------------------------------------------------------------------
     @property
@@ -405,7 +492,6 @@ class Codec:
             rows = [self.encode(spec.name, {k: float(columns[k][j]) for k in spec.payload_signals},
                                 int(counters[j])) for j in range(n)]
             return np.frombuffer(b"".join(rows), dtype=np.uint8).reshape(n, spec.length).copy()
-        cmsg = self.db.get_message_by_frame_id(spec.frame_id)
         x = np.zeros(n, dtype=np.uint64)
         for s in spec.signals:
             if s.name in (spec.crc_signal, spec.counter_signal):
@@ -419,8 +505,7 @@ class Codec:
             if out.any():
                 self.saturations[s.name] += int(out.sum())
                 v = np.clip(v, s.lo, s.hi)
-            csig = cmsg.get_signal_by_name(s.name)
-            raw = np.round((v - csig.offset) / csig.scale).astype(np.int64)
+            raw = np.round((v - s.offset) / s.scale).astype(np.int64)
             x |= ((raw & ((1 << s.length) - 1)).astype(np.uint64) << np.uint64(s.start))
         if spec.e2e is not None:
             x |= ((counters & 15).astype(np.uint64) << np.uint64(8))
@@ -449,15 +534,13 @@ class Codec:
         buf = np.zeros((n, 8), dtype=np.uint8)
         buf[:, :spec.length] = data[:, :spec.length]
         x = buf.view("<u8").reshape(n)
-        cmsg = self.db.get_message_by_frame_id(spec.frame_id)
         out = {}
         for s in spec.signals:
             raw = ((x >> np.uint64(s.start)) & np.uint64((1 << s.length) - 1)).astype(np.int64)
             if s.is_signed:
                 sign = 1 << (s.length - 1)
                 raw = (raw ^ sign) - sign
-            csig = cmsg.get_signal_by_name(s.name)
-            out[s.name] = raw if _is_identity(csig) else raw.astype(np.float64) * csig.scale + csig.offset
+            out[s.name] = raw if _is_identity(s) else raw.astype(np.float64) * s.scale + s.offset
         return out
 
     def e2e_ok_many(self, name_or_id: str | int, data):

@@ -283,9 +283,12 @@ def parse_signal_map(doc: dict, path: str = "<map>") -> SignalMap:
 
 
 def _db_messages(db):
-    """name -> cantools Message for a cantools Database or a dbc.codec.Codec."""
-    cdb = getattr(db, "db", db)
-    return {m.name: m for m in cdb.messages}
+    """name -> dbc.codec.MessageSpec of a Codec (a cantools Database is read into one): the specs only, so
+    a codec built from its cache (dbc/codec_cache.py) is checked without cantools."""
+    from dbc.codec import Codec
+
+    codec = db if isinstance(db, Codec) else Codec(db)
+    return {m.name: m for m in codec.messages}
 
 
 def check_signal_map(smap: SignalMap, db, required=None, e2e: bool = True) -> list[Problem]:
@@ -312,9 +315,8 @@ def check_signal_map(smap: SignalMap, db, required=None, e2e: bool = True) -> li
         if cm is None:
             probs.append(Problem("error", name, f"message {m.message} (for {m.message}.{m.signal}) not in the DBC"))
             continue
-        try:
-            cs = cm.get_signal_by_name(m.signal)
-        except KeyError:
+        cs = cm.by_name.get(m.signal)
+        if cs is None:
             probs.append(Problem("error", name, f"signal {m.message}.{m.signal} not in the DBC"))
             continue
         if m.unit is not None:
@@ -325,7 +327,7 @@ def check_signal_map(smap: SignalMap, db, required=None, e2e: bool = True) -> li
             if dbc_u is not None and dbc_u != m.unit and m.unit != "passthrough" and dim != "gear":
                 probs.append(Problem("warning", name, f"map says {m.unit!r} but the DBC gives {m.message}.{m.signal} "
                                                      f"in {cs.unit!r}"))
-        if cs.multiplexer_ids:
+        if cs.mux_ids:
             probs.append(Problem("warning", name, f"{m.message}.{m.signal} is multiplexed: present only in some frames"))
         if not cm.cycle_time and m.message not in smap.cycle_times:
             probs.append(Problem("warning", name, f"message {m.message} has no cycle time in the DBC or the map: "
@@ -374,8 +376,8 @@ def check_signal_map(smap: SignalMap, db, required=None, e2e: bool = True) -> li
     return sorted(probs, key=lambda p: order[p.severity])
 
 
-def _has_e2e(cmsg) -> bool:
-    return cmsg.dbc is not None and "E2EDataID" in cmsg.dbc.attributes
+def _has_e2e(spec) -> bool:
+    return spec.e2e is not None       # (the codec gives E2EDataID messages their profile, or refuses the DBC)
 
 
 def format_problems(smap: SignalMap, problems: list[Problem], driven_axle: str | None = None) -> str:
