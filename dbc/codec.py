@@ -18,8 +18,9 @@ cantools Database work too, so production DBCs go through the same class).
   bulk inverse (analysis of logs); each equal to the one-frame functions row by row.
 
 Fast path: for every non-multiplexed message whose signals are integers (either byte order), a
-specialised encode and decode function is generated once at construction (shifts and masks over
-``int.from_bytes``); its output is identical to cantools' (tests check every message with random values).
+specialised encode and decode function is generated from its spec on the message's first encode or
+decode (shifts and masks over ``int.from_bytes``); its output is identical to cantools' (tests check
+every message with random values).
 Other messages (multiplexed, float signals) go through cantools.
 
 Start-up without cantools: the specs derived from a DBC file (`MessageSpec`, `SignalSpec`: plain data)
@@ -396,7 +397,7 @@ class Codec:
 
     # -- construction ---------------------------------------------------------------------------------
     def _prepare(self, spec: MessageSpec) -> None:
-        """The saturation hook and the generated fast paths of one spec (from the spec's data alone)."""
+        """The saturation hook of one spec (its generated fast paths are made on first use: `_fast`)."""
         sigs, name = spec.signals, spec.name
 
         def fix(i, v, strict):
@@ -409,9 +410,15 @@ class Codec:
             return s.lo if v < s.lo else s.hi
 
         spec._fix = fix
-        if spec.fast:
+
+    @staticmethod
+    def _fast(spec: MessageSpec) -> MessageSpec:
+        """`spec` with its generated encoder and decoder (from the spec's data alone), made once, on the
+        first encode/decode of the message: a start-up builds none (the kernel reads dbc/layout.py's)."""
+        if spec._dec is None:
+            spec._enc = _gen_encoder(spec, spec._fix)
             spec._dec = _gen_decoder(spec)
-            spec._enc = _gen_encoder(spec, fix)
+        return spec
 
     # -- lookup ---------------------------------------------------------------------------------------
     @property
@@ -439,9 +446,10 @@ class Codec:
         spec = self.message(name_or_id)
         if len(signals) != len(spec.payload_signals):
             self._check_names(spec, signals)
-        if spec._enc is not None:
+        if spec.fast:
+            enc = spec._enc if spec._enc is not None else self._fast(spec)._enc
             try:
-                return spec._enc(signals, counter, strict)
+                return enc(signals, counter, strict)
             except KeyError as e:
                 raise EncodeError(f"{spec.name}: missing signal {e.args[0]}") from None
             except TypeError:
@@ -563,8 +571,8 @@ class Codec:
     def decode_spec(self, spec: MessageSpec, data: bytes | bytearray) -> dict[str, float]:
         if len(data) < spec.length:
             raise DecodeError(f"{spec.name}: {len(data)} data bytes, DBC length {spec.length}")
-        if spec._dec is not None:
-            return spec._dec(data)
+        if spec.fast:
+            return (spec._dec if spec._dec is not None else self._fast(spec)._dec)(data)
         try:
             return self.db.decode_message(spec.frame_id, bytes(data), decode_choices=False, scaling=True)
         except Exception as e:

@@ -126,7 +126,8 @@ def _resolve_out_dir(a, cmd: str) -> str:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; with `command` (the one being run) the python-can bus arguments are only
-    added where that command takes them (importing python-can costs ~0.3 s of a replay's start-up)."""
+    added where that command takes them (importing python-can costs ~0.3 s of a replay's start-up), and
+    the fleet subcommand only when it is the one."""
     ap = argparse.ArgumentParser(prog="estimator", description="Clutch/output-shaft torque estimator "
                                  "for CAN buses (UIO + SMO after Han, Choi & Oh).")
     ap.add_argument("--version", action=_VersionAction, help="show the version and exit")
@@ -205,9 +206,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     rp.add_argument("--no-plots", action="store_true")
     _common(rp)
 
-    from estimator.fleet.cli import add_parser as add_fleet
+    if command in (None, "fleet"):      # (its module imports statistics etc.: only where it may run)
+        from estimator.fleet.cli import add_parser as add_fleet
 
-    add_fleet(sub)
+        add_fleet(sub)
 
     c = sub.add_parser("check-config", help="validate config, DBC, signal map and calibration")
     c.add_argument("file", nargs="?", metavar="FILE", help="config TOML (default: the packaged one)")
