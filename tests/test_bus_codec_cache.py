@@ -1,7 +1,8 @@
 """dbc/codec_cache.py: a Codec built from the cache record of a DBC (no cantools) is the Codec cantools
 builds — the same specs, the same bytes encoded and values decoded (generated fast paths and the kernel's
 layout) — for every packaged DBC; a DBC edited since is parsed again; a corrupt record costs one warning
-line and is replaced; an unwritable cache is no error; a replay with the cache imports no cantools."""
+line and is replaced; an unwritable cache is no error; a replay with the cache imports no cantools
+(nor python-can)."""
 from __future__ import annotations
 
 import dataclasses
@@ -175,14 +176,15 @@ _PROBE = r"""
 import sys
 from estimator.cli import main
 rc = main(sys.argv[1:])
-print("cantools" in sys.modules, "numpy" in sys.modules, file=sys.stderr)
+print(*(m in sys.modules for m in ("cantools", "can", "numpy")), file=sys.stderr)
 sys.exit(rc)
 """
 
 
 def test_replay_with_the_cache_imports_no_cantools(tmp_path):
-    """The default path as a user runs it: the first replay parses the DBC (cantools) and writes the
-    record; the next ones import no cantools (nor numpy) and write the same bytes."""
+    """The default path as a user runs it: the first replay parses the DBC (cantools, which imports
+    python-can) and writes the record; the next ones import neither cantools nor python-can (a candump log
+    on the byte scanner makes no can.Message) nor numpy, and write the same bytes."""
     from vehicle_sim.cli import main as sim_main
 
     log = tmp_path / "drive.log"
@@ -196,5 +198,8 @@ def test_replay_with_the_cache_imports_no_cantools(tmp_path):
         assert r.returncode == 0, r.stderr
         flags.append(r.stderr.strip().splitlines()[-1])
         outs.append(out.read_bytes())
-    assert flags == ["True False", "False False"]
+    from dbc import _compiled
+
+    second = "False False False" if _compiled.compiled() else "False True False"   # (plain Python reads
+    assert flags == ["True True False", second]                                    # candump as messages)
     assert outs[0] == outs[1] and outs[0]

@@ -265,7 +265,7 @@ class _Output:
             self.f = sys.stdout
         elif out_path:
             from estimator.service.io import LogError as IoLogError, open_writer
-            from estimator.service.io.pycan import WRITE_SUFFIXES, _suffix
+            from estimator.service.io.base import WRITE_SUFFIXES, _suffix
 
             try:
                 if _suffix(str(out_path)) in WRITE_SUFFIXES:

@@ -16,18 +16,26 @@ import io
 import sys
 from collections import Counter
 from pathlib import Path
-from typing import Iterator
+from typing import TYPE_CHECKING, Iterator
 
-import can
+from .base import READ_SUFFIXES, WRITE_SUFFIXES, Closeable, LogError, _suffix
+from .candump import _FAST_RE, CAN_ERR_FLAG, CandumpReader, CandumpWriter
 
-from .base import Closeable, LogError, LogMessage
-from .candump import CandumpReader, CandumpWriter
-from .pycan import READ_SUFFIXES, WRITE_SUFFIXES, PyCanReader, PyCanWriter, _suffix
+if TYPE_CHECKING:
+    import can
 
 __all__ = ["open_log", "open_writer", "LogSource", "LogError", "LogMessage", "CandumpReader",
            "CandumpWriter"]
 
 _SNIFF_BYTES = 65536
+
+
+def __getattr__(name: str):
+    if name == "LogMessage":            # (python-can imported on first use: io/base.py)
+        from . import base
+
+        return base.LogMessage
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 class LogSource(Closeable):
@@ -83,8 +91,11 @@ class LineStream:
 
 def _looks_like_candump(text: str) -> bool:
     """True when the first lines hold at least one frame or DROPCOUNT line the candump reader accepts."""
-    lines = text.splitlines(keepends=True)[:200]
-    r = CandumpReader(io.StringIO("".join(lines)), quiet=True, name="<sniff>")
+    head = "".join(text.splitlines(keepends=True)[:200])
+    for m in _FAST_RE.finditer(head):   # a plain frame line, which the reader yields: no message made
+        if (m.start() == 0 or head[m.start() - 1] == "\n") and not (len(m[4]) == 8 and int(m[4], 16) & CAN_ERR_FLAG):
+            return True
+    r = CandumpReader(io.StringIO(head), quiet=True, name="<sniff>")
     for _ in r:
         return True
     return r.stats["dropcount_lines"] > 0
@@ -101,6 +112,8 @@ def open_log(path: str | Path, channel: str | None = None, *, time_mode: str = "
         raise LogError(f"cannot open log {path}: {'is a directory' if p.is_dir() else 'no such file'}")
     sfx = _suffix(path)
     if sfx in READ_SUFFIXES:
+        from .pycan import PyCanReader
+
         return LogSource(lambda: PyCanReader(path, channel), sfx[1:], path)
     gz = path.lower().endswith(".gz")
 
@@ -133,5 +146,7 @@ def open_writer(path: str | Path, channel: str = "vcan0"):
         return CandumpWriter(sys.stdout, channel)
     sfx = _suffix(path)
     if sfx in WRITE_SUFFIXES:
+        from .pycan import PyCanWriter
+
         return PyCanWriter(path, channel)
     return CandumpWriter(path, channel)

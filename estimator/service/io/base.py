@@ -1,9 +1,23 @@
-"""Shared pieces of the log readers/writers: the error type, the message type, text opening."""
+"""Shared pieces of the log readers/writers: the error type, the message type, text opening, which
+suffixes python-can's readers/writers take.
+
+`LogMessage` (a can.Message) is made on first use: python-can is imported only where messages are
+made, so a candump replay on the byte scanner (service/replay.py) starts without it (~0.1 s).
+"""
 from __future__ import annotations
 
-import can
+from pathlib import Path
 
 from estimator.errors import LogError  # noqa: F401 - the one LogError (estimator/errors.py)
+
+#: what python-can reads / writes (io/pycan.py), by file extension
+READ_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".mf4", ".db")
+WRITE_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".mf4", ".db", ".txt")
+
+
+def _suffix(path: str) -> str:
+    sfx = Path(path).suffixes
+    return sfx[-2].lower() if len(sfx) >= 2 and sfx[-1].lower() == ".gz" else (sfx[-1].lower() if sfx else "")
 
 
 class Closeable:
@@ -19,14 +33,27 @@ class Closeable:
         self.close()
 
 
-class LogMessage(can.Message):
-    """A can.Message that also keeps the log's exact timestamp as integer nanoseconds (None if unknown)."""
+def _log_message_class():
+    import can
 
-    __slots__ = ("timestamp_ns",)
+    class LogMessage(can.Message):
+        """A can.Message that also keeps the log's exact timestamp as integer nanoseconds (None if unknown)."""
 
-    def __init__(self, *args, timestamp_ns: int | None = None, **kwargs):
-        super().__init__(*args, **kwargs)
-        self.timestamp_ns = timestamp_ns
+        __slots__ = ("timestamp_ns",)
+
+        def __init__(self, *args, timestamp_ns: int | None = None, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.timestamp_ns = timestamp_ns
+
+    LogMessage.__module__, LogMessage.__qualname__ = __name__, "LogMessage"    # (pickle finds it here)
+    return LogMessage
+
+
+def __getattr__(name: str):
+    if name == "LogMessage":            # made once, on first use (module attribute from then on)
+        cls = globals()["LogMessage"] = _log_message_class()
+        return cls
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def open_text(path: str):

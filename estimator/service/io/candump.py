@@ -34,9 +34,7 @@ import re
 from collections import Counter
 from typing import IO, Iterator
 
-import can
-
-from .base import Closeable, LogError, LogMessage, count_special, open_text
+from .base import Closeable, LogError, count_special, open_text
 
 log = logging.getLogger("estimator.io.candump")
 
@@ -109,11 +107,24 @@ def _parse_id(s: str) -> tuple[int, bool, bool]:
 _KNOWN_SLOTS = {"__weakref__", "arbitration_id", "bitrate_switch", "channel", "data", "dlc",
                 "error_state_indicator", "is_error_frame", "is_extended_id", "is_fd", "is_remote_frame", "is_rx",
                 "timestamp"}
-_DIRECT = set(can.Message.__slots__) == _KNOWN_SLOTS   # else go through can.Message.__init__
+LogMessage = None       # io/base.py's can.Message subclass, bound with _DIRECT when the first frame is made
+_DIRECT = False         # (python-can is imported then: a candump replay on the byte scanner makes none)
+
+
+def _bind_message_type() -> None:
+    global LogMessage, _DIRECT
+    import can
+
+    from . import base
+
+    _DIRECT = set(can.Message.__slots__) == _KNOWN_SLOTS   # else go through can.Message.__init__
+    LogMessage = base.LogMessage
 
 
 def _make(ts_ns, channel, arb, ext, err, data, *, fd=False, brs=False, esi=False, remote=False, dlc=None,
           is_rx=True) -> LogMessage:
+    if LogMessage is None:
+        _bind_message_type()
     if not _DIRECT:
         return LogMessage(timestamp=ts_ns / _NS, timestamp_ns=ts_ns, arbitration_id=arb, is_extended_id=ext,
                           is_error_frame=err, is_remote_frame=remote, is_fd=fd, bitrate_switch=brs,
@@ -300,6 +311,8 @@ class CandumpReader(Closeable):
         """Blocks of whole lines; the common log-format lines are matched by one regex over the block (fast
         path), every other line goes through `_line` (the careful path, which classifies errors)."""
         stats, channels, want = self.stats, self.channels, self.channel
+        if LogMessage is None:
+            _bind_message_type()
         make, fromhex, finditer, new, direct = _make, bytes.fromhex, _FAST_RE.finditer, _new, _DIRECT
         rest = head
         while True:

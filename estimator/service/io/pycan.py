@@ -25,18 +25,9 @@ from typing import Iterator
 
 import can
 
-from .base import Closeable, LogError, count_special
+from .base import READ_SUFFIXES, WRITE_SUFFIXES, Closeable, LogError, _suffix, count_special  # noqa: F401
 
 log = logging.getLogger("estimator.io.pycan")
-
-READ_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".mf4", ".db")
-WRITE_SUFFIXES = (".asc", ".blf", ".trc", ".csv", ".mf4", ".db", ".txt")
-
-
-def _suffix(path: str) -> str:
-    sfx = Path(path).suffixes
-    return sfx[-2].lower() if len(sfx) >= 2 and sfx[-1].lower() == ".gz" else (sfx[-1].lower() if sfx else "")
-
 
 def _mf4_hint(e: Exception) -> str:
     return ("mf4 needs asammdf: pip install 'clutch-torque-estimator[mf4]'"
