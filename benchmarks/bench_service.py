@@ -146,6 +146,15 @@ def process_section(minutes_list, variants, warm: int, former: str | None, plain
     from dbc import _compiled
 
     print(f"   kernel: {_compiled.status()}")
+    try:
+        from dbc import codec_cache
+
+        d = codec_cache.cache_dir()
+        n = len(list(d.glob("*.json"))) if d is not None and d.is_dir() else 0
+        print(f"   codec cache (dbc/codec_cache.py): {d if d else 'off'}, {n} records before the runs "
+              "(a replay of a DBC without one parses it with cantools once and writes it)")
+    except ImportError:                 # a tree from before the cache (--former, a baseline)
+        print("   codec cache: none in this tree (every replay parses the DBC with cantools)")
     with tempfile.TemporaryDirectory() as td:
         out = Path(td) / "out.log"
         for minutes in minutes_list:

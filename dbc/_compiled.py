@@ -10,7 +10,6 @@ build and ``CTE_PURE_PYTHON`` is not ``1``; otherwise every kernel module is imp
 from __future__ import annotations
 
 import hashlib
-import importlib.abc
 import importlib.util
 import json
 import os
@@ -82,8 +81,10 @@ def write_generated_pxd(root: Path = _ROOT) -> None:
         target.write_text(text)                                  #  cythonize rebuilds only what changed)
 
 
-class _SourceFinder(importlib.abc.MetaPathFinder):
-    """Imports the kernel modules from their .py files even where compiled ones sit beside them."""
+class _SourceFinder:
+    """Imports the kernel modules from their .py files even where compiled ones sit beside them (a meta path
+    finder by protocol: importlib.abc.MetaPathFinder as base would import importlib.resources, tempfile,
+    zipfile ... ≈ 20 ms of every start-up)."""
 
     def find_spec(self, fullname, path=None, target=None):
         if fullname not in KERNEL_MODULES:

@@ -23,6 +23,7 @@ import hashlib
 import json
 import logging
 import os
+import threading
 from pathlib import Path
 
 #: bumped when the record's layout changes (codec.py's own hash covers what the specs hold)
@@ -110,7 +111,7 @@ def write(key: str, record: dict) -> Path | None:
     if p is None:
         return None
     data = json.dumps({**record, "format": FORMAT, "key": key}, separators=(",", ":")).encode()
-    tmp = p.with_name(f".{p.name}.{os.getpid()}.tmp")
+    tmp = p.with_name(f".{p.name}.{os.getpid()}.{threading.get_ident()}.tmp")    # one per writer
     try:
         p.parent.mkdir(parents=True, exist_ok=True)
         tmp.write_bytes(data)

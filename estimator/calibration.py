@@ -22,7 +22,6 @@ import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -403,7 +402,8 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
 
 
 def default_calibration_path() -> Path:
-    return Path(str(resources.files("estimator") / "data" / "default_calibration.toml"))
+    return Path(__file__).resolve().with_name("data") / "default_calibration.toml"   # (as config.py; not
+    # importlib.resources: its import, with zipfile and tempfile, cost ≈ 15 ms of every start-up)
 
 
 def _read(p: Path) -> tuple[bytes, dict]:
