@@ -22,9 +22,12 @@ def drive():
 
 @pytest.mark.parametrize("extra", ["out", "csv", "report"])
 def test_replay_peak_rss_does_not_grow_with_the_log(tmp_path, drive, extra):
-    """5 vs 30 minutes of production-rate log (both several read blocks long): peak RSS within 1.2x. Before
-    the fix the estimates (and SimTruth frames as dicts) were kept for the whole log: 2 vs 12 min gave 2.6x;
-    `--report` kept the whole series until it streamed its metrics and figures: 10 min vs 2 h gave 3.6x."""
+    """5 vs 30 minutes of production-rate log (both several read blocks long): the 6x longer log adds at most
+    12 MB of peak RSS (measured +9.3 MB on c106041, +9.6 MB on startup10, whose start-up footprint is 11.6 MB
+    smaller without cantools and python-can: 51.1 -> 39.5 MB, so the former bound, 1.2x the short log's peak,
+    measured the imports). Before the fix the estimates (and SimTruth frames as dicts) were kept for the whole
+    log: 2 vs 12 min gave 2.6x; `--report` kept the whole series until it streamed its metrics and figures:
+    10 min vs 2 h gave 3.6x."""
     rows, period = drive
     rss = {}
     for minutes in (5, 30):
@@ -36,7 +39,7 @@ def test_replay_peak_rss_does_not_grow_with_the_log(tmp_path, drive, extra):
         rss[minutes], code, tail = memory.peak_rss_mb(cmd)
         assert code == 0, tail
         log.unlink()
-    assert rss[30] <= 1.2 * rss[5], rss
+    assert rss[30] - rss[5] <= 12.0, rss
 
 
 def test_daemon_rss_after_warm_up_stays_within_1_mb(drive):
