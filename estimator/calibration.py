@@ -22,7 +22,6 @@ import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field
-from importlib import resources
 from pathlib import Path
 from typing import Any
 
@@ -432,7 +431,8 @@ def _packaged_kalman_tuning() -> dict[str, float]:
 
 
 def default_calibration_path() -> Path:
-    return Path(str(resources.files("estimator") / "data" / "default_calibration.toml"))
+    return Path(__file__).resolve().with_name("data") / "default_calibration.toml"   # (as config.py; not
+    # importlib.resources: its import, with zipfile and tempfile, cost ≈ 15 ms of every start-up)
 
 
 def _read(p: Path) -> tuple[bytes, dict]:
