@@ -405,7 +405,7 @@ def _from_dict(data: dict[str, Any], gains: dict[str, dict] | None, *, raw: byte
 
 
 def kalman_tuning_path() -> Path:
-    return Path(str(resources.files("estimator") / "data" / "kalman_tuning.toml"))
+    return Path(__file__).resolve().with_name("data") / "kalman_tuning.toml"     # as default_calibration_path
 
 
 def load_kalman_tuning(path: str | Path | None = None):
@@ -413,7 +413,7 @@ def load_kalman_tuning(path: str | Path | None = None):
     (written by tools/tune_kalman.py) when ``path`` is None, the built-in defaults if that is absent.
 
     Unknown keys, non-numbers or an unreadable file raise ValueError with a one-line message."""
-    from estimator.kernel.observers.kalman import KalmanTuning, tuning_from_dict
+    from estimator.kalman_tuning import KalmanTuning, tuning_from_dict
 
     p = kalman_tuning_path() if path is None else Path(path)
     if path is None and not p.exists():
