@@ -280,7 +280,7 @@ def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
 
     def sink(frames):
         sm(frames)
-        held.append(max(sm.acc.est_t.size, sm.acc.ct.size, sm.acc.dt_.size))
+        held.append(sm.acc.held())
 
     replay.run_replay([log], p, collect=False, sink=sink)
     sm.finish()

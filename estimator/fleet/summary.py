@@ -9,13 +9,14 @@ decodes them (the same quantised values), a block at a time with the codec's vec
 estimate the valid share and, over the valid estimates, count / mean / std / min / max (running sums,
 merged per block: the same numbers whatever the block boundaries of one log are, since those are fixed).
 
-Accuracy (logs with SimTruthClutch + SimTruthDriveline frames): `estimator.evaluate.evaluate`'s
-definitions computed on the fly — truth on the SimTruthClutch instants, driveline truth interpolated
-onto them, each truth instant takes the latest estimate at or before it (causal zero-order hold),
-scale = peak |truth| of the log, windows all / shift (torque or inertia phase +- 0.5 s) / steady. A
-truth instant is scored once everything it depends on has streamed past (the next estimate, the
-driveline sample after it, 0.5 s of phase); only a few of those seconds are held. What the streaming
-form cannot give: the lags (a cross-correlation over the whole window), left out of the table.
+Accuracy (logs with SimTruthClutch + SimTruthDriveline frames): `estimator.evaluate.evaluate`'s metrics
+by its one streaming form, estimator.evaluate_stream.StreamEval (as `estimator replay --report`) — truth
+on the SimTruthClutch instants, driveline truth interpolated onto them (each instant handed on once the
+driveline sample after it has come), each truth instant takes the latest estimate at or before it (causal
+zero-order hold), scale = peak |truth| of the log, windows all / shift (torque or inertia phase +- 0.5 s) /
+steady. Only a few seconds of samples are held (StreamEval scores in blocks of 256 instants here).
+The lags (StreamEval can give them: running cross-correlation sums) are left out of the table for their
+cost.
 """
 from __future__ import annotations
 
@@ -88,130 +89,91 @@ class _Moments:
 
 
 class TruthAccuracy:
-    """evaluate()'s NRMSE / RMSE / max error / valid share per signal and window, streamed."""
+    """evaluate()'s NRMSE / RMSE / max error / valid share per signal and window, streamed: the SimTruth
+    frames aligned (driveline truth interpolated onto the clutch-truth instants, each instant waiting for the
+    driveline sample after it) and scored by estimator.evaluate_stream.StreamEval (the one implementation
+    of evaluate()'s metrics in a streaming pass; no lags). A stream whose time goes back stops the scoring."""
 
-    def __init__(self, margin: float = 0.5):
-        self.margin = margin
-        self.est_t = np.zeros(0)                  # estimates not yet passed by every pending truth instant
-        self.est_valid = np.zeros(0, dtype=bool)
-        self.est = {k: np.zeros(0) for k in TORQUE_SIGNALS}
-        self.ct = np.zeros(0)                     # pending clutch truth
+    COLUMNS = ("truth_valid_share",) + tuple(
+        f"{k}_{fig}_{w}" for k in TORQUE_SIGNALS for w in ACC_WINDOWS
+        for fig in (("nrmse", "rmse", "max_err") if w == "all" else ("nrmse",)))
+
+    def __init__(self, margin: float = 0.5, block: int = 256):
+        from estimator.evaluate_stream import StreamEval
+
+        self.eval = StreamEval(TORQUE_SIGNALS, margin=margin, lags=False, block=block)
+        self.ct = np.zeros(0)                     # pending clutch truth (waits for a later driveline sample)
         self.c = {k: np.zeros(0) for k in CLUTCH_TRUTH}
         self.dt_ = np.zeros(0)                    # driveline truth still needed for interpolation
         self.d = {k: np.zeros(0) for k in DRIVELINE_TRUTH}
-        self.last_shift = -math.inf               # latest shift-phase instant already scored
         self.n_clutch = self.n_driveline = 0
-        self.scale = {k: 0.0 for k in TORQUE_SIGNALS}
-        self.win_n = {w: 0 for w in ACC_WINDOWS}
-        self.win_valid = {w: 0 for w in ACC_WINDOWS}
-        self.n = {(k, w): 0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
-        self.sq = {(k, w): 0.0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
-        self.mx = {(k, w): 0.0 for k in TORQUE_SIGNALS for w in ACC_WINDOWS}
         self.unordered = False                    # a time base that went backwards: no accuracy
         self._last = {"est": -math.inf, "clutch": -math.inf, "driveline": -math.inf}
+        self._before = None                       # the latest estimate while no truth has come
+        self._metrics = None
 
-    def _ordered(self, what: str, t: np.ndarray) -> None:
+    def _ordered(self, what: str, t: np.ndarray) -> bool:
         if t.size and (t[0] < self._last[what] or (t.size > 1 and bool(np.any(np.diff(t) < 0)))):
             self.unordered = True
         if t.size:
             self._last[what] = max(self._last[what], float(t[-1]))
+        return not self.unordered
 
     # ------------------------------------------------------------------------------------ feeding
     def add_estimates(self, t: np.ndarray, valid: np.ndarray, values: dict) -> None:
-        self._ordered("est", t)
-        self.est_t = np.concatenate([self.est_t, t])
-        self.est_valid = np.concatenate([self.est_valid, valid])
-        for k in TORQUE_SIGNALS:
-            self.est[k] = np.concatenate([self.est[k], values[k]])
+        """(After the truth of the same block.) Before any truth only the latest estimate can hold for a
+        truth instant to come: that one is kept here, not the log's estimates (a log without truth)."""
+        if not self._ordered("est", t) or not t.size:
+            return
+        if not self.n_clutch:
+            self._before = (t[-1:], valid[-1:], {k: v[-1:] for k, v in values.items()})
+            return
+        if self._before is not None:
+            self.eval.add_estimates(*self._before)
+            self._before = None
+        self.eval.add_estimates(t, valid, values)
 
     def add_clutch(self, t: np.ndarray, values: dict) -> None:
-        self._ordered("clutch", t)
         self.n_clutch += t.size
-        self.ct = np.concatenate([self.ct, t])
-        for k in CLUTCH_TRUTH:
-            self.c[k] = np.concatenate([self.c[k], values[k]])
+        if self._ordered("clutch", t):
+            self.ct = np.concatenate([self.ct, t])
+            for k in CLUTCH_TRUTH:
+                self.c[k] = np.concatenate([self.c[k], values[k]])
 
     def add_driveline(self, t: np.ndarray, values: dict) -> None:
-        self._ordered("driveline", t)
         self.n_driveline += t.size
-        self.dt_ = np.concatenate([self.dt_, t])
-        for k in DRIVELINE_TRUTH:
-            self.d[k] = np.concatenate([self.d[k], values[k]])
+        if self._ordered("driveline", t):
+            self.dt_ = np.concatenate([self.dt_, t])
+            for k in DRIVELINE_TRUTH:
+                self.d[k] = np.concatenate([self.d[k], values[k]])
 
-    # ----------------------------------------------------------------------------------- scoring
     def score(self, final: bool = False) -> None:
-        """Score the pending truth instants whose inputs have all streamed past (all of them if final)."""
-        t = self.ct
-        k = 0
-        if t.size and self.dt_.size:
-            if final:
-                k = t.size
-            else:
-                lim = min(self.est_t[-1] - 1e-9 if self.est_t.size else -math.inf, self.dt_[-1],
-                          t[-1] - self.margin - 1e-9)
-                k = int(np.searchsorted(t, lim, side="right"))
-        if k and not self.unordered:
-            self._score(k)
-        self._drop(k)
-
-    def _score(self, k: int) -> None:
-        t = self.ct
+        """Hand StreamEval the clutch-truth instants the driveline truth has passed (all of them if final)."""
+        t, td = self.ct, self.dt_
+        if self._before is not None and t.size:         # the truth has come: the estimate before it
+            self.eval.add_estimates(*self._before)
+            self._before = None
+        if self.unordered or not t.size or not td.size:
+            return
+        k = t.size if final else int(np.searchsorted(t, td[-1], side="right"))
+        if not k:
+            return
         tk = t[:k]
-        phase = self.c["phase"]
-        in_shift = (phase == 1) | (phase == 2)
-        ts = t[in_shift]                               # shift instants pending or later (all seen ones)
-        lo = np.searchsorted(ts, tk - self.margin, side="left")
-        hi = np.searchsorted(ts, tk + self.margin, side="right")
-        shift = (hi > lo) | (self.last_shift >= tk - self.margin)
-        steady = (phase[:k] == 0) & ~shift
-        masks = {"all": np.ones(k, dtype=bool), "shift": shift, "steady": steady}
-        idx = np.searchsorted(self.est_t, tk, side="right") - 1
-        has = idx >= 0
-        ii = np.where(has, idx, 0)
-        valid = has & self.est_valid[ii] if self.est_t.size else np.zeros(k, dtype=bool)
-        truth = {name: self.c[name][:k] for name in ("T_c", "T_c1", "T_c2")}
+        vals = {name: self.c[name][:k] for name in ("T_c", "T_c1", "T_c2")}
         for name in DRIVELINE_TRUTH:
-            truth[name] = np.interp(tk, self.dt_, self.d[name])
-        for w, m in masks.items():
-            self.win_n[w] += int(m.sum())
-            self.win_valid[w] += int((m & valid).sum())
-        for name in TORQUE_SIGNALS:
-            x = truth[name]
-            fin = x[np.isfinite(x)]
-            if fin.size:
-                self.scale[name] = max(self.scale[name], float(np.max(np.abs(fin))))
-            if not self.est_t.size:
-                continue
-            xe = np.where(has, self.est[name][ii], np.nan)
-            ok = valid & np.isfinite(xe) & np.isfinite(x)
-            err = xe - x
-            for w, m in masks.items():
-                e = err[m & ok]
-                if e.size:
-                    self.n[name, w] += int(e.size)
-                    self.sq[name, w] += float(np.dot(e, e))
-                    self.mx[name, w] = max(self.mx[name, w], float(np.max(np.abs(e))))
-        if in_shift[:k].any():
-            self.last_shift = float(tk[in_shift[:k]][-1])
-
-    def _drop(self, k: int) -> None:
-        """Forget the scored instants and what no pending or later instant needs (time only moves on)."""
-        self.ct = self.ct[k:]
-        for name in CLUTCH_TRUTH:
-            self.c[name] = self.c[name][k:]
+            vals[name] = np.interp(tk, td, self.d[name])
+        self.eval.add_truth(tk, self.c["phase"][:k], vals)
+        self.ct = t[k:]
+        self.c = {name: v[k:] for name, v in self.c.items()}
         t_next = self.ct[0] if self.ct.size else math.inf
-        if self.est_t.size > 1:     # keep the latest estimate at or before the next instant, and later ones
-            j = max(int(np.searchsorted(self.est_t, t_next, side="right")) - 1, 0)
-            if j:
-                self.est_t, self.est_valid = self.est_t[j:], self.est_valid[j:]
-                for name in TORQUE_SIGNALS:
-                    self.est[name] = self.est[name][j:]
-        if self.dt_.size > 1:       # keep the driveline samples bracketing the next instant, and later ones
-            j = max(int(np.searchsorted(self.dt_, t_next, side="right")) - 1, 0)
-            if j:
-                self.dt_ = self.dt_[j:]
-                for name in DRIVELINE_TRUTH:
-                    self.d[name] = self.d[name][j:]
+        j = max(int(np.searchsorted(td, t_next, side="right")) - 1, 0)     # keep the samples bracketing it
+        if j:
+            self.dt_ = td[j:]
+            self.d = {name: v[j:] for name, v in self.d.items()}
+
+    def held(self) -> int:
+        """The most samples any buffer holds now (truth pending here or in StreamEval, estimates kept)."""
+        return max(self.ct.size, self.dt_.size, self.eval.pt.size, self.eval.et.size)
 
     # ----------------------------------------------------------------------------------- result
     @property
@@ -221,17 +183,20 @@ class TruthAccuracy:
         return self.n_clutch > 1 and self.n_driveline > 1 and not self.unordered
 
     def columns(self) -> dict:
-        out = {"truth_valid_share": (self.win_valid["all"] / self.win_n["all"]) if self.win_n["all"] else None}
+        """The table's accuracy columns (call once, after score(final=True); None where not available)."""
+        if not self.available:
+            return dict.fromkeys(self.COLUMNS)
+        if self._metrics is None:
+            self._metrics = self.eval.finish()
+        m = self._metrics
+        out = {"truth_valid_share": m["valid_fraction"]}
         for name in TORQUE_SIGNALS:
-            scale = max(self.scale[name], 1e-9)
-            for w in ACC_WINDOWS:
-                n = self.n[name, w]
-                rmse = math.sqrt(self.sq[name, w] / n) if n else None
-                out[f"{name}_nrmse_{w}"] = None if rmse is None else rmse / scale
-                if w == "all":
-                    out[f"{name}_rmse_all"] = rmse
-                    out[f"{name}_max_err_all"] = self.mx[name, w] if n else None
-        return out
+            w = m["signals"][name]["windows"]
+            for win in ACC_WINDOWS:
+                out[f"{name}_nrmse_{win}"] = w[win]["nrmse"]
+            out[f"{name}_rmse_all"] = w["all"]["rmse"]
+            out[f"{name}_max_err_all"] = w["all"]["max_err"]
+        return {k: out[k] for k in self.COLUMNS}
 
 
 class LogSummary:
@@ -256,8 +221,8 @@ class LogSummary:
         self.acc = TruthAccuracy(margin)
 
     def __call__(self, frames: list) -> None:
+        self._truth()               # (the truth frames tapped while the block was read: before its estimates)
         self._estimates(frames)
-        self._truth()
         self.acc.score()
 
     def _estimates(self, frames: list) -> None:
@@ -311,9 +276,7 @@ class LogSummary:
             for s, v in self.moments[k].stats().items():
                 out[f"{k}_{s}"] = v
         out["has_truth"] = self.acc.available
-        acc = self.acc.columns() if self.acc.available else {}
-        for name, v in TruthAccuracy().columns().items():
-            out[name] = acc.get(name)
+        out.update(self.acc.columns())
         return out
 
 
