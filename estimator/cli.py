@@ -460,16 +460,18 @@ def cmd_demo(a) -> int:
 
 
 def _optional_tx_ids(c) -> dict:
-    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py,
-    Pipeline.tx_ids)."""
-    from dbc.codec import Codec
+    """The optional messages' IDs the pipeline sends with this config's DBCs (kernel/outputs.py,
+    Pipeline.tx_ids): the same input and output codecs (service/setup.py), the same decisions."""
     from estimator.kernel.contract import PLAUS_MSG
-    from estimator.kernel.outputs import extra_ids
+    from estimator.kernel.outputs import extra_ids, plausibility_id
+    from estimator.service.setup import input_codec, output_codec
 
-    oc = Codec(c.files.output_dbc or None)
-    ids = extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
-    if PLAUS_MSG in oc and c.tx.plausibility_id >= 0:      # as OutputFrames sends it (issue 12)
-        ids[PLAUS_MSG] = c.tx.plausibility_id
+    _smap, codec = input_codec(c)
+    oc = output_codec(c, codec)
+    ids = extra_ids(codec, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    pid = plausibility_id(oc, c.tx.plausibility_id)      # as OutputFrames sends it (issue 12)
+    if pid >= 0:
+        ids[PLAUS_MSG] = pid
     return ids
 
 

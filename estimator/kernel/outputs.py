@@ -70,6 +70,13 @@ def extra_ids(codec, out_codec, tx_ids) -> dict:
     return out
 
 
+def plausibility_id(out_codec, tx_id) -> int:
+    """EstimatorPlausibility's ID as sent (issue 12): `tx_id` (tx.plausibility_id) when the output DBC has
+    the message and an ID is given, else -1: not sent (an older output DBC lacks it). The one decision:
+    OutputFrames sends by it, `estimator verify` (cli._optional_tx_ids) expects by it."""
+    return tx_id if PLAUS_MSG in out_codec and tx_id >= 0 else -1
+
+
 class OutputFrames:
     """Encoder + collector of the pipeline's output frames."""
 
@@ -106,7 +113,8 @@ class OutputFrames:
             self.d_E1, self.d_E2 = g.signal("Clutch1ShiftSlipEnergy"), g.signal("Clutch2ShiftSlipEnergy")
             self.d_th1, self.d_th2 = g.signal("Clutch1ThermalLoad"), g.signal("Clutch2ThermalLoad")
         # EstimatorPlausibility (an older output DBC lacks it, or no ID given: not sent)
-        self.plaus = OurMessage(codec, PLAUS_MSG, plaus_id) if PLAUS_MSG in codec and plaus_id >= 0 else None
+        plaus_id = plausibility_id(codec, plaus_id)
+        self.plaus = OurMessage(codec, PLAUS_MSG, plaus_id) if plaus_id >= 0 else None
         if self.plaus is not None:
             pm = self.plaus
             self.p_mask, self.p_na = pm.signal("ImplausibleMask"), pm.signal("NotAvailableCount")

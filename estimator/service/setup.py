@@ -49,35 +49,51 @@ def _check_tx_ids(config, codec, smap) -> list[str]:
     return warnings
 
 
-def load_setup(config_path=None, overrides: dict | None = None, calibration_path=None) -> Setup:
+def input_codec(config):
+    """(signal map, codec of the input DBC) of a config: files.dbc, else the DBC the map names (a packaged
+    name such as "opendbc/hyundai_2015_ccan.dbc"); SetupError."""
     from dbc.codec import Codec, CodecError
+    from estimator.service.signal_map import SignalMapError, load_signal_map
+
+    try:
+        smap = load_signal_map(config.files.signal_map or None)
+    except SignalMapError as e:
+        raise SetupError(str(e)) from None
+    try:
+        return smap, Codec(config.files.dbc or smap.dbc or None)
+    except CodecError as e:
+        via = "" if config.files.dbc or not smap.dbc else f"signal map {smap.path} [map] dbc: "
+        raise SetupError(f"{via}{e}") from None
+
+
+def output_codec(config, codec):
+    """The codec of our output frames: the input DBC's when it has them and no files.output_dbc is given,
+    else files.output_dbc (the packaged DBC by default); SetupError."""
+    from dbc.codec import Codec, CodecError
+
+    if not config.files.output_dbc and "ClutchTorqueEst" in codec:
+        return codec
+    try:
+        return Codec(config.files.output_dbc or None)
+    except CodecError as e:
+        raise SetupError(f"output DBC: {e}") from None
+
+
+def load_setup(config_path=None, overrides: dict | None = None, calibration_path=None) -> Setup:
     from estimator.calibration import CalibrationError, load_calibration
-    from estimator.service.signal_map import SignalMapError, check_signal_map, load_signal_map
+    from estimator.service.signal_map import check_signal_map
 
     try:
         config = load_config(config_path, overrides)
     except ConfigError as e:
         raise SetupError(str(e)) from None
-    try:
-        smap = load_signal_map(config.files.signal_map or None)
-    except SignalMapError as e:
-        raise SetupError(str(e)) from None
-    try:   # files.dbc, else the DBC the map names (a packaged name such as "opendbc/hyundai_2015_ccan.dbc")
-        codec = Codec(config.files.dbc or smap.dbc or None)
-    except CodecError as e:
-        via = "" if config.files.dbc or not smap.dbc else f"signal map {smap.path} [map] dbc: "
-        raise SetupError(f"{via}{e}") from None
+    smap, codec = input_codec(config)
     problems = check_signal_map(smap, codec, e2e=config.estimator.e2e)
     errors = [p for p in problems if p.severity == "error"]
     if errors:
         more = f" (+{len(errors) - 1} more: run `estimator check-config`)" if len(errors) > 1 else ""
         raise SetupError(f"signal map {smap.path}: {errors[0]}{more}")
-    out_codec = codec if not config.files.output_dbc and "ClutchTorqueEst" in codec else None
-    if out_codec is None:
-        try:
-            out_codec = Codec(config.files.output_dbc or None)
-        except CodecError as e:
-            raise SetupError(f"output DBC: {e}") from None
+    out_codec = output_codec(config, codec)
     warnings = _check_tx_ids(config, codec, smap)
     for name in OUR_MESSAGES:
         if name not in out_codec:
