@@ -53,8 +53,14 @@ class PlotData:
     #: precomputed {"phase": {1: [(t0, t1)...], 2: [...]}, "invalid": [...]} where est/truth are bounded
     #: (decimated) series whose samples no longer give the spans (replay --report: estimator/envelope.py)
     spans: dict | None = None
+    #: (estimates, valid ones) of the whole log where `est` is a bounded series (estimator plot)
+    count: tuple | None = None
+    #: the first stamp of the whole log where the series are a time window's (estimator plot --from/--to)
+    start: float | None = None
 
     def t0(self) -> float:
+        if self.start is not None:
+            return self.start if self.start > _EPOCH else 0.0
         firsts = [a["t"][0] for a in (self.est, self.truth) if a is not None and len(a["t"])]
         firsts += [tv[0][0] for tv in (self.measured or {}).values() if len(tv[0])]
         t = min(firsts) if firsts else 0.0
@@ -255,9 +261,8 @@ class FrameArrays:
             self.data[j, :len(r[2])] = np.frombuffer(r[2], dtype=np.uint8)
 
 
-def measured_from_frames(fa, codec, smap, calibration) -> dict:
-    """Speeds and gears the bus carried (FrameArrays of the input frames), through the signal map:
-    {"omega_t" | "omega_o" | "omega_w" | "gear_actual" | "gear_target": (t, values)}."""
+def _bus_signals(fa, codec, smap) -> dict:
+    """{measurement: (t, values)} of the speeds and gears of the signal map in FrameArrays `fa`."""
     aid = np.asarray(fa.arbitration_id, np.int64)
     ts = np.asarray(fa.timestamp, float)
     length = np.asarray(fa.length, np.int64)
@@ -282,14 +287,26 @@ def measured_from_frames(fa, codec, smap, calibration) -> dict:
         if m.invalid:
             ok &= ~np.isin(np.round(v, 6), list(m.invalid))
         raw[m.measurement] = (ts[rows][ok], v[ok])
+    return raw
+
+
+def _axle_wheels(raw, calibration) -> list:
+    """The wheel speeds averaged into ω_w: the driven axle's, else every wheel the bus gives."""
+    axle = ("v_w_fl", "v_w_fr") if calibration.vehicle.driven_axle == "front" else ("v_w_rl", "v_w_rr")
+    return [w for w in axle if w in raw] or [w for w in raw if w.startswith("v_w_")]
+
+
+def measured_from_frames(fa, codec, smap, calibration) -> dict:
+    """Speeds and gears the bus carried (FrameArrays of the input frames), through the signal map:
+    {"omega_t" | "omega_o" | "omega_w" | "gear_actual" | "gear_target": (t, values)}."""
+    raw = _bus_signals(fa, codec, smap)
     out = {}
     if "omega_t" in raw:
         out["omega_t"] = raw["omega_t"]
     if "omega_out" in raw:
         t, v = raw["omega_out"]
         out["omega_o"] = (t, v / calibration.driveline.i_f)
-    axle = ("v_w_fl", "v_w_fr") if calibration.vehicle.driven_axle == "front" else ("v_w_rl", "v_w_rr")
-    wheels = [w for w in axle if w in raw] or [w for w in raw if w.startswith("v_w_")]
+    wheels = _axle_wheels(raw, calibration)
     if wheels:
         t = raw[wheels[0]][0]
         v = np.mean([np.interp(t, *raw[w]) for w in wheels], axis=0)
@@ -300,47 +317,231 @@ def measured_from_frames(fa, codec, smap, calibration) -> dict:
     return out
 
 
-def load_plot_data(setup, logs, truth_logs=None, channel=None, progress=None) -> PlotData:
-    """Estimates, truth and bus measurements of `logs` (+ SimTruth of `truth_logs`). A log without our
-    estimate frames but with inputs of the signal map is replayed first (the reference engine)."""
+def _cat(a, b):
+    return (np.concatenate([a[0], b[0]]), np.concatenate([a[1], b[1]])) if a is not None else b
+
+
+class MeasuredStream:
+    """measured_from_frames over a log chunk by chunk, into bounded series: each speed a min/max envelope
+    (estimator/envelope.py), the gears only as the shift spans they give (target ≠ actual). The same samples
+    as the whole-log form: ω_w on the first wheel's instants, each waiting for every other wheel's sample
+    after it (np.interp over the samples bracketing it); each actual-gear instant takes the latest target
+    at or before it (one that comes first: the first target). The wheels averaged are those seen so far."""
+
+    def __init__(self, codec, smap, calibration, keep=None):
+        from estimator.envelope import Envelope, Spans
+
+        self.codec, self.smap, self.cal = codec, smap, calibration
+        self.keep = keep                              # t -> mask of the samples to draw (a time window)
+        self.env = {k: Envelope(("v",)) for k in ("omega_t", "omega_o", "omega_w")}
+        self.n = dict.fromkeys(self.env, 0)
+        self.wheels: dict = {}                        # wheel -> (t, v) still needed
+        self.gear: dict = {}                          # gear_actual pending, gear_target's latest
+        self.shift = Spans()
+
+    def _add(self, key, t, v) -> None:
+        if self.keep is not None:
+            m = self.keep(t)
+            t, v = t[m], v[m]
+        self.env[key].add(t, {"v": v})
+        self.n[key] += int(t.size)
+
+    def add(self, fa, final: bool = False) -> None:
+        raw = _bus_signals(fa, self.codec, self.smap) if fa is not None else {}
+        dl = self.cal.driveline
+        if "omega_t" in raw:
+            self._add("omega_t", *raw["omega_t"])
+        if "omega_out" in raw:
+            t, v = raw["omega_out"]
+            self._add("omega_o", t, v / dl.i_f)
+        for w, tv in raw.items():
+            if w.startswith("v_w_"):
+                self.wheels[w] = _cat(self.wheels.get(w), tv)
+        self._omega_w(final)
+        for g in ("gear_actual", "gear_target"):
+            if g in raw:
+                self.gear[g] = _cat(self.gear.get(g), (raw[g][0], np.round(raw[g][1])))
+        self._gears(final)
+
+    def _omega_w(self, final: bool) -> None:
+        wheels = _axle_wheels(self.wheels, self.cal)
+        if not wheels:
+            return
+        t = self.wheels[wheels[0]][0]
+        k = t.size if final else int(np.searchsorted(t, min(self.wheels[w][0][-1] for w in wheels), side="right"))
+        if k:
+            tk = t[:k]
+            v = np.mean([np.interp(tk, *self.wheels[w]) for w in wheels], axis=0)
+            self._add("omega_w", tk, v / self.cal.driveline.r_w)
+        t_next = t[k] if k < t.size else np.inf
+        for w in list(self.wheels):
+            tw, vw = self.wheels[w]
+            if w == wheels[0]:
+                self.wheels[w] = (tw[k:], vw[k:])
+            elif w not in wheels:
+                del self.wheels[w]
+            else:               # keep the sample before the next instant and the later ones
+                j = max(int(np.searchsorted(tw, t_next, side="right")) - 1, 0)
+                self.wheels[w] = (tw[j:], vw[j:])
+
+    def _gears(self, final: bool) -> None:
+        if "gear_actual" not in self.gear or "gear_target" not in self.gear:
+            return
+        (ta, ga), (tt, gt) = self.gear["gear_actual"], self.gear["gear_target"]
+        # instants a target of the same stamp may still follow wait for the next chunk
+        k = ta.size if final else int(np.searchsorted(ta, tt[-1], side="left"))
+        if k:
+            idx = np.clip(np.searchsorted(tt, ta[:k], side="right") - 1, 0, len(tt) - 1)
+            self.shift.add(ta[:k], gt[idx] != ga[:k])
+        self.gear["gear_actual"] = (ta[k:], ga[k:])
+        j = max(int(np.searchsorted(tt, ta[k] if k < ta.size else np.inf, side="right")) - 1, 0)
+        self.gear["gear_target"] = (tt[j:], gt[j:])
+
+    def finish(self) -> dict:
+        """{"omega_t" | "omega_o" | "omega_w": (t, v)} of the envelopes (the speeds the bus carried)."""
+        self.add(None, final=True)
+        out = {}
+        for k, env in self.env.items():
+            if self.n[k]:
+                s = env.series()
+                out[k] = (s["t"], s["v"])
+        return out
+
+    def spans(self) -> dict:
+        """{"shift": [(t0, t1), ...]} where the bus's target gear differs from the actual one (none: {})."""
+        return {"shift": self.shift.spans()} if self.shift.t_last is not None else {}
+
+
+#: frames read and handed on at a time: `estimator plot` streams its logs (bounded memory, issue 12)
+CHUNK = 1 << 14
+
+
+def _chunks(paths, channel):
+    """The frames of `paths` as FrameArrays of at most CHUNK frames."""
+    from estimator.service.replay import open_log
+
+    rows = []
+    for p in paths:
+        for m in open_log(str(p), channel):
+            rows.append((m.timestamp, m.arbitration_id, bytes(m.data)))
+            if len(rows) >= CHUNK:
+                yield FrameArrays(rows)
+                rows = []
+    if rows:
+        yield FrameArrays(rows)
+
+
+class _Window:
+    """The samples a time window draws (all without one); the truth a little beyond its edges, so that
+    its interpolation at the edges is the whole log's."""
+
+    def __init__(self, t_range, pad: float = 0.0):
+        self.lo, self.hi = t_range if t_range else (None, None)
+        self.pad = pad
+
+    def __call__(self, t):
+        t = np.asarray(t, float)
+        m = np.ones(t.shape, bool)
+        if self.lo is not None:
+            m &= t >= self.lo - self.pad
+        if self.hi is not None:
+            m &= t <= self.hi + self.pad
+        return m
+
+    @property
+    def all(self) -> bool:
+        return self.lo is None and self.hi is None
+
+
+def load_plot_data(setup, logs, truth_logs=None, channel=None, progress=None, t_range=None) -> PlotData:
+    """Estimates, truth and bus measurements of `logs` (+ SimTruth of `truth_logs`), read in chunks into
+    bounded series (min/max envelopes of at most 2 x 2048 bins a series and the spans of the shift phases
+    and of the invalid estimates: estimator/envelope.py, the figures' series of `replay --report`), so that
+    the memory does not grow with the log. A log without our estimate frames but with inputs of the signal
+    map is replayed first (a second pass). `t_range` (lo, hi): only the samples of that window are drawn,
+    at full resolution there. `PlotData.count` = (estimates, valid ones)."""
     from estimator.errors import LogError
     from estimator.kernel.pipeline import Pipeline
-    from estimator.service.replay import EstimateCollector, TruthCollector, open_log
+    from estimator.service.replay import EstimateCollector, TruthCollector, run_replay
+    from estimator.service.report_stream import ReportCollector
 
-    def read(paths) -> FrameArrays:
-        rows = []
-        for p in paths:
-            rows += [(m.timestamp, m.arbitration_id, bytes(m.data)) for m in open_log(str(p), channel)]
-        return FrameArrays(rows)
-
-    def truth_of(fa):
-        tc = TruthCollector(out_codec)
-        for t, i, d in fa.rows:
-            tc.feed_frame(t, i, d)
-        return tc.arrays() if tc else None
-
+    window, near = _Window(t_range), _Window(t_range, pad=1.0)
     pipe = Pipeline.from_setup(setup)
-    fa = read(logs)
     out_codec = pipe.out_codec
-    ec = EstimateCollector(out_codec, pipe.tx_ids, (pipe.core.has_T_c, pipe.core.has_T_c12, pipe.core.has_T_o))
-    for t, i, d in fa.rows:
-        ec.feed_frame(t, i, d)
-    est = ec.arrays()
-    replayed = False
-    if not len(est["t"]) and np.isin(fa.arbitration_id, list(pipe.inputs.input_ids)).any():
-        from estimator.service.replay import run_replay
+    truth = TruthCollector(out_codec)
+    rc = ReportCollector(truth, metrics=False)
+    count = [0, 0]
+    first = []
 
-        res = run_replay([str(p) for p in logs], pipe, channel=channel)
-        est, replayed = res.estimates, True
-    truth = truth_of(fa)
+    def row(r) -> None:
+        if not count[0]:
+            first.append(r[0])
+        count[0] += 1
+        count[1] += bool(r[2])
+        if window.all or window(r[0]):
+            rc.row(r)
+
+    def estimates() -> EstimateCollector:
+        return EstimateCollector(out_codec, pipe.tx_ids, (pipe.core.has_T_c, pipe.core.has_T_c12, pipe.core.has_T_o),
+                                 sink=row, keep=False)
+
+    def feed(fa, est, tc) -> None:
+        keep = near(fa.timestamp) if not near.all else None
+        for j, (t, i, d) in enumerate(fa.rows):
+            if est is not None:
+                est.feed_frame(t, i, d)
+            if tc is not None and (keep is None or keep[j]):
+                tc.feed_frame(t, i, d)
+        rc.block()
+
+    ec = estimates()
+    measured = MeasuredStream(setup.codec, setup.signal_map, setup.calibration, None if window.all else window)
+    input_ids = list(pipe.inputs.input_ids)
+    has_inputs = False
+    for fa in _chunks(logs, channel):
+        if not first:
+            first.append(float(fa.timestamp[0]))
+        feed(fa, ec, None if truth_logs else truth)
+        measured.add(fa)
+        has_inputs = has_inputs or bool(np.isin(fa.arbitration_id, input_ids).any())
+    replayed = False
+    if not ec.n and has_inputs:
+        ec = estimates()
+
+        def frames(block) -> None:
+            for t_us, aid, _ext, data in block:
+                ec.feed_frame(t_us / 1e6, aid, data)
+            rc.block()
+
+        run_replay([str(p) for p in logs], pipe, channel=channel, collect=False, sink=frames)
+        replayed = True
+    speeds, gear_spans = measured.finish(), measured.spans()
     if truth_logs:
-        truth = truth_of(read(truth_logs))
-        if truth is None:            raise LogError(f"no SimTruth frames in {' '.join(map(str, truth_logs))} (--truth)")
-    measured = measured_from_frames(fa, setup.codec, setup.signal_map, setup.calibration)
-    if truth_logs and not measured:
-        measured = measured_from_frames(read(truth_logs), setup.codec, setup.signal_map, setup.calibration)
+        also = MeasuredStream(setup.codec, setup.signal_map, setup.calibration, None if window.all else window)
+        for fa in _chunks(truth_logs, channel):
+            feed(fa, None, truth)
+            if not speeds:
+                also.add(fa)
+        if not rc.has_truth:
+            raise LogError(f"no SimTruth frames in {' '.join(map(str, truth_logs))} (--truth)")
+        if not speeds:
+            speeds, gear_spans = also.finish(), also.spans()
+    rc.finish()
+    data = rc.plot_data()
+    est = data.est if ec.n and len(data.est["t"]) else None
+    tr = data.truth if rc.has_truth else None
+    spans = {"invalid": data.spans["invalid"]}
+    if tr is not None:
+        spans["phase"] = data.spans["phase"]
+    elif gear_spans:
+        spans["phase"] = gear_spans
     title = f"{', '.join(Path(str(p)).name for p in logs)} ({pipe.variant}{', replayed' if replayed else ''})"
-    return PlotData(est if len(est["t"]) else None, truth, measured or None, title)
+    return PlotData(est, tr, speeds or None, title, spans=spans, count=tuple(count),
+                    start=None if window.all or not first else min(first))
+
+
+def _s(t, none: str) -> str:
+    return none if t is None else f"{t:g} s"
 
 
 def plot_command(setup, logs, *, truth_logs=None, out=None, out_dir=None, fmt="png", show=False,
@@ -364,14 +565,17 @@ def plot_command(setup, logs, *, truth_logs=None, out=None, out_dir=None, fmt="p
         raise UsageError("estimator plot needs matplotlib: pip install 'clutch-torque-estimator[plot]'") from None
     from estimator.progress import bar
 
+    t_range = None if t_range == (None, None) else t_range
     with bar("plot: reading logs"):
-        data = load_plot_data(setup, logs, truth_logs, channel)
+        data = load_plot_data(setup, logs, truth_logs, channel, t_range=t_range)
+    if t_range and data.count[0] + (data.truth is not None) + bool(data.measured) and not available(data):
+        lo, hi = _s(t_range[0], "the start"), _s(t_range[1], "the end")
+        raise LogError(f"nothing to plot in {' '.join(map(str, logs))} between {lo} and {hi} (--from/--to)")
     if data.est is None and data.truth is None and not data.measured:
         tx = setup.config.tx
         raise LogError(f"nothing to plot in {' '.join(map(str, logs))}: no estimate frames (IDs "
                        f"0x{tx.clutch_id:X}/0x{tx.output_id:X}), no input of the signal map "
                        f"{setup.signal_map.name}, no SimTruth frames")
-    t_range = None if t_range == (None, None) else t_range
     wrote = []
     if out_dir:
         wrote += write_figures(data, out_dir, fmt=fmt, t_range=t_range)
@@ -384,8 +588,8 @@ def plot_command(setup, logs, *, truth_logs=None, out=None, out_dir=None, fmt="p
             import matplotlib.pyplot as plt
 
             plt.show()
-    est = data.est
-    what = (f"{len(est['t'])} estimates ({np.mean(est['valid']) * 100:.1f} % valid)" if est is not None
+    n, n_valid = data.count
+    what = (f"{n} estimates ({n_valid / n * 100:.1f} % valid)" if data.est is not None
             else "no estimates") + (", truth" if data.truth is not None else ", no truth")
     if wrote:
         where = ", ".join(map(str, wrote)) if len(wrote) < 4 else f"{len(wrote)} files in {out_dir}"

@@ -30,14 +30,15 @@ class ReportCollector:
     figures (estimator.envelope). Truth is on the SimTruthClutch instants, the driveline truth interpolated
     onto them as TruthCollector.arrays does (each instant waits for the driveline sample after it)."""
 
-    def __init__(self, truth: TruthCollector):
+    def __init__(self, truth: TruthCollector, metrics: bool = True):
+        """`metrics=False`: only the figures' series (`estimator plot`), no StreamEval."""
         from estimator.envelope import Envelope, Spans
         from estimator.evaluate import TORQUE_SIGNALS
         from estimator.evaluate_stream import StreamEval
 
         self.truth = truth
         self.signals = TORQUE_SIGNALS
-        self.eval = StreamEval(self.signals)
+        self.eval = StreamEval(self.signals) if metrics else None
         self.rows: list = []
         self.n_est = 0
         self.n_clutch = self.n_driveline = 0
@@ -62,7 +63,8 @@ class ReportCollector:
         self.n_est += a.shape[0]
         t, valid = a[:, 0], a[:, 2] > 0.5
         vals = {k: a[:, 3 + i] for i, k in enumerate(self.signals)}
-        self.eval.add_estimates(t, valid, vals)
+        if self.eval is not None:
+            self.eval.add_estimates(t, valid, vals)
         for flag, env in self.env_est.items():
             sel = valid == flag
             if sel.any():
@@ -96,7 +98,8 @@ class ReportCollector:
         for name in ("T_o", "T_L"):      # np.interp over the kept samples: those bracketing every pending instant
             vals[name] = np.interp(tk, td, self._d[name])
         phase = self._c["phase"][:k]
-        self.eval.add_truth(tk, phase, vals)
+        if self.eval is not None:
+            self.eval.add_truth(tk, phase, vals)
         self.env_truth.add(tk, {"phase": phase, **vals})
         for p, sp in self.phase_spans.items():
             sp.add(tk, phase == p)
