@@ -265,7 +265,8 @@ def test_unwritable_out_dir_and_unreachable_scheduler_are_one_line(logs, tmp_pat
 
 def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
     """Bounded memory per worker: over a 40 s drive with truth, replayed in 16 KiB blocks, the streamed
-    accuracy never holds more than a few seconds of estimates and truth, however long the log."""
+    accuracy never holds more than its scoring block (256 here; 8192 instants by default) and a few seconds
+    of estimates and truth, however long the log."""
     import estimator.service.replay as replay
     from estimator.fleet.summary import LogSummary
     from estimator.kernel.pipeline import Pipeline
@@ -275,7 +276,7 @@ def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
     assert sim_main(["--scenario", "city-cycle", "--duration", "40", "--log", str(log)]) == 0
     monkeypatch.setattr(replay, "BLOCK", 1 << 14)
     p = Pipeline.from_setup(load_setup())
-    sm = LogSummary(p)
+    sm = LogSummary(p, block=256)
     held = []
 
     def sink(frames):

@@ -14,7 +14,8 @@ by its one streaming form, estimator.evaluate_stream.StreamEval (as `estimator r
 on the SimTruthClutch instants, driveline truth interpolated onto them (each instant handed on once the
 driveline sample after it has come), each truth instant takes the latest estimate at or before it (causal
 zero-order hold), scale = peak |truth| of the log, windows all / shift (torque or inertia phase +- 0.5 s) /
-steady. Only a few seconds of samples are held (StreamEval scores in blocks of 256 instants here).
+steady. What is held is bounded by StreamEval's block (8192 truth instants, ~80 s at 100 Hz, ~0.5 MB)
+plus one replay block, whatever the length of the log.
 The lags (StreamEval can give them: running cross-correlation sums) are left out of the table for their
 cost.
 """
@@ -98,7 +99,7 @@ class TruthAccuracy:
         f"{k}_{fig}_{w}" for k in TORQUE_SIGNALS for w in ACC_WINDOWS
         for fig in (("nrmse", "rmse", "max_err") if w == "all" else ("nrmse",)))
 
-    def __init__(self, margin: float = 0.5, block: int = 256):
+    def __init__(self, margin: float = 0.5, block: int = 8192):
         from estimator.evaluate_stream import StreamEval
 
         self.eval = StreamEval(TORQUE_SIGNALS, margin=margin, lags=False, block=block)
@@ -203,7 +204,7 @@ class LogSummary:
     """The sink of one replay (run_replay(..., sink=LogSummary(pipeline))): estimate statistics and,
     where the log has truth, the accuracy."""
 
-    def __init__(self, pipeline, margin: float = 0.5):
+    def __init__(self, pipeline, margin: float = 0.5, block: int = 8192):
         codec = pipeline.out_codec
         self.codec = codec
         self.pipeline = pipeline
@@ -218,7 +219,7 @@ class LogSummary:
                 self.truth_ids[m.frame_id] = (name, m.length)
         if self.truth_ids:
             pipeline.tap(self.truth_ids)
-        self.acc = TruthAccuracy(margin)
+        self.acc = TruthAccuracy(margin, block)
 
     def __call__(self, frames: list) -> None:
         self._truth()               # (the truth frames tapped while the block was read: before its estimates)
