@@ -126,7 +126,8 @@ def _resolve_out_dir(a, cmd: str) -> str:
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The whole command line; with `command` (the one being run) the python-can bus arguments are only
-    added where that command takes them (importing python-can costs ~0.3 s of a replay's start-up)."""
+    added where that command takes them (importing python-can costs ~0.3 s of a replay's start-up), and
+    the fleet subcommand only when it is the one."""
     ap = argparse.ArgumentParser(prog="estimator", description="Clutch/output-shaft torque estimator "
                                  "for CAN buses (UIO + SMO after Han, Choi & Oh).")
     ap.add_argument("--version", action=_VersionAction, help="show the version and exit")
@@ -205,9 +206,10 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     rp.add_argument("--no-plots", action="store_true")
     _common(rp)
 
-    from estimator.fleet.cli import add_parser as add_fleet
+    if command in (None, "fleet"):      # (its module imports statistics etc.: only where it may run)
+        from estimator.fleet.cli import add_parser as add_fleet
 
-    add_fleet(sub)
+        add_fleet(sub)
 
     c = sub.add_parser("check-config", help="validate config, DBC, signal map and calibration")
     c.add_argument("file", nargs="?", metavar="FILE", help="config TOML (default: the packaged one)")
@@ -460,16 +462,18 @@ def cmd_demo(a) -> int:
 
 
 def _optional_tx_ids(c) -> dict:
-    """The optional messages' IDs the pipeline sends with this config's output DBC (kernel/outputs.py,
-    Pipeline.tx_ids)."""
-    from dbc.codec import Codec
+    """The optional messages' IDs the pipeline sends with this config's DBCs (kernel/outputs.py,
+    Pipeline.tx_ids): the same input and output codecs (service/setup.py), the same decisions."""
     from estimator.kernel.contract import PLAUS_MSG
-    from estimator.kernel.outputs import extra_ids
+    from estimator.kernel.outputs import extra_ids, plausibility_id
+    from estimator.service.setup import input_codec, output_codec
 
-    oc = Codec(c.files.output_dbc or None)
-    ids = extra_ids(oc, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
-    if PLAUS_MSG in oc and c.tx.plausibility_id >= 0:      # as OutputFrames sends it (issue 12)
-        ids[PLAUS_MSG] = c.tx.plausibility_id
+    _smap, codec = input_codec(c)
+    oc = output_codec(c, codec)
+    ids = extra_ids(codec, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    pid = plausibility_id(oc, c.tx.plausibility_id)      # as OutputFrames sends it (issue 12)
+    if pid >= 0:
+        ids[PLAUS_MSG] = pid
     return ids
 
 
