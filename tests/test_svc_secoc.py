@@ -115,6 +115,18 @@ def test_bad_keys_and_a_key_in_the_config_are_one_line_errors(signed, tmp_path, 
     assert code == 2 and "never read from a config file" in err, err
 
 
+def test_a_broken_dbc_in_the_config_is_a_one_line_error_of_verify(signed, tmp_path, capsys):
+    """`verify` derives the signed IDs from the config's DBCs (as the pipeline): a broken one is named in one
+    line, exit 2, not an internal error."""
+    bad = tmp_path / "bad.dbc"
+    bad.write_text("BO_ garbage\n")
+    for key in ("output_dbc", "dbc"):
+        cfg = tmp_path / f"{key}.toml"
+        cfg.write_text(f'[files]\n{key} = "{bad}"\n')
+        code, _, err = run(capsys, "verify", signed / "signed.log", "--secoc-key", signed / "key.hex", "--config", cfg)
+        assert code == 2 and str(bad) in err and len(err.strip().splitlines()) == 1, (key, err)
+
+
 def test_freshness_continues_above_the_reservation_after_a_restart(tmp_path):
     f = tmp_path / "fv"
     s1 = secoc.Signer(KEY, TX, 0x311, store=secoc.FreshnessStore(f))
