@@ -26,5 +26,5 @@ cdef class KalmanObserver(Observer):
     cdef bint _init(self, Measurements meas)
     cpdef object _wheel_speed(self, Measurements meas)
     cpdef tuple gear_state(self, Measurements meas)
-    @cython.locals(v=cython.p_double)
+    @cython.locals(v=cython.p_double, late_e=bint, late_t=bint)
     cpdef void step(self, Measurements meas, double dt)

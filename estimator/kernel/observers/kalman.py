@@ -447,8 +447,10 @@ class KalmanObserver(Observer):
         # the estimate of omega_t drifted 250 rad/s in 100 ms (T_c 38 % off after the return). (At 1.5
         # usual intervals instead of 3 the recovery is the same, but jittered stamps (fleet, sigma ~10 ms)
         # then switch the map's input back and forth: 2 more confidently-wrong intervals on the reduced fleet)
-        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) and not meas.late(OMEGA_E) else x[IE]
-        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) and not meas.late(OMEGA_T) else x[IT]
+        late_e = meas.late(OMEGA_E)     # (this step's: the validity below uses the same two)
+        late_t = meas.late(OMEGA_T)
+        we = v[OMEGA_E] if math.isfinite(v[OMEGA_E]) and not late_e else x[IE]
+        wt = v[OMEGA_T] if math.isfinite(v[OMEGA_T]) and not late_t else x[IT]
         T_p, tr, _ = self.converter(we, wt)
         T_e = v[T_E_ECU]
         has_te = meas.valid[T_E_ECU] and math.isfinite(T_e)
@@ -542,9 +544,9 @@ class KalmanObserver(Observer):
         # the gap, decide whether the state before the gap is resumed (Consistency). The hysteresis must not
         # simply carry over: on the Hyundai C-CAN the first turbine sample after a 150 ms gap threw T_c
         # 350 N m off, and was flagged valid with the hysteresis still on from before the gap
-        late_c = meas.late(OMEGA_T) or meas.late(OMEGA_E)
+        late_c = late_t or late_e
         late_o = out and meas.late(OMEGA_OUT)
-        cons_c = self.con_c.hold(meas.late(OMEGA_E), meas.late(OMEGA_T))
+        cons_c = self.con_c.hold(late_e, late_t)
         cons_o = self.con_o.hold(late_o, False)
         # without the output side T_o is not estimated and T_c does not lean on it
         self.ok_o = out and cons_o and not late_o
