@@ -63,6 +63,9 @@ class SignalLayout:
         self.lo = float(spec.lo)
         self.hi = float(spec.hi)
         self.invalid = tuple(float(v) for v in sorted(spec.invalid_values))
+        known = [v for v in self.invalid if v == v]     # (a NaN equals nothing)
+        self.inv_lo = min(known) if known else float("inf")     # no invalid value outside [inv_lo, inv_hi]
+        self.inv_hi = max(known) if known else float("-inf")
         self.mux_parent = -1            # index of the multiplexer signal (set by MessageLayout)
         self.mux_ids: tuple = ()
         self.present = False
@@ -74,6 +77,8 @@ class SignalLayout:
         """Inside the DBC range and not a value whose DBC choice means invalid / not available."""
         if not (self.lo <= v <= self.hi):
             return False
+        if v < self.inv_lo or v > self.inv_hi:
+            return True
         for bad in self.invalid:
             if v == bad:
                 return False
@@ -114,6 +119,10 @@ class MessageLayout:
         for s in self.signals:
             visit(s)
         self.decode_order = order
+        # every signal inside the frame's bits (a non-strict DBC may have one beyond them): plain Python
+        # then reads and writes the frame as one integer (decode / encode), the byte loops otherwise
+        self.fits = all(0 <= s.pos and s.pos + s.length <= 8 * spec.length for s in self.signals)
+        self.any_big = any(s.big_endian for s in self.signals)
 
 
 def get_raw(s: SignalLayout, data) -> int:
@@ -137,15 +146,54 @@ def physical(s: SignalLayout, raw: int) -> float:
     return raw * s.scale + s.offset
 
 
-def decode(lay: MessageLayout, data) -> None:
-    """Fill .present / .raw / .value of every signal from `data` (at least lay.length bytes)."""
-    if lay.muxed:
-        for s in lay.decode_order:
-            _decode_one(lay, s, data)
+def frame_word(data, length: int, big_endian: bool) -> int:
+    """The first `length` bytes of `data` read as one unsigned integer, little- or big-endian: the frame
+    integer that bit positions count in (compiled: a 64-bit word, so only for length <= 8)."""
+    if not cython.compiled:
+        return int.from_bytes(data[:length], "big" if big_endian else "little")
+    w = 0
+    for j in range(length):
+        w = (w << 8) | data[j if big_endian else length - 1 - j]
+    return w
+
+
+def put_words(buf, length: int, le: int, be: int) -> None:
+    """Write the frame integers `le` (little-endian fields) and `be` (big-endian fields) ORed into
+    buf[0:length] (compiled: 64-bit words, length <= 8)."""
+    if not cython.compiled:
+        if be:
+            le |= int.from_bytes(be.to_bytes(length, "big"), "little")
+        buf[0:length] = le.to_bytes(length, "little")
         return
-    for s in lay.signals:
+    for j in range(length):
+        buf[j] = ((le >> (8 * j)) | (be >> (8 * (length - 1 - j)))) & 0xFF
+
+
+def decode(lay: MessageLayout, data) -> None:
+    """Fill .present / .raw / .value of every signal from `data` (at least lay.length bytes).
+
+    The frame is read as one integer each way (frame_word) and each field is a shift and a mask of it;
+    a frame whose fields do not all lie inside its bits (a non-strict DBC), or longer than 8 bytes
+    compiled, is read field by field (get_raw): the same bits."""
+    L = lay.length
+    words = lay.fits and (L <= 8 or not cython.compiled)
+    le = 0
+    be = 0
+    if words:
+        le = frame_word(data, L, False)
+        if lay.any_big:
+            be = frame_word(data, L, True)
+    for s in lay.decode_order:
+        if s.mux_parent >= 0:
+            parent = lay.signals[s.mux_parent]
+            if not parent.present or parent.raw not in s.mux_ids:
+                s.present = False
+                continue
         s.present = True
-        raw = get_raw(s, data)
+        if words:
+            raw = ((be if s.big_endian else le) >> s.pos) & s.mask
+        else:
+            raw = get_raw(s, data)
         s.raw = raw
         if s.is_float:
             s.value = _float_value(s, raw)
@@ -156,21 +204,6 @@ def decode(lay: MessageLayout, data) -> None:
 def decode_bytes(lay: MessageLayout, data: bytes) -> None:
     """decode() for Python callers (a bytes object of at least lay.length bytes)."""
     decode(lay, data)
-
-
-def _decode_one(lay: MessageLayout, s: SignalLayout, data) -> None:
-    if s.mux_parent >= 0:
-        parent = lay.signals[s.mux_parent]
-        if not parent.present or parent.raw not in s.mux_ids:
-            s.present = False
-            return
-    s.present = True
-    raw = get_raw(s, data)
-    s.raw = raw
-    if s.is_float:
-        s.value = _float_value(s, raw)
-    else:
-        s.value = physical(s, raw)
 
 
 def _float_value(s: SignalLayout, raw: int) -> float:
@@ -201,6 +234,8 @@ def raw_of(s: SignalLayout, v: float) -> int:
         return int.from_bytes(struct.pack(fmt[0], (v - s.offset) / s.scale), "little")
     x = (v - s.offset) / s.scale
     if s.length <= 52:                  # the raw value is exact in a double: the C path
+        if not cython.compiled:         # (plain Python: the builtin round() of a float is round_half_even)
+            return round(x) & s.mask
         return round_half_even(x) & s.mask   # (a negative field: its two's complement bits)
     r = round(x)
     return r & s.mask
@@ -213,7 +248,7 @@ def round_half_even(x: float) -> int:
     d = x - f
     # (plain Python: math.floor is an int already; Cython's shadow cast() would cost ~10 % of a replay)
     r = cython.cast(cython.longlong, f) if cython.compiled else f
-    if d > 0.5 or (d == 0.5 and r % 2 != 0):
+    if d > 0.5 or (d == 0.5 and r & 1):
         return r + 1
     return r
 
@@ -223,9 +258,16 @@ def encode(lay: MessageLayout, counter: int, buf) -> None:
 
     A value outside [lo, hi] saturates at the limit and counts in the signal's .saturations (what a
     production sender does at full scale); NaN never reaches here (the callers check). E2E messages get
-    the alive counter (low nibble of byte 1) and the profile-2 CRC (byte 0)."""
-    for j in range(lay.length):
-        buf[j] = 0
+    the alive counter (low nibble of byte 1) and the profile-2 CRC (byte 0). The fields are ORed into one
+    integer each way and written at once (put_words), or field by field (put_raw) where decode() reads
+    field by field."""
+    L = lay.length
+    words = lay.fits and (L <= 8 or not cython.compiled)
+    if not words:
+        for j in range(L):
+            buf[j] = 0
+    le = 0
+    be = 0
     for s in lay.payload:
         v = s.value
         if v < s.lo:
@@ -234,11 +276,19 @@ def encode(lay: MessageLayout, counter: int, buf) -> None:
         elif v > s.hi:
             v = s.hi
             s.saturations += 1
-        put_raw(s, buf, raw_of(s, v))
+        r = raw_of(s, v)
+        if not words:
+            put_raw(s, buf, r)
+        elif s.big_endian:
+            be |= r << s.pos
+        else:
+            le |= r << s.pos
+    if words:
+        put_words(buf, L, le, be)
     if lay.has_e2e:
         c = counter & 0x0F
         buf[1] = (buf[1] & 0xF0) | c
-        buf[0] = profile2_crc(buf, lay.length, lay.e2e_ids[c])
+        buf[0] = profile2_crc(buf, L, lay.e2e_ids[c])
 
 
 def encode_bytes(lay: MessageLayout, counter: int) -> bytes:
@@ -251,9 +301,10 @@ def encode_bytes(lay: MessageLayout, counter: int) -> bytes:
 def profile2_crc(data, length: int, data_id: int) -> int:
     """AUTOSAR E2E profile-2 CRC-8H2F over data[1:length] then the data-ID byte (dbc/e2e.py)."""
     crc = INIT
+    tbl = _CRC                          # (compiled: the table's bytes)
     for j in range(1, length):
-        crc = _CRC[crc ^ data[j]]
-    return _CRC[crc ^ data_id] ^ XOR_OUT
+        crc = tbl[crc ^ data[j]]
+    return tbl[crc ^ data_id] ^ XOR_OUT
 
 
 def profile2_crc_bytes(data: bytes, data_id: int) -> int:

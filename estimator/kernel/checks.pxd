@@ -20,7 +20,7 @@ cdef class MessageCheck:
 
     @cython.locals(kind=int, mode=int, c=int)
     cdef int check(self, double t, const unsigned char* data, int n)
-    @cython.locals(bad=int, s=SignalLayout)
+    @cython.locals(bad=int, s=SignalLayout, v=double)
     cdef int range_check(self)
     @cython.locals(c=cython.longlong, p=CounterPart, s=SignalLayout)
     cdef long long _signal_counter(self)

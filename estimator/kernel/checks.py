@@ -146,7 +146,10 @@ class MessageCheck:
         returns how many (each counted in ``range``)."""
         bad = 0
         for s in self.ranged:
-            if s.present and not s.in_range(s.value):
+            v = s.value
+            if not s.present or (s.lo <= v <= s.hi and (v < s.inv_lo or v > s.inv_hi)):   # in_range's quick case
+                continue
+            if not s.in_range(s.value):
                 s.present = False
                 if bad == 0:
                     self.bad = []

@@ -49,6 +49,6 @@ cdef class EstimatorCore:
     @cython.locals(meas=Measurements)
     cdef void _one(self, long long k, double t_k, bint fresh, list record)
     @cython.locals(o=Observer, base=bint)
-    cdef void _keep(self, long long k, double t_k, bint fresh)
-    cdef void _keep_invalid(self, long long k, double t_k)
-    cdef void _availability(self)
+    cdef void _keep(self, long long k, double t_k, bint fresh) noexcept
+    cdef void _keep_invalid(self, long long k, double t_k) noexcept
+    cdef void _availability(self) noexcept

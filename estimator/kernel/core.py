@@ -315,7 +315,8 @@ class EstimatorCore:
                 n_f = self._k_last_at_or_before(t_fresh) - k + 1
                 if n_f < n:
                     n = n_f
-            meas.clear_new()
+            if meas.n_new:              # (a call less: most stretches follow a step that cleared them)
+                meas.clear_new()
             meas.k = k - 1
             meas.t = t0 + (k - 1) * dt
             if record is None:
@@ -349,10 +350,12 @@ class EstimatorCore:
                 self.holding = False
             if self.holding:                # coast on the model (corrects on what still arrives)
                 self.observer.step(meas, self.dt)
-                meas.clear_new()
+                if meas.n_new:
+                    meas.clear_new()
                 self._keep(k, t_k, False)
             else:
-                meas.clear_new()
+                if meas.n_new:
+                    meas.clear_new()
                 self._keep_invalid(k, t_k)
         else:
             if not self.fresh_state:
@@ -361,7 +364,8 @@ class EstimatorCore:
                     self.settle_start = t_k
                 self.holding = False
             self.observer.step(meas, self.dt)
-            meas.clear_new()
+            if meas.n_new:
+                meas.clear_new()
             self._keep(k, t_k, True)
         if record is not None:
             record.append(self.last_estimate())

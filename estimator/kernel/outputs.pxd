@@ -8,6 +8,7 @@ cdef class OurMessage:
     cdef public MessageLayout layout
     cdef public str name
     cdef public long frame_id
+    cdef public object id_obj
     cdef public bint extended
     cdef public int counter
     cdef public dict by_name
@@ -27,6 +28,7 @@ cdef class OutputFrames:
     cdef public SignalLayout d_e_ok, d_th_ok, d_count, d_E1, d_E2, d_th1, d_th2
     cdef public list frames
     cdef public long long n_tx
+    @cython.locals(t=object)
     cpdef void estimate(self, long long t_us, int valid_c, int valid_o, int step, double T_c, double T_c1,
                         double T_c2, double T_o, double T_L, int split_valid=*)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
@@ -36,5 +38,5 @@ cdef class OutputFrames:
     cpdef void plausibility_frame(self, long long t_us, int mask, long long na, long long rate, long long incons,
                                   long long frozen)
     cpdef void param_frame(self, long long t_us, ParameterEstimates p)
-    cdef void _emit(self, OurMessage m, long long t_us)
+    cdef void _emit(self, OurMessage m, object t_us)
     cpdef list take(self)

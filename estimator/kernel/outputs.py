@@ -29,6 +29,7 @@ class OurMessage:
         self.layout = MessageLayout(codec.message(name))
         self.name = name
         self.frame_id = frame_id
+        self.id_obj = frame_id          # (compiled: the Python int of the frames' tuples, made once)
         self.extended = frame_id > 0x7FF
         self.counter = 0
         self.by_name = {s.name: s for s in self.layout.payload}
@@ -145,12 +146,13 @@ class OutputFrames:
         self.c_T_c.value = T_c
         self.c_T_c1.value = T_c1
         self.c_T_c2.value = T_c2
-        self._emit(self.clutch, t_us)
+        t = t_us                        # (compiled: one Python int for both frames)
+        self._emit(self.clutch, t)
         self.o_valid.value = valid_o
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L
-        self._emit(self.output, t_us)
+        self._emit(self.output, t)
 
     def status_frame(self, t_us: int, state: int, variant: int, mask: int, e2e: int, dbc_hash: int,
                      cal_hash: int, rx_dropped: int) -> None:
@@ -215,8 +217,8 @@ class OutputFrames:
         self.p_wheel.value = 100.0 * p.wheel_scale
         self._emit(self.params, t_us)
 
-    def _emit(self, m: OurMessage, t_us: int) -> None:
-        self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
+    def _emit(self, m: OurMessage, t_us) -> None:
+        self.frames.append((t_us, m.id_obj, m.extended, m.frame()))
         self.n_tx += 1
 
     def take(self) -> list:

@@ -4,7 +4,8 @@ from estimator.kernel._contract cimport *
 from estimator.kernel.pipeline cimport Pipeline
 
 cdef long CAN_ERR_FLAG, CAN_ERR_MASK
-cdef bytes _HEX_DIGITS
+cdef long long TWO_53
+cdef bytes _HEX_DIGITS, _HEX_VALUE
 
 cpdef int _hex(int c)
 @cython.locals(n=cython.longlong, s=int, num=cython.longlong, q=cython.longlong, r=cython.longlong,
@@ -18,16 +19,17 @@ cdef class CandumpScan:
     cdef public bytes run_channel
     cdef unsigned char data[8]
     cpdef void flush_channels(self)
-    @cython.locals(i=cython.Py_ssize_t, j=cython.Py_ssize_t, nxt=cython.Py_ssize_t, b=cython.p_const_uchar)
+    @cython.locals(i=cython.Py_ssize_t, j=cython.Py_ssize_t, nxt=cython.Py_ssize_t, b=cython.p_const_uchar, slow=bint)
     cpdef void scan(self, Pipeline pipe, bytes buf, Py_ssize_t start, Py_ssize_t end)
     @cython.locals(k=cython.Py_ssize_t)
     cdef Py_ssize_t _next_newline(self, const unsigned char* buf, Py_ssize_t j, Py_ssize_t end)
     @cython.locals(p=cython.Py_ssize_t, sec=cython.longlong, nd=int, fns=cython.longlong, nf=int,
                    c0=cython.Py_ssize_t, c1=cython.Py_ssize_t, h0=cython.Py_ssize_t, arb=cython.longlong,
-                   d=int, nh=int, ext=bint, n=int, hi=int, lo=int, ts=double)
-    cdef bint _fast(self, Pipeline pipe, const unsigned char* buf, Py_ssize_t i, Py_ssize_t j)
+                   d=int, nh=int, ext=bint, n=int, hi=int, lo=int, ts=double,
+                   hv=cython.p_const_uchar)
+    cdef Py_ssize_t _fast(self, Pipeline pipe, const unsigned char* buf, Py_ssize_t i, Py_ssize_t end)
 
-@cython.locals(k=cython.Py_ssize_t)
+@cython.locals(k=cython.Py_ssize_t, nm=cython.p_const_uchar)
 cdef bint _same(const unsigned char* buf, Py_ssize_t a, Py_ssize_t b, bytes name)
 
 @cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, digits=bytearray, hx=cython.p_const_uchar,
@@ -35,5 +37,5 @@ cdef bint _same(const unsigned char* buf, Py_ssize_t a, Py_ssize_t b, bytes name
                n=cython.Py_ssize_t, t=cython.longlong, neg=bint, sec=cython.longlong, frac=cython.longlong,
                nd=cython.Py_ssize_t, k=cython.Py_ssize_t, a=cython.longlong, b=int, data=bytes,
                t_us=cython.longlong, aid=cython.longlong, ext=bint, o=cython.p_uchar, dg=cython.p_uchar,
-               d=cython.p_const_uchar, cp=cython.p_const_uchar)
+               d=cython.p_const_uchar, cp=cython.p_const_uchar, last_sec=cython.longlong, ns=cython.Py_ssize_t)
 cpdef str format_frames(list frames, str channel)

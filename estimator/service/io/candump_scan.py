@@ -1,3 +1,5 @@
+# cython: cdivision=True
+# (compiled with C division: every operand of // and % in this module is >= 0, where C and Python agree)
 """The batch front end of replay for candump logs: lines of the log format are scanned straight from
 the file's bytes into the pipeline kernel (`Pipeline.take_raw`), every other line goes, in order and with
 its line number, through `CandumpReader`'s own code (`_line`) — so frames, counts and warnings are the
@@ -20,7 +22,7 @@ if not cython.compiled:                # compiled: C enum members / cimported fu
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_MASK = 0x1FFFFFFF
-_POW10 = (1, 10, 100, 1000, 10000, 100000, 1000000, 10000000, 100000000, 1000000000)
+TWO_53 = 9007199254740992             # 2**53 (a C constant compiled: no int object per line)
 
 
 def _hex(c: int) -> int:
@@ -34,10 +36,14 @@ def _hex(c: int) -> int:
     return -1
 
 
+#: _hex of every byte value, 255 for a non-digit (the scanner's table look-up)
+_HEX_VALUE = bytes(_hex(c) & 0xFF for c in range(256))
+
+
 def ns_to_seconds(sec: int, fns: int) -> float:
     """(sec * 10**9 + fns) / 10**9 rounded like Python's int / int (correctly, half to even)."""
     n = sec * 1000000000 + fns
-    if n < 9007199254740992:           # 2**53: both operands exact doubles, IEEE division is exact-rounded
+    if n < TWO_53:                     # both operands exact doubles, IEEE division is exact-rounded
         return n / 1e9
     # the quotient lies in sec's binade [2**e, 2**(e+1)): k = round(n / 1e9 * 2**s), s = 53 - e
     e = 0                              # the bit length of sec (math.frexp(float(sec))[1], exactly)
@@ -81,9 +87,12 @@ class CandumpScan:
         b = buf                             # compiled: the bytes' own memory (no bounds-checked index)
         i = start
         while i < end:
-            j = i
-            while j < end and b[j] != 10 and b[j] != 13:
-                j += 1
+            j = self._fast(pipe, b, i, end)     # a fast line is found to its end as it is parsed
+            slow = j < 0
+            if slow:
+                j = i
+                while j < end and b[j] != 10 and b[j] != 13:
+                    j += 1
             nxt = j + 1
             if j < end and b[j] == 13:
                 if j + 1 < end and b[j + 1] == 10:
@@ -92,7 +101,7 @@ class CandumpScan:
                     nxt = self._next_newline(b, j, end)
             if nxt > end:
                 nxt = end
-            if not self._fast(pipe, b, i, j):
+            if slow:
                 self.slow(pipe, buf[i:nxt])
             i = nxt
 
@@ -103,74 +112,81 @@ class CandumpScan:
             k += 1
         return k + 1
 
-    def _fast(self, pipe, buf, i: int, j: int) -> bool:
-        """Take buf[i:j] if it is a fast line (see module docstring), else False (nothing taken)."""
-        if j - i < 10 or buf[i] != 40:                     # "("
-            return False
+    def _fast(self, pipe, buf, i: int, end: int) -> int:
+        """Take the line at buf[i:end] if it is a fast line (see module docstring): the index of its end (its
+        first \\n or \\r, or `end`), else -1 (nothing taken). Every character class of the line excludes
+        \\n and \\r, so the line ends where the grammar meets the first of them."""
+        if end - i < 10 or buf[i] != 40:                   # "("
+            return -1
         p = i + 1
         sec = 0
         nd = 0
-        while p < j and 48 <= buf[p] <= 57:
+        while p < end and 48 <= buf[p] <= 57:
             if nd >= 18:
-                return False
+                return -1
             sec = sec * 10 + (buf[p] - 48)
             nd += 1
             p += 1
-        if nd == 0 or p >= j or buf[p] != 46:              # "."
-            return False
+        if nd == 0 or p >= end or buf[p] != 46:            # "."
+            return -1
         p += 1
         fns = 0
         nf = 0
-        while p < j and 48 <= buf[p] <= 57:
+        while p < end and 48 <= buf[p] <= 57:
             if nf < 9:
                 fns = fns * 10 + (buf[p] - 48)
             nf += 1
             p += 1
-        if nf == 0 or p + 1 >= j or buf[p] != 41 or buf[p + 1] != 32:     # ") "
-            return False
-        if nf < 9:
-            fns *= _POW10[9 - nf]
+        if nf == 0 or p + 1 >= end or buf[p] != 41 or buf[p + 1] != 32:     # ") "
+            return -1
+        while nf < 9:                                      # (digits beyond the 9th were dropped)
+            fns *= 10
+            nf += 1
         p += 2
         c0 = p
-        while p < j and buf[p] != 32:
+        while p < end and buf[p] != 32:
             if buf[p] < 33 or buf[p] > 126:
-                return False
+                return -1
             p += 1
         c1 = p
-        if c1 == c0 or p >= j:
-            return False
+        if c1 == c0 or p >= end:
+            return -1
         p += 1
         h0 = p
         arb = 0
-        while p < j and buf[p] != 35:                      # "#"
-            d = _hex(buf[p])
-            if d < 0:
-                return False
+        hv = _HEX_VALUE
+        while p < end and buf[p] != 35:                    # "#"
+            d = hv[buf[p]]
+            if d == 255:
+                return -1
             arb = (arb << 4) | d
             p += 1
         nh = p - h0
-        if (nh != 3 and nh != 8) or p >= j:
-            return False
+        if (nh != 3 and nh != 8) or p >= end:
+            return -1
         ext = nh == 8
         if ext:
             if arb & CAN_ERR_FLAG:                         # an error frame: the careful path
-                return False
+                return -1
             arb &= CAN_ERR_MASK
         p += 1
         n = 0
-        while p + 1 < j and buf[p] != 32 and buf[p] != 13:
-            hi = _hex(buf[p])
-            lo = _hex(buf[p + 1])
-            if hi < 0 or lo < 0 or n >= 8:
-                return False
+        while p + 1 < end and buf[p] != 32 and buf[p] != 13 and buf[p] != 10:
+            hi = hv[buf[p]]
+            lo = hv[buf[p + 1]]
+            if hi == 255 or lo == 255 or n >= 8:
+                return -1
             self.data[n] = (hi << 4) | lo
             n += 1
             p += 2
-        if p < j and buf[p] != 32:
-            return False
-        if p < j:                                          # " R" / " T" and nothing after
-            if p + 2 != j or (buf[p + 1] != 82 and buf[p + 1] != 84):
-                return False
+        if p < end and buf[p] != 10 and buf[p] != 13:
+            if buf[p] != 32:
+                return -1
+            # " R" / " T" and nothing after
+            if p + 1 >= end or (buf[p + 1] != 82 and buf[p + 1] != 84) or \
+                    (p + 2 < end and buf[p + 2] != 10 and buf[p + 2] != 13):
+                return -1
+            p += 2
         # ---- a frame: count it as the reader does, then into the pipeline
         self.lines += 1
         if self.run_count == 0 or not _same(buf, c0, c1, self.run_channel):
@@ -179,7 +195,7 @@ class CandumpScan:
         self.run_count += 1
         if self.want is not None and self.run_channel != self.want:
             self.other_channel += 1
-            return True
+            return p
         if self.first_channel is None:
             self.first_channel = self.run_channel
         self.frames += 1
@@ -188,15 +204,16 @@ class CandumpScan:
             pipe.take_raw(round_half_even(ts * 1e6), arb, F_EXTENDED if ext else 0, self.data, n)
         else:
             pipe.take_raw(round_half_even(ts * 1e6), arb, F_EXTENDED if ext else 0, bytes(self.data[:n]), n)
-        return True
+        return p
 
 
 def _same(buf, a: int, b: int, name: bytes) -> bool:
     """buf[a:b] == name."""
     if b - a != len(name):
         return False
+    nm = name                          # compiled: the bytes' own memory
     for k in range(b - a):
-        if buf[a + k] != name[k]:
+        if buf[a + k] != nm[k]:
             return False
     return True
 
@@ -230,6 +247,8 @@ def format_frames(frames: list, channel: str) -> str:
     hx = _HEX_DIGITS
     cp = ch
     p = 0
+    last_sec = -1                      # the seconds' digits of the previous frame (most frames repeat them)
+    ns = 0
     for t_us, aid, ext, data in frames:
         n = len(data)
         if p + 48 + nch + 2 * n > len(out):
@@ -249,17 +268,18 @@ def format_frames(frames: list, channel: str) -> str:
         if neg:
             o[p] = 45                  # -
             p += 1
-        nd = 0
-        while True:
-            dg[nd] = 48 + sec % 10
-            nd += 1
-            sec //= 10
-            if sec == 0:
-                break
-        while nd:
-            nd -= 1
-            o[p] = dg[nd]
-            p += 1
+        if sec != last_sec:            # its ns digits into dg[24 - ns:24]
+            last_sec = sec
+            ns = 0
+            while True:
+                dg[23 - ns] = 48 + sec % 10
+                ns += 1
+                sec //= 10
+                if sec == 0:
+                    break
+        for k in range(ns):
+            o[p + k] = dg[24 - ns + k]
+        p += ns
         o[p] = 46                      # .
         k = 5
         while k >= 0:
