@@ -21,6 +21,11 @@ from estimator.kernel.adaptation import ParameterEstimates
 from estimator.kernel.bounds import EstimateBounds
 from estimator.kernel.diagnostics import ClutchDiagnostics
 
+#: a frame in the compiled kernel's output records (OutputFrames.take_records): the stamp in µs (8 bytes,
+#: little-endian two's complement), the arbitration ID (4 bytes, little-endian), is_extended (1 byte), the
+#: data length n (1 byte), then the n data bytes
+RECORD_HEAD = 14
+
 
 class OurMessage:
     """One of our messages: its layout, ID, alive counter, and its signals by name."""
@@ -29,7 +34,6 @@ class OurMessage:
         self.layout = MessageLayout(codec.message(name))
         self.name = name
         self.frame_id = frame_id
-        self.id_obj = frame_id          # (compiled: the Python int of the frames' tuples, made once)
         self.extended = frame_id > 0x7FF
         self.counter = 0
         self.by_name = {s.name: s for s in self.layout.payload}
@@ -42,14 +46,19 @@ class OurMessage:
         except KeyError:
             raise ValueError(f"output DBC: {self.name} has no signal {name}") from None
 
-    def frame(self) -> bytes:
-        """Encode the signals' current values with the next alive counter."""
+    def encode_next(self) -> int:
+        """Encode the signals' current values with the next alive counter into `buf`; the frame's length."""
         c = self.counter
         self.counter = (c + 1) & 0x0F
         encode(self.layout, c, self.buf)
+        return self.layout.length
+
+    def frame(self) -> bytes:
+        """Encode the signals' current values with the next alive counter: the frame's bytes."""
+        n = self.encode_next()
         if cython.compiled:             # a C array's slice is a new bytes object already
-            return self.buf[:self.layout.length]
-        return bytes(self.buf[:self.layout.length])
+            return self.buf[:n]
+        return bytes(self.buf[:n])
 
 
 def extra_ids(codec, out_codec, tx_ids) -> dict:
@@ -129,7 +138,10 @@ class OutputFrames:
             self.p_grade, self.p_kappa = q.signal("RoadGradeEst"), q.signal("ConverterCapacityDev")
             self.p_gain, self.p_bias = q.signal("EngineTorqueGainDev"), q.signal("EngineTorqueBiasEst")
             self.p_wheel = q.signal("WheelSpeedScaleEst")
-        self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order
+        self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order (plain Python)
+        self.records = bytearray(4096)  # compiled: the same frames as records (RECORD_HEAD), no object each
+        self.rec_len = 0
+        self.n_records = 0
         self.n_tx = 0
 
     def estimate(self, t_us: int, valid_c: int, valid_o: int, step: int, T_c: float, T_c1: float, T_c2: float,
@@ -146,13 +158,12 @@ class OutputFrames:
         self.c_T_c.value = T_c
         self.c_T_c1.value = T_c1
         self.c_T_c2.value = T_c2
-        t = t_us                        # (compiled: one Python int for both frames)
-        self._emit(self.clutch, t)
+        self._emit(self.clutch, t_us)
         self.o_valid.value = valid_o
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L
-        self._emit(self.output, t)
+        self._emit(self.output, t_us)
 
     def status_frame(self, t_us: int, state: int, variant: int, mask: int, e2e: int, dbc_hash: int,
                      cal_hash: int, rx_dropped: int) -> None:
@@ -217,15 +228,65 @@ class OutputFrames:
         self.p_wheel.value = 100.0 * p.wheel_scale
         self._emit(self.params, t_us)
 
-    def _emit(self, m: OurMessage, t_us) -> None:
-        self.frames.append((t_us, m.id_obj, m.extended, m.frame()))
+    def _emit(self, m: OurMessage, t_us: int) -> None:
+        if cython.compiled:
+            self._record(m, t_us)
+        else:
+            self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
         self.n_tx += 1
 
+    def _record(self, m: OurMessage, t_us: int) -> None:
+        """The next frame of `m` appended to `records` (compiled)."""
+        head = RECORD_HEAD
+        n = m.encode_next()
+        o = self.rec_len
+        while o + head + n > len(self.records):
+            self.records.extend(bytes(len(self.records)))
+        r = self.records                # (compiled: its bytes, taken after it grew)
+        for k in range(8):
+            r[o + k] = (t_us >> (8 * k)) & 0xFF
+        fid = m.frame_id
+        for k in range(4):
+            r[o + 8 + k] = (fid >> (8 * k)) & 0xFF
+        r[o + 12] = 1 if m.extended else 0
+        r[o + 13] = n
+        for k in range(n):
+            r[o + head + k] = m.buf[k]
+        self.rec_len = o + head + n
+        self.n_records += 1
+
     def take(self) -> list:
-        """The frames emitted since the last take (and forget them)."""
-        out = self.frames
-        self.frames = []
+        """The frames emitted since the last take as (t_us, arbitration_id, is_extended, data) tuples (and
+        forget them)."""
+        if not cython.compiled:
+            out = self.frames
+            self.frames = []
+            return out
+        out = []
+        head = RECORD_HEAD
+        r = self.records
+        o = 0
+        for _ in range(self.n_records):
+            u = 0
+            for k in range(8):
+                u = (u << 8) | r[o + 7 - k]
+            aid = r[o + 8] | (r[o + 9] << 8) | (r[o + 10] << 16) | (r[o + 11] << 24)
+            n = r[o + 13]
+            out.append((cython.cast(cython.longlong, u), aid, r[o + 12] != 0, r[o + head:o + head + n]))
+            o += head + n
+        self.rec_len = 0
+        self.n_records = 0
         return out
+
+    def take_records(self) -> tuple:
+        """(records, count) of the frames emitted since the last take, as RECORD_HEAD + data each, in
+        emission order (and forget them): for a shell that writes them without a Python object per frame
+        (compiled kernel only; plain Python keeps tuples: take())."""
+        out = self.records[:self.rec_len]
+        n = self.n_records
+        self.rec_len = 0
+        self.n_records = 0
+        return out, n
 
     @property
     def counters(self) -> dict[str, int]:

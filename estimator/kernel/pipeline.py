@@ -264,6 +264,10 @@ class Pipeline:
         """The output frames since the last call as (t_us, arbitration_id, is_extended, data bytes)."""
         return self.out.take()
 
+    def take_records(self) -> tuple:
+        """take_frames() as (records, count) of the compiled kernel (kernel/outputs.py RECORD_HEAD)."""
+        return self.out.take_records()
+
     def next_deadline(self) -> float | None:
         """Input-time instant of the next grid instant (where on_tick has work), or None."""
         if not self.has_last:

@@ -277,12 +277,35 @@ class _Output:
             except OSError as e:
                 raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
 
-    def frames(self, frames: list) -> None:
+    def take(self, pipeline: Pipeline) -> None:
+        """The kernel's output since the last call: where only a candump text log wants it (no collector,
+        signer or sink) and the kernel is compiled, as text straight from its records (no Python object
+        per frame: kernel/outputs.py take_records), else as frames()."""
+        if self.f is None or self.signer is not None or self.est is not None or self.sink is not None \
+                or self.scored is not None or not _fast_scan():
+            self.frames(pipeline.take_frames())
+            return
+        self._feed_truth()
+        records, n = pipeline.take_records()
+        if not n:
+            return
+        from estimator.service.io.candump_scan import format_records
+
+        self.res.frames_out += n
+        try:
+            self.f.write(format_records(records, n, self.channel or "can0"))
+        except OSError as e:
+            raise _WriteError(e) from None
+
+    def _feed_truth(self) -> None:
         if self.truth is not None and self.pipeline.tapped:     # decoded block by block, not held as frames
             feed = self.truth.feed_frame
             for t, aid, data in self.pipeline.tapped:
                 feed(t, aid, data)
             self.pipeline.tapped.clear()
+
+    def frames(self, frames: list) -> None:
+        self._feed_truth()
         if not frames:
             if self.scored is not None:
                 self.scored.block()
@@ -409,7 +432,7 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
             if progress is not None:
                 progress(done, sum(sizes))
         pipeline.finish_raw()
-        out.frames(pipeline.take_frames())
+        out.take(pipeline)
         out.close()
         if rows is not None:
             rows.close()
@@ -480,9 +503,9 @@ def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayRes
         take(msg)
         n += 1
         if n % block == 0:
-            out.frames(pipeline.take_frames())
+            out.take(pipeline)
     res.log_stats.update(getattr(src, "stats", {}))
-    out.frames(pipeline.take_frames())
+    out.take(pipeline)
 
 
 def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult, progress,
@@ -537,7 +560,7 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
                     scan.scan(pipeline, data, pos, stop)
                     if out.channel is None and scan.first_channel is not None:
                         out.channel = scan.first_channel.decode("ascii") or "can0"
-                    out.frames(pipeline.take_frames())
+                    out.take(pipeline)
                     pos = stop
                 rest = data[cut:]
                 if progress is not None and block:

@@ -32,10 +32,22 @@ cdef class CandumpScan:
 @cython.locals(k=cython.Py_ssize_t, nm=cython.p_const_uchar)
 cdef bint _same(const unsigned char* buf, Py_ssize_t a, Py_ssize_t b, bytes name)
 
-@cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, digits=bytearray, hx=cython.p_const_uchar,
-               p=cython.Py_ssize_t,
-               n=cython.Py_ssize_t, t=cython.longlong, neg=bint, sec=cython.longlong, frac=cython.longlong,
-               nd=cython.Py_ssize_t, k=cython.Py_ssize_t, a=cython.longlong, b=int, data=bytes,
-               t_us=cython.longlong, aid=cython.longlong, ext=bint, o=cython.p_uchar, dg=cython.p_uchar,
-               d=cython.p_const_uchar, cp=cython.p_const_uchar, last_sec=cython.longlong, ns=cython.Py_ssize_t)
+cdef class _Stamps:
+    cdef long long last_sec
+    cdef Py_ssize_t ns
+    cdef unsigned char dg[24]
+
+@cython.locals(hx=cython.p_const_uchar, t=cython.longlong, neg=bint, sec=cython.longlong, frac=cython.longlong,
+               ns=cython.Py_ssize_t, k=cython.Py_ssize_t, a=cython.longlong, nd=cython.Py_ssize_t, b=int)
+cdef Py_ssize_t _put_line(unsigned char* o, Py_ssize_t p, _Stamps st, long long t_us, long long aid, bint ext,
+                          const unsigned char* d, Py_ssize_t d0, Py_ssize_t n, const unsigned char* cp,
+                          Py_ssize_t nch) noexcept
+
+@cython.locals(ch=bytes, nch=cython.Py_ssize_t, out=bytearray, o=cython.p_uchar, st=_Stamps, p=cython.Py_ssize_t,
+               n=cython.Py_ssize_t, data=bytes, t_us=cython.longlong, aid=cython.longlong, ext=bint)
 cpdef str format_frames(list frames, str channel)
+
+@cython.locals(ch=bytes, nch=cython.Py_ssize_t, head=int, out=bytearray, o=cython.p_uchar, r=cython.p_const_uchar,
+               st=_Stamps, p=cython.Py_ssize_t, q=cython.Py_ssize_t, u=cython.ulonglong, k=int, aid=cython.longlong,
+               n=cython.Py_ssize_t)
+cpdef str format_records(bytearray records, Py_ssize_t count, str channel)

@@ -19,6 +19,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / cimported functions (candump_scan.pxd)
     from dbc.layout import round_half_even
     from estimator.kernel.contract import F_EXTENDED
+from estimator.kernel.outputs import RECORD_HEAD
 
 CAN_ERR_FLAG = 0x20000000
 CAN_ERR_MASK = 0x1FFFFFFF
@@ -230,6 +231,81 @@ def format_frames_text(frames: list, channel: str) -> str:
     return "".join(parts)
 
 
+class _Stamps:
+    """The seconds' digits of the last stamp a formatter wrote (most lines repeat them)."""
+
+    def __init__(self):
+        self.last_sec = -1
+        self.ns = 0                    # its digits are dg[24 - ns:24]
+        if not cython.compiled:
+            self.dg = bytearray(24)
+
+
+def _put_line(o, p: int, st: _Stamps, t_us: int, aid: int, ext: bool, d, d0: int, n: int, cp, nch: int) -> int:
+    """One candump -L line (data d[d0:d0 + n]) written at o[p:] (room for 48 + nch + 2 n bytes); the position
+    after it."""
+    hx = _HEX_DIGITS
+    t = t_us
+    neg = t < 0
+    if neg:
+        t = -t
+    sec = t // 1000000
+    frac = t - sec * 1000000
+    if neg and frac:                   # floor division of a negative stamp, as Python's // and %
+        sec += 1
+        frac = 1000000 - frac
+    o[p] = 40                          # (
+    p += 1
+    if neg:
+        o[p] = 45                      # -
+        p += 1
+    if sec != st.last_sec:
+        st.last_sec = sec
+        ns = 0
+        while True:
+            st.dg[23 - ns] = 48 + sec % 10
+            ns += 1
+            sec //= 10
+            if sec == 0:
+                break
+        st.ns = ns
+    ns = st.ns
+    for k in range(ns):
+        o[p + k] = st.dg[24 - ns + k]
+    p += ns
+    o[p] = 46                          # .
+    k = 5
+    while k >= 0:
+        o[p + 1 + k] = 48 + frac % 10
+        frac //= 10
+        k -= 1
+    o[p + 7] = 41                      # )
+    o[p + 8] = 32
+    p += 9
+    for k in range(nch):
+        o[p + k] = cp[k]
+    p += nch
+    o[p] = 32
+    p += 1
+    a = aid if ext else aid & 0x7FF
+    nd = 8 if ext else 3
+    k = nd - 1
+    while k >= 0:
+        o[p + k] = hx[a & 15]
+        a >>= 4
+        k -= 1
+    p += nd
+    o[p] = 35                          # #
+    p += 1
+    for k in range(n):
+        b = d[d0 + k]
+        o[p] = hx[b >> 4]
+        o[p + 1] = hx[b & 15]
+        p += 2
+    o[p] = 10
+    return p + 1
+
+
 def format_frames(frames: list, channel: str) -> str:
     """candump -L lines of output frames (t_us, arbitration_id, is_extended, data), as CandumpWriter writes
     them for the same can.Message (stamps whole µs): ``(SEC.USEC) CHANNEL ID#DATA``, the ID in 3 (or 8, when
@@ -242,74 +318,35 @@ def format_frames(frames: list, channel: str) -> str:
     nch = len(ch)
     out = bytearray(len(frames) * (48 + nch))
     o = out                            # compiled: pointers into the buffers (no bounds-checked index)
-    digits = bytearray(24)
-    dg = digits
-    hx = _HEX_DIGITS
-    cp = ch
+    st = _Stamps()
     p = 0
-    last_sec = -1                      # the seconds' digits of the previous frame (most frames repeat them)
-    ns = 0
     for t_us, aid, ext, data in frames:
         n = len(data)
         if p + 48 + nch + 2 * n > len(out):
             out.extend(bytes(len(out) + 48 + nch + 2 * n))
             o = out                    # (moved)
-        t = t_us
-        neg = t < 0
-        if neg:
-            t = -t
-        sec = t // 1000000
-        frac = t - sec * 1000000
-        if neg and frac:               # floor division of a negative stamp, as Python's // and %
-            sec += 1
-            frac = 1000000 - frac
-        o[p] = 40                      # (
-        p += 1
-        if neg:
-            o[p] = 45                  # -
-            p += 1
-        if sec != last_sec:            # its ns digits into dg[24 - ns:24]
-            last_sec = sec
-            ns = 0
-            while True:
-                dg[23 - ns] = 48 + sec % 10
-                ns += 1
-                sec //= 10
-                if sec == 0:
-                    break
-        for k in range(ns):
-            o[p + k] = dg[24 - ns + k]
-        p += ns
-        o[p] = 46                      # .
-        k = 5
-        while k >= 0:
-            o[p + 1 + k] = 48 + frac % 10
-            frac //= 10
-            k -= 1
-        o[p + 7] = 41                  # )
-        o[p + 8] = 32
-        p += 9
-        for k in range(nch):
-            o[p + k] = cp[k]
-        p += nch
-        o[p] = 32
-        p += 1
-        a = aid if ext else aid & 0x7FF
-        nd = 8 if ext else 3
-        k = nd - 1
-        while k >= 0:
-            o[p + k] = hx[a & 15]
-            a >>= 4
-            k -= 1
-        p += nd
-        o[p] = 35                      # #
-        p += 1
-        d = data
-        for k in range(n):
-            b = d[k]
-            o[p] = hx[b >> 4]
-            o[p + 1] = hx[b & 15]
-            p += 2
-        o[p] = 10
-        p += 1
+        p = _put_line(o, p, st, t_us, aid, ext, data, 0, n, ch, nch)
+    return out[:p].decode("ascii")
+
+
+def format_records(records, count: int, channel: str) -> str:
+    """format_frames() of the compiled kernel's output records (estimator/kernel/outputs.py RECORD_HEAD:
+    `count` frames, no Python object each): the same lines (tests/test_candump_format.py)."""
+    ch = channel.encode("ascii", "replace")
+    nch = len(ch)
+    head = RECORD_HEAD
+    out = bytearray(count * (48 + nch) + 2 * len(records))
+    o = out
+    r = records
+    st = _Stamps()
+    p = 0
+    q = 0
+    for _ in range(count):
+        u = 0
+        for k in range(8):
+            u = (u << 8) | r[q + 7 - k]
+        aid = r[q + 8] | (r[q + 9] << 8) | (r[q + 10] << 16) | (r[q + 11] << 24)
+        n = r[q + 13]
+        p = _put_line(o, p, st, cython.cast(cython.longlong, u), aid, r[q + 12] != 0, r, q + head, n, ch, nch)
+        q += head + n
     return out[:p].decode("ascii")
