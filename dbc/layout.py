@@ -302,8 +302,12 @@ def profile2_crc(data, length: int, data_id: int) -> int:
     """AUTOSAR E2E profile-2 CRC-8H2F over data[1:length] then the data-ID byte (dbc/e2e.py)."""
     crc = INIT
     tbl = _CRC                          # (compiled: the table's bytes)
-    for j in range(1, length):
-        crc = tbl[crc ^ data[j]]
+    if cython.compiled:
+        for j in range(1, length):
+            crc = tbl[crc ^ data[j]]
+    else:                               # (plain Python: iterating the bytes is faster than indexing them)
+        for b in data[1:length]:
+            crc = tbl[crc ^ b]
     return tbl[crc ^ data_id] ^ XOR_OUT
 
 

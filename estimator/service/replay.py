@@ -426,7 +426,10 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
             if src.format == "candump" and _fast_scan() and str(path) != "-":
                 src.close()
                 _replay_candump(str(path), pipeline, channel, out, res, progress, done, sum(sizes))
-            else:       # python-can formats, plain Python, stdin (then each frame's output at once)
+            elif src.format == "candump" and str(path) != "-":     # plain Python
+                src.close()
+                _replay_candump_text(str(path), pipeline, channel, out, res)
+            else:       # python-can formats, stdin (then each frame's output at once)
                 _replay_messages(src, path, pipeline, out, res, 1 if str(path) == "-" else 0x4000)
             done += size
             if progress is not None:
@@ -481,14 +484,15 @@ def _fast_scan() -> bool:
     return _compiled.compiled()
 
 
-def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayResult, block: int) -> None:
-    """A log through python-can messages (python-can formats; candump under plain Python; stdin);
+def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayResult, block: int,
+                     it=None) -> None:
+    """A log through python-can messages (python-can formats; stdin; `it`: these messages of `src`'s);
     the output is passed on every `block` frames."""
     from estimator.service.io import LogError as IoLogError
 
     take = pipeline.take_message
     n = 0
-    it = iter(src)
+    it = iter(src) if it is None else it
     while True:
         try:
             msg = next(it)
@@ -506,6 +510,35 @@ def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayRes
             out.take(pipeline)
     res.log_stats.update(getattr(src, "stats", {}))
     out.take(pipeline)
+
+
+def _replay_candump_text(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult) -> None:
+    """A candump log through the candump reader (plain Python: its regex is faster there than the byte
+    scanner): the common log-format lines straight into the kernel (CandumpReader.frames(raw): no message
+    object each), the others as messages, in order; the output is passed on every 0x4000 frames."""
+    from estimator.kernel.contract import F_EXTENDED
+    from estimator.service.io.candump import CandumpReader
+
+    try:
+        f = (io.TextIOWrapper(gzip.open(path, "rb"), encoding="utf-8", errors="replace")
+             if path.lower().endswith(".gz") else open(path, "r", encoding="utf-8", errors="replace"))
+    except OSError as e:
+        raise LogError(f"cannot open log {path}: {e.strerror or e}") from None
+    reader = CandumpReader(f, channel=channel, name=path, close_file=True)
+    take_raw = pipeline.take_raw
+    n = 0
+
+    def raw(ts_ns: int, ch: str, aid: int, ext: bool, data: bytes) -> None:
+        nonlocal n
+        if out.channel is None:
+            out.channel = ch or "can0"
+        # the stamp as take_message takes a reader's message (timestamp = ns / 1e9), in whole µs
+        take_raw(round(ts_ns / 1_000_000_000 * 1e6), aid, F_EXTENDED if ext else 0, data, len(data))
+        n += 1
+        if n % 0x4000 == 0:
+            out.take(pipeline)
+
+    _replay_messages(reader, path, pipeline, out, res, 0x4000, reader.frames(raw))
 
 
 def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult, progress,

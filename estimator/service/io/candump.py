@@ -286,6 +286,12 @@ class CandumpReader(Closeable):
         return "zero"
 
     def __iter__(self) -> Iterator[LogMessage]:
+        return self.frames()
+
+    def frames(self, raw=None) -> Iterator[LogMessage]:
+        """The log's frames as messages; with `raw`, those of the common log-format lines are handed to
+        `raw(timestamp_ns, channel, arbitration_id, is_extended, data)` instead, in order with the others (no
+        message object each: the plain-Python replay's path into the kernel). Same counts either way."""
         f = self._file
         head: list[str] = []
         for _ in range(200):
@@ -301,13 +307,13 @@ class CandumpReader(Closeable):
         self._lineno = 0
         self._nframes = 0
         try:
-            yield from self._chunks("".join(head), f)
+            yield from self._chunks("".join(head), f, raw)
         finally:
             self.stats["lines"], self.stats["frames"] = self._lineno, self._nframes
             self._summary()
             self.close()
 
-    def _chunks(self, head: str, f) -> Iterator[LogMessage]:
+    def _chunks(self, head: str, f, raw=None) -> Iterator[LogMessage]:
         """Blocks of whole lines; the common log-format lines are matched by one regex over the block (fast
         path), every other line goes through `_line` (the careful path, which classifies errors)."""
         stats, channels, want = self.stats, self.channels, self.channel
@@ -345,6 +351,14 @@ class CandumpReader(Closeable):
                     yield from self._slow(m.group(0))
                     continue
                 ts_ns = int(sec) * _NS + int((frac + "000000000")[:9])
+                if raw is not None:                  # (counted as below, no message made)
+                    channels[ch] += 1
+                    if want is not None and ch != want:
+                        stats["other_channel"] += 1
+                        continue
+                    self._nframes += 1
+                    raw(ts_ns, ch, arb & CAN_ERR_MASK, ext, fromhex(hexdata))
+                    continue
                 if direct:           # _make inlined (the hot loop of every replay)
                     msg = new(LogMessage)
                     msg.timestamp = ts_ns / _NS
