@@ -24,7 +24,7 @@ Pure and deterministic: time comes only from the samples' own timestamps.
   The variant's required inputs are those of its ``required`` the bus carries; an output the bus cannot
   give is *not available*: always 0 and never valid. Per output, valid = available and converged:
   ``valid_T_c`` (= ``valid_c``, the clutch frame's flag) = T_c available and ``ok_c``; ``valid_T_c12``
-  (the split) = T_c1/T_c2 available and ``ok_c``; ``valid_T_o`` (= ``valid_o``, the output frame's flag:
+  (the split) = T_c1/T_c2 available, ``ok_c`` and ``ok_s``; ``valid_T_o`` (= ``valid_o``, the output frame's flag:
   T_o, T_L) = available and ``ok_o``; ``valid`` = every available output is valid (False when none is).
 
 Two entry points over the same loop: ``advance_to(now)`` (the pipeline: returns the number of steps, the
@@ -374,6 +374,7 @@ class EstimatorCore:
         self.last_t = t_k
         base = fresh and o.ok and t_k - self.settle_start >= self.settle_time
         self.last_valid_c = base and o.ok_c
+        self.last_valid_s = base and o.ok_c and o.ok_s     # the split: T_c's and its own (ok_s)
         self.last_valid_o = base and o.ok_o
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
@@ -389,7 +390,7 @@ class EstimatorCore:
             self.T_o = self.T_L = 0.0
             self.omega_o_hat = self.omega_w_hat = 0.0
         self.valid_T_c = self.last_valid_c and self.has_T_c
-        self.valid_T_c12 = self.last_valid_c and self.has_T_c12
+        self.valid_T_c12 = self.last_valid_s and self.has_T_c12
         self.valid_T_o = self.last_valid_o and self.has_T_o
         self.last_valid_c = self.valid_T_c          # the frames' flags: available and converged
         self.last_valid_o = self.valid_T_o
@@ -400,7 +401,7 @@ class EstimatorCore:
         """A step with a stale input beyond the hold: zeros, invalid (the observer was not stepped)."""
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = self.last_valid_c = self.last_valid_o = False
+        self.last_valid = self.last_valid_c = self.last_valid_o = self.last_valid_s = False
         self.valid_T_c = self.valid_T_c12 = self.valid_T_o = False
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0

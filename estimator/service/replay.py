@@ -41,8 +41,9 @@ log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
-#: each frame's own flag (valid = both): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid
-FRAME_VALID_FIELDS = ("valid_c", "valid_o")
+#: each frame's own flags (valid = all): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid,
+#: ClutchTorqueEst.SplitEstValid (T_c1, T_c2; EstimateValid on an output DBC without it)
+FRAME_VALID_FIELDS = ("valid_c", "valid_o", "valid_s")
 #: bytes of a candump log read per block
 BLOCK = 1 << 22
 #: bytes of a block scanned before the kernel's output is written (whole lines): the output frames of a
@@ -113,8 +114,9 @@ class EstimateCollector:
             if c["ClutchEstStep"] != o["OutputEstStep"]:
                 return
             n_c, n_s, n_o = self.need
+            v_s = c.get("SplitEstValid", c["EstimateValid"])
             valid = (n_c or n_s or n_o) and (c["EstimateValid"] or not n_c) and (o["OutputEstValid"] or not n_o) \
-                and (c.get("SplitEstValid", c["EstimateValid"]) or not n_s)
+                and (v_s or not n_s)
             row = (tc, c["ClutchEstStep"], bool(valid),
                    c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
                    o["OutputShaftTorqueEst"], o["LoadTorqueEst"])
@@ -122,7 +124,7 @@ class EstimateCollector:
             if self.sink is not None:
                 self.sink(row)
             if self.keep:
-                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"])):
+                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"], v_s)):
                     col.append(v)
         elif aid == self.status_id and self.keep:
             self.state_t.append(t)

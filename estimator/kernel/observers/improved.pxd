@@ -34,6 +34,7 @@ cdef class ImprovedObserver(Observer):
     cdef public double _t_ref_last, _t_L_last
     cdef public double b_sxx, b_sxy, t_L, res_mag, settle_o, t_init, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
     cdef public int n_uio_min
+    cdef public double claim_frac, claim_floor, peak_1, peak_2
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
     # adaptation (issue 13)
@@ -81,7 +82,8 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
-    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint)
+    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint, a=double, u1=double, u2=double,
+                   claim=double)
     cdef void _validity(self, Measurements meas)
     cdef bint _ref_fresh(self, Measurements meas)
     cpdef void step(self, Measurements meas, double dt)

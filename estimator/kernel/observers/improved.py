@@ -147,6 +147,10 @@ class ImprovedObserver(Observer):
         self.w_res = va.omega_residual
         self.open_max = va.open_loop_max
         self.beta_settle = va.scale_bias_settle
+        # what "valid" claims of the split (_validity): |error| of each clutch's torque <= claim_fraction x the
+        # largest of it claimed so far (its scale), at least claim_floor
+        self.claim_frac, self.claim_floor = va.claim_fraction, va.claim_floor
+        self.peak_1 = self.peak_2 = 0.0
         self.n_uio_min = 3          # UIO corrections after (re)initialisation before T_c is claimed
         # from a start or reset T_o is claimed no earlier than the twist loop's designed 2 % settling: its
         # residual cannot see an error of the reference itself (T_c_hat, J_o domega_o at a launch), which
@@ -690,8 +694,8 @@ class ImprovedObserver(Observer):
         self.ok = self.mode_ok or not self.has_gears
 
     def _validity(self, meas: Measurements) -> None:
-        """ok_c / ok_o of the current step: the observer's own convergence, and no input it leans on
-        overdue (Measurements.late: well before the core's timeout)."""
+        """ok_c / ok_o / ok_s of the current step: the observer's own convergence, and no input it leans on
+        overdue (Measurements.late: well before the core's timeout); the split's constraint (ok_s)."""
         g = GAP_FACTOR
         late_o, late_w = meas.late(OMEGA_OUT), meas.late(self.wheel_a)
         late_t, late_e = meas.late(OMEGA_T), meas.late(OMEGA_E)
@@ -705,6 +709,24 @@ class ImprovedObserver(Observer):
         # in a split, T_c1/T_c2 lean on T_o too
         self.ok_c = (self.n_uio >= self.n_uio_min and not late_t and not late_e
                      and (self.mode_kind != MODE_SPLIT or self.ok_o or not self.has_out))
+        # the split (ok_s, on top of ok_c): in a torque phase both clutches carry torque of T_c's sign, each
+        # within [0, T_c] (_output clips eqs. 16-17 to it). A solution outside by more than the claim means
+        # that T_c and T_o disagree by more than that through the split's equations (a residual of the
+        # structure, which moves both clutches by the same amount: the smaller clutch's claim applies); the
+        # split is not claimed while it lasts
+        self.ok_s = True
+        if self.mode_kind == MODE_SPLIT:
+            u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
+                                self.b_oo)
+            claim = self.claim_frac * (self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
+            self.ok_s = abs(u1 - self.T_c1) <= (claim if claim > self.claim_floor else self.claim_floor)
+        if self.ok_c and self.ok_s:     # the scale of each clutch: the largest torque claimed of it so far
+            a = abs(self.T_c1)
+            if a > self.peak_1:
+                self.peak_1 = a
+            a = abs(self.T_c2)
+            if a > self.peak_2:
+                self.peak_2 = a
 
     def step(self, meas: Measurements, dt: float) -> None:
         if meas.n_new:
