@@ -1,0 +1,217 @@
+#!/usr/bin/env python3
+"""Online adaptation on the randomised fleet (issue 13 goals "after 60 s of mixed driving").
+
+    PYTHONPATH=. .venv/bin/python benchmarks/fleet_adapt.py --cars 0-9 --seconds 120 [--json F]
+
+Per test car (vehicle_sim.fleet.draw_car: converter K-curve ±10 %, ECU torque gain ±8 % / bias ±5 N·m,
+mass ±25 %, grade ±6 %, wheel scale ±2 %, …) one long mixed drive (the fleet's "random" class, `--seconds`
+long: throttle steps and ramps, brakes, coast, up- and downshifts, started in motion) through the bus
+path, replayed twice with the nominal packaged calibration: `improved` (adaptation off, the default) and
+`improved+adapt` (`[adaptation] enabled`). Printed per car and as median / p90 / worst:
+
+* the learnt parameters at the end of the drive (the last `ParameterEst` frame, 0x313, and its valid
+  bits) against the car's truth: mass (%), grade (percentage points of sin θ), the ECU torque gain (%)
+  and bias (N·m), the wheel-speed scale (percentage points; truth = the ABS's radius error and the car's
+  tyre radius against the calibration's), the converter capacity level (% of the
+  drive branch: truth = the mean over the car's K nodes below SR 0.95 of (K_nominal / K_car)²);
+* T_c NRMSE (the error over the drive after `--settle` seconds, the torque's peak as scale) with and
+  without adaptation, and the ratio;
+* the goals of issue 13: mass within 5 %, grade within 0.5 points, ECU bias within 2 % (the gain), T_c
+  on a converter off its map within 1.3x the nominal-map error (here: adaptation on vs off on the same
+  car is printed; the nominal-map reference is tests/test_obs_adaptation.py's).
+
+The estimator never sees the drawn car: the truth columns come from the plant side of this script only.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from benchmarks import fleet as fleet_bench  # noqa: E402
+from benchmarks import harness  # noqa: E402
+
+PARAM_MSG = "ParameterEst"
+#: learnt parameter -> (bus signal, valid bit, bus value -> the unit of the table)
+PARAMS = {
+    "mass_pct": ("VehicleMassEst", "MassValid"),
+    "grade_pp": ("RoadGradeEst", "GradeValid"),
+    "conv_pct": ("ConverterCapacityDev", "ConverterScaleValid"),
+    "ecu_gain_pct": ("EngineTorqueGainDev", "EngineTorqueCorrValid"),
+    "ecu_bias_Nm": ("EngineTorqueBiasEst", "EngineTorqueCorrValid"),
+    "wheel_pp": ("WheelSpeedScaleEst", "WheelScaleValid"),
+}
+GOALS = {"mass_pct": 5.0, "grade_pp": 0.5, "ecu_gain_pct": 2.0}
+
+
+def car_truth(car, scenario) -> dict:
+    """What the car really is, in the units of the ParameterEst signals (plant side only)."""
+    from vehicle_sim import fleet
+    from vehicle_sim.params import default_params
+
+    K = np.asarray(car.params.conv_K_nodes[:-1], float)
+    sr = np.asarray(fleet.CONVERTER_NODES[:-1], float)
+    K0 = fleet.nominal_K(sr)
+    keep = sr < 0.95
+    prof = car.profile
+    grade = scenario.grade[0][1] if isinstance(scenario.grade, tuple) else scenario.grade
+    return {"mass_t": car.params.m_v / 1000.0, "grade_pct": 100.0 * math.sin(float(grade)),
+            "conv_pct": 100.0 * (float(np.mean((K0[keep] / K[keep]) ** 2)) - 1.0),
+            "ecu_gain_pct": 100.0 * (prof.ecu_torque_gain - 1.0), "ecu_bias_Nm": float(prof.ecu_torque_bias),
+            # what the estimator sees: the ABS's radius error and the car's own tyre radius against the
+            # calibration's (nominal) one, ω_w,meas = (1 + β) ω_w
+            "wheel_pct": 100.0 * ((1.0 + float(np.mean(prof.wheel_scale_error))) * car.params.r_w
+                                  / default_params().r_w - 1.0)}
+
+
+def last_parameters(out_log: Path, codec, frame_id: int) -> dict | None:
+    import can
+
+    last = None
+    with can.CanutilsLogReader(str(out_log)) as reader:
+        for m in reader:
+            if m.arbitration_id == frame_id:
+                last = bytes(m.data)
+    return None if last is None else codec.decode(frame_id, last)
+
+
+def replay(log: Path, adapt: bool):
+    """(estimates, truth, last ParameterEst values) of `improved` with/without adaptation."""
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+
+    s = load_setup(None, {"estimator": {"variant": "improved"}})
+    cal = harness.with_adaptation(s.calibration, adapt)
+    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
+    with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
+        out = Path(d) / "est.log"
+        res = run_replay([str(log)], p, collect=True, out_path=str(out))
+        params = last_parameters(out, s.out_codec, s.out_codec.message(PARAM_MSG).frame_id)
+    return res.estimates, res.truth, params
+
+
+def tc_error(truth: dict, est: dict, settle: float) -> float:
+    """RMS of the held valid T_c estimate's error after `settle` s, over the drive's peak |T_c|."""
+    t = np.asarray(truth["t"], float)
+    x = np.asarray(truth["T_c"], float)
+    xe, valid = harness.held_estimates(truth, est, "T_c")
+    m = valid & (t >= t[0] + settle) & np.isfinite(xe)
+    if not m.any():
+        return math.inf
+    return float(np.sqrt(np.mean((xe[m] - x[m]) ** 2)) / max(np.max(np.abs(x)), 1e-9))
+
+
+def run_car(job: dict) -> dict:
+    import vehicle_sim
+    from vehicle_sim import fleet
+
+    seed, seconds, settle = job["car"], job["seconds"], job["settle"]
+    car = fleet.draw_car(seed)
+    sc = fleet.fleet_scenario("random", seed, random_duration=seconds)
+    res = vehicle_sim.simulate(sc, params=car.params)
+    row = {"car": seed, "truth": car_truth(car, sc), "duration": float(res.t[-1])}
+    with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
+        log = Path(d) / "drive.log"
+        harness.write_bus_log(res, car.profile, fleet_bench.sensor_seed(seed, "random"), log)
+        for name, adapt in (("off", False), ("on", True)):
+            est, truth, params = replay(log, adapt)
+            row[f"tc_{name}"] = tc_error(truth, est, settle)
+            if adapt:
+                row["learnt"] = params
+    return row
+
+
+def errors(row: dict) -> dict:
+    """Learnt minus true, per parameter; None where its valid bit is 0 (not learnt)."""
+    p, tr = row["learnt"] or {}, row["truth"]
+    if not p:
+        return {k: None for k in PARAMS}
+
+    def ok(bit):
+        return bool(p.get(bit))
+
+    out = {
+        "mass_pct": 100.0 * (p["VehicleMassEst"] / tr["mass_t"] - 1.0) if ok("MassValid") else None,
+        "grade_pp": p["RoadGradeEst"] - tr["grade_pct"] if ok("GradeValid") else None,
+        "conv_pct": p["ConverterCapacityDev"] - tr["conv_pct"] if ok("ConverterScaleValid") else None,
+        "ecu_gain_pct": p["EngineTorqueGainDev"] - tr["ecu_gain_pct"] if ok("EngineTorqueCorrValid") else None,
+        "ecu_bias_Nm": p["EngineTorqueBiasEst"] - tr["ecu_bias_Nm"] if ok("EngineTorqueCorrValid") else None,
+        "wheel_pp": p["WheelSpeedScaleEst"] - tr["wheel_pct"] if ok("WheelScaleValid") else None,
+    }
+    return out
+
+
+def _f(x, nd=1):
+    return "—" if x is None else ("inf" if not math.isfinite(x) else f"{x:+.{nd}f}")
+
+
+def summary(rows: list[dict]) -> str:
+    lines = ["| car | mass % | grade pp | converter % | ECU gain % | ECU bias N·m | wheel pp | T_c off / on % |",
+             "|---|---|---|---|---|---|---|---|"]
+    errs = []
+    for r in rows:
+        e = errors(r)
+        errs.append(e)
+        lines.append(f"| {r['car']} | " + " | ".join(_f(e[k]) for k in PARAMS)
+                     + f" | {100 * r['tc_off']:.1f} / {100 * r['tc_on']:.1f} |")
+    lines.append("")
+    lines.append("| learnt (valid at the end) | cars learnt | |error| median | p90 | worst | goal | within goal |")
+    lines.append("|---|---|---|---|---|---|---|")
+    for k in PARAMS:
+        v = [abs(e[k]) for e in errs if e[k] is not None]
+        if not v:
+            lines.append(f"| {k} | 0 of {len(rows)} | — | — | — | {GOALS.get(k, '—')} | — |")
+            continue
+        g = GOALS.get(k)
+        lines.append(f"| {k} | {len(v)} of {len(rows)} | {np.median(v):.2f} | {fleet_bench.p90(v):.2f} | "
+                     f"{max(v):.2f} | {g if g is not None else '—'} | "
+                     f"{sum(1 for x in v if g is not None and x <= g) if g is not None else '—'} |")
+    off = [r["tc_off"] for r in rows]
+    on = [r["tc_on"] for r in rows]
+    ratio = [b / a for a, b in zip(off, on) if a > 0 and math.isfinite(a) and math.isfinite(b)]
+    lines.append("")
+    lines.append(f"T_c NRMSE after the settle time, adaptation off: median {100 * np.median(off):.2f} %, p90 "
+                 f"{100 * fleet_bench.p90(off):.2f} %; on: median {100 * np.median(on):.2f} %, p90 "
+                 f"{100 * fleet_bench.p90(on):.2f} %; on / off per car: median {np.median(ratio):.2f}, "
+                 f"worst {max(ratio):.2f}")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--cars", default="0-9", help="test car seeds (e.g. 0-9)")
+    ap.add_argument("--seconds", type=float, default=120.0, help="length of each mixed drive")
+    ap.add_argument("--settle", type=float, default=60.0, help="score T_c after this many seconds")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", default="")
+    a = ap.parse_args(argv)
+    try:
+        seeds = fleet_bench.parse_seeds(a.cars)
+    except ValueError:
+        print(f"fleet_adapt: --cars must be seeds like 0-9 or 1,2,5, got {a.cars!r}", file=sys.stderr)
+        return 2
+    if a.settle >= a.seconds:
+        print("fleet_adapt: --settle must be shorter than --seconds", file=sys.stderr)
+        return 2
+    jobs = [{"car": s, "seconds": a.seconds, "settle": a.settle} for s in seeds]
+    rows = harness.map_jobs(run_car, jobs, a.workers)
+    print(f"## Adaptation on the fleet: {len(rows)} test cars, one {a.seconds:g} s mixed drive each, "
+          f"nominal calibration; learnt - true at the end of the drive\n")
+    print(summary(rows))
+    if a.json:
+        Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
