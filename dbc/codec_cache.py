@@ -12,6 +12,10 @@ have built); it holds no code and no encoder.
                                      #   one warning line, then as missing)
     write(key, record)               # best effort, atomic; an unwritable place is skipped silently
 
+Bounded: a write keeps the `MAX_RECORDS` most recently used records of the directory and removes the
+rest (a read marks its record used), and removes a writer's temporary file left older than an hour (a
+writer killed mid-write): a DBC edited many times, or many cantools upgrades, leave no growing pile.
+
 Where: ``$CTE_CACHE_DIR`` if set (empty: no cache at all), else systemd's ``$CACHE_DIRECTORY`` (its
 first entry), else ``$XDG_CACHE_HOME`` or ``~/.cache``, each + ``/clutch-torque-estimator/codec``. A
 cache that cannot be written (read-only home, ``ProtectHome=``) only means the DBC is read by cantools
@@ -28,6 +32,10 @@ from pathlib import Path
 
 #: bumped when the record's layout changes (codec.py's own hash covers what the specs hold)
 FORMAT = 1
+#: records kept per cache directory (one per DBC x codec.py x cantools; Ford's DBC makes a 700 KB record)
+MAX_RECORDS = 32
+#: a temporary file older than this is a dead writer's
+STALE_TMP_S = 3600.0
 _SUBDIR = Path("clutch-torque-estimator") / "codec"
 log = logging.getLogger("dbc.codec_cache")
 
@@ -96,7 +104,9 @@ def read(key: str, convert):
         record = json.loads(text)
         if not isinstance(record, dict) or record.get("format") != FORMAT or record.get("key") != key:
             raise ValueError("not a record of this DBC")
-        return convert(record)
+        specs = convert(record)
+        _touch(p)
+        return specs
     except (ValueError, KeyError, TypeError, AttributeError) as e:     # (UnicodeDecodeError: a ValueError)
         why = str(e).splitlines()[0] if str(e) else type(e).__name__
         log.warning("ignoring unusable codec cache %s (%s: %s); reading the DBC with cantools", p,
@@ -123,4 +133,49 @@ def write(key: str, record: dict) -> Path | None:
         except OSError:
             pass
         return None
+    prune(p.parent, keep=p)
     return p
+
+
+def _touch(p: Path) -> None:
+    """Mark a record used (its mtime), for `prune`'s least-recently-used order; a read-only cache: no-op."""
+    try:
+        os.utime(p)
+    except OSError:
+        pass
+
+
+def prune(directory: Path, keep: Path | None = None, max_records: int | None = None,
+          now: float | None = None) -> int:
+    """Remove all but the `max_records` most recently used records of `directory` (never `keep`) and dead
+    writers' temporary files; returns how many files were removed. Best effort: a file another process
+    removes or replaces meanwhile is skipped."""
+    import time
+
+    now = time.time() if now is None else now
+    max_records = MAX_RECORDS if max_records is None else max_records
+    records, removed = [], 0
+    try:
+        entries = list(os.scandir(directory))
+    except OSError:
+        return 0
+    for e in entries:
+        try:
+            if e.name.endswith(".tmp") and e.name.startswith("."):
+                if now - e.stat().st_mtime > STALE_TMP_S:
+                    os.unlink(e.path)
+                    removed += 1
+            elif e.name.endswith(".json") and e.is_file():
+                records.append((e.stat().st_mtime, e.path))
+        except OSError:
+            continue
+    records.sort(reverse=True)
+    for _mtime, path in records[max_records:]:
+        if keep is not None and Path(path) == keep:
+            continue
+        try:
+            os.unlink(path)
+            removed += 1
+        except OSError:
+            pass
+    return removed

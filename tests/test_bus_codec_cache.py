@@ -203,3 +203,34 @@ def test_replay_with_the_cache_imports_no_cantools(tmp_path):
     second = "False False False" if _compiled.compiled() else "False True False"   # (plain Python reads
     assert flags == ["True True False", second]                                    # candump as messages)
     assert outs[0] == outs[1] and outs[0]
+
+
+def test_the_cache_keeps_the_most_recently_used_records_only(cache, monkeypatch):
+    monkeypatch.setattr(codec_cache, "MAX_RECORDS", 3)
+    d = codec_cache.cache_dir()
+    keys = [f"{i}" * 64 for i in range(5)]
+    monkeypatch.setattr(codec_cache, "prune", lambda *a, **k: 0)     # five records written long ago ...
+    for i, k in enumerate(keys):
+        codec_cache.write(k, {"n": i})
+        os.utime(codec_cache._path(k), (1000.0 + i, 1000.0 + i))
+    monkeypatch.undo()
+    monkeypatch.setenv("CTE_CACHE_DIR", str(d.parent))
+    monkeypatch.setattr(codec_cache, "MAX_RECORDS", 3)
+    # a read marks a record used: record 0 (the oldest) survives the next write, 1 and 2 do not
+    assert codec_cache.read(keys[0], lambda r: r["n"]) == 0
+    codec_cache.write("9" * 64, {"n": 9})
+    left = sorted(p.name for p in d.glob("*.json"))
+    assert len(left) == 3
+    assert codec_cache._path(keys[0]).name in left and codec_cache._path("9" * 64).name in left
+    assert codec_cache._path(keys[1]).name not in left and codec_cache._path(keys[2]).name not in left
+
+
+def test_a_dead_writers_temporary_file_is_removed(cache):
+    d = codec_cache.cache_dir()
+    d.mkdir(parents=True, exist_ok=True)
+    dead, live = d / ".abc.json.1.2.tmp", d / ".abc.json.3.4.tmp"
+    dead.write_bytes(b"{")
+    live.write_bytes(b"{")
+    os.utime(dead, (1.0, 1.0))
+    codec_cache.write("1" * 64, {"n": 1})
+    assert not dead.exists() and live.exists()
