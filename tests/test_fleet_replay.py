@@ -67,7 +67,7 @@ def test_cli_process_same_bytes_as_replay_one_row_per_log(logs, tmp_path):
     r = subprocess.run(ESTIMATOR + ["fleet", "replay", str(logs), str(tmp_path / "missing.log"), "--out-dir",
                                     str(out), "--workers", "2", "--no-plot"],
                        cwd=ROOT, env=ENV, capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stderr
+    assert r.returncode == 3, r.stderr          # the table is written; exit 3 says that some logs failed
     assert "Traceback" not in r.stderr + r.stdout
     assert "5 logs (3 replayed, 0 resumed, 2 failed) on 2 workers" in r.stdout
     rows = rows_of(out)

@@ -33,7 +33,7 @@ def add_parser(sub) -> None:
 
 def cmd_fleet(a) -> int:
     from estimator.cli import CliError, _overrides
-    from estimator.errors import EXIT_CONFIG, EXIT_OK
+    from estimator.errors import EXIT_CONFIG, EXIT_LOG, EXIT_OK
     from estimator.fleet.run import FleetOptions, fleet_replay
 
     if a.workers is not None and a.workers < 1:
@@ -54,7 +54,9 @@ def cmd_fleet(a) -> int:
                         plot=not a.no_plot, group_by=a.group_by)
     res = fleet_replay(opts)
     print(summary(res))
-    return EXIT_OK
+    # every log has its row (the failed ones with their error); the exit code tells a script that some
+    # failed, as `estimator replay` exits 3 for an unreadable log
+    return EXIT_LOG if res.failed else EXIT_OK
 
 
 def _span(s: float) -> str:
