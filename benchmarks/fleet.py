@@ -44,6 +44,8 @@ REDUCED_SEEDS = tuple(range(5))
 #: goals of issue 11 item 5 (improved, production-like fleet, nominal calibration)
 P90_GOALS = {"T_c": 0.04, "T_o": 0.04, "T_c1": 0.10, "T_c2": 0.10}
 KALMAN_RATIO_GOAL = 0.7
+#: the pair also scored on the instants where both are valid (`common_scores`)
+COMMON_PAIR = ("improved", "kalman")
 VALID_SHARE_GOAL = 0.95
 
 
@@ -94,6 +96,26 @@ def score(truth: dict, est: dict) -> dict:
             "confidently_wrong": cw}
 
 
+def common_scores(truth: dict, ests: dict) -> dict:
+    """{variant: {signal: shift NRMSE}} of the variants in ``ests`` scored on the same truth instants:
+    those where every one of them claims its estimate valid. Each variant's own validity decides which
+    instants its usual NRMSE counts; a variant that is valid only where the drive is easy is scored on
+    an easier subset — this puts the comparison with the Kalman baseline on one footing."""
+    from estimator.evaluate import evaluate
+
+    t = np.asarray(truth["t"], dtype=float)
+    out = {v: {} for v in ests}
+    for s in GOAL_SIGNALS:
+        held = {v: harness.held_estimates(truth, e, s) for v, e in ests.items()}
+        both = np.logical_and.reduce([h[1] for h in held.values()])
+        flag = both.astype(float)
+        for v, (x, _valid) in held.items():
+            e = {"t": t, s: np.where(both, x, 0.0), "valid": flag, "valid_c": flag, "valid_o": flag}
+            w = evaluate(truth, e, signals=(s,), lags=False)["signals"][s]["windows"]["shift"]
+            out[v][s] = w["nrmse"]
+    return out
+
+
 def run_job(job: dict) -> list[dict]:
     """One (car, class): simulate once, one log, every variant replayed on it."""
     t0 = time.perf_counter()
@@ -101,7 +123,7 @@ def run_job(job: dict) -> list[dict]:
         log = Path(d) / "drive.log"
         info = write_drive_log(job["car"], job["class"], log)
         t_sim = time.perf_counter() - t0
-        rows = []
+        rows, kept = [], {}
         for v in job["variants"]:
             t1 = time.perf_counter()
             try:
@@ -109,11 +131,18 @@ def run_job(job: dict) -> list[dict]:
                     log, v, job.get("kalman_tuning") if v == "kalman" else None)
                 row = {**info, "variant": v, **score(truth, est), "error": None,
                        **fleet_bounds.score_extras(truth, est, extras, info["truth_diag"])}
+                if v in COMMON_PAIR:
+                    kept[v] = (truth, est)
             except Exception as exc:  # a broken run is a row with an error, not a dead benchmark
                 row = {**info, "variant": v, "metrics": None, "valid_shares": [], "confidently_wrong": [],
                        "error": f"{type(exc).__name__}: {exc}"}
             row["seconds_sim"], row["seconds_replay"] = t_sim, time.perf_counter() - t1
             rows.append(row)
+        if len(kept) == len(COMMON_PAIR):
+            common = common_scores(kept[COMMON_PAIR[0]][0], {v: kept[v][1] for v in COMMON_PAIR})
+            for r in rows:
+                if r["variant"] in common:
+                    r["common_nrmse"] = common[r["variant"]]
     return rows
 
 
@@ -173,6 +202,10 @@ def aggregate(rows: list[dict], classes, variants) -> dict:
                 "cw_runs": sum(1 for r in rs if any(iv["signal"] in GOAL_SIGNALS for iv in r["confidently_wrong"])),
                 "extras": fleet_bounds.aggregate_extras(rs),          # issue 13: bounds, diagnostics
             }
+            com = {s: [r["common_nrmse"][s] for r in rs if r.get("common_nrmse") and r["common_nrmse"][s] is not None]
+                   for s in GOAL_SIGNALS}
+            if any(com.values()):
+                out[v][c]["common"] = {s: float(np.median(x)) if x else None for s, x in com.items()}
     return out
 
 
@@ -192,6 +225,14 @@ def goals(agg: dict) -> list[dict]:
             r = a / b if a is not None and b else None
             out.append({"goal": f"median shift NRMSE {s} <= {KALMAN_RATIO_GOAL} x tuned kalman", "limit":
                         KALMAN_RATIO_GOAL, "achieved": r, "unit": "x", "met": r is not None and r <= KALMAN_RATIO_GOAL})
+        for s in GOAL_SIGNALS:
+            a, b = imp.get("common", {}).get(s), kal.get("common", {}).get(s)
+            if a is None or b is None:
+                continue
+            r = a / b if b else None
+            out.append({"goal": f"… the same on the instants both are valid, {s} (reported)", "limit":
+                        KALMAN_RATIO_GOAL, "achieved": r, "unit": "x", "met": r is not None and r <= KALMAN_RATIO_GOAL,
+                        "note": f"median {100 * a:.1f} vs {100 * b:.1f} %"})
     n_cw = sum(imp["cw"][s] for s in GOAL_SIGNALS)
     out.append({"goal": "confidently-wrong intervals (T_c, T_c1, T_c2, T_o) = 0", "limit": 0, "achieved": n_cw,
                 "unit": "count", "met": n_cw == 0})

@@ -115,3 +115,28 @@ def test_the_tuner_trains_on_tuning_cars_only(tmp_path):
     finally:
         tune_kalman._DATA = []
     assert 0.0 < f < 1.0
+
+
+def test_common_scores_put_two_variants_on_the_same_instants():
+    """A variant valid only where its error is small scores better on its own instants; on the instants
+    both claim valid, the same error scores the same."""
+    n = 200
+    t = np.arange(n) * 0.01
+    phase = np.zeros(n, dtype=int)
+    phase[60:140] = 1                                   # a shift: window 0.10 … 1.89 s
+    x = 100.0 * np.sin(2 * np.pi * t / 2.0) + 150.0
+    truth = {"t": t, "phase": phase, **{s: x.copy() for s in fb.GOAL_SIGNALS}}
+    err = np.where(t < 1.0, 2.0, 20.0)                 # both: small error first, large later
+    easy = (t < 1.0).astype(float)                      # "kalman" claims validity only in the easy part
+
+    def est(valid):
+        return {"t": t.copy(), **{s: x + err for s in fb.GOAL_SIGNALS}, "valid": valid, "valid_c": valid,
+                "valid_o": valid}
+
+    ests = {"improved": est(np.ones(n)), "kalman": est(easy)}
+    common = fb.common_scores(truth, ests)
+    own = {v: harness.held_estimates(truth, e, "T_c")[1].sum() for v, e in ests.items()}
+    assert own["kalman"] < own["improved"]
+    for s in fb.GOAL_SIGNALS:
+        assert common["improved"][s] == pytest.approx(common["kalman"][s])
+        assert common["improved"][s] == pytest.approx(2.0 / 250.0, rel=0.05)   # only the easy instants
