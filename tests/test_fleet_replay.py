@@ -291,6 +291,40 @@ def test_summary_holds_a_bounded_window_not_the_log(tmp_path, monkeypatch):
     assert sm.columns()["T_c_nrmse_shift"] is not None
 
 
+def test_a_log_without_truth_is_summarised_in_batches_with_the_same_statistics(tmp_path, monkeypatch):
+    """A car's log (no SimTruth): the estimates are decoded in batches of LogSummary.BATCH frames, not per
+    replay block — the same counts and the same moments (to rounding) as block by block."""
+    import estimator.service.replay as replay
+    from estimator.fleet.summary import LogSummary
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.setup import load_setup
+
+    log = tmp_path / "car.log"
+    assert sim_main(["--scenario", "city-cycle", "--duration", "20", "--log", str(log), "--no-truth"]) == 0
+    monkeypatch.setattr(replay, "BLOCK", 1 << 14)
+    setup = load_setup()
+    cols, decodes = {}, {}
+    for batch in (1, LogSummary.BATCH):
+        p = Pipeline.from_setup(setup)
+        sm = LogSummary(p)
+        sm.BATCH = batch
+        calls = []
+        real = sm._estimates
+        sm._estimates = lambda frames, real=real, calls=calls: (calls.append(len(frames)), real(frames))
+        replay.run_replay([log], p, collect=False, sink=sm)
+        sm.finish()
+        cols[batch], decodes[batch] = sm.columns(), calls
+    per_block, batched = cols[1], cols[LogSummary.BATCH]
+    assert per_block["has_truth"] is False and per_block["estimates"] > 1900
+    assert len(decodes[LogSummary.BATCH]) < len(decodes[1]) / 4                    # far fewer decodes
+    assert max(decodes[LogSummary.BATCH]) < LogSummary.BATCH + max(decodes[1]) + 1  # bounded: one batch
+    assert batched["estimates"] == per_block["estimates"]
+    assert batched["valid_share"] == per_block["valid_share"]
+    for k, v in per_block.items():
+        if isinstance(v, float):
+            assert batched[k] == pytest.approx(v, rel=1e-9, abs=1e-9), k
+
+
 def _worker_state():
     import dask
 

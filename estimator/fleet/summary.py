@@ -220,11 +220,30 @@ class LogSummary:
         if self.truth_ids:
             pipeline.tap(self.truth_ids)
         self.acc = TruthAccuracy(margin, block)
+        self._pending: list = []
+        self._n_pending = 0
+
+    #: output frames gathered before they are decoded while the log has shown no truth (a car's log):
+    #: the vectorised decode and the moments then run once per BATCH frames, not once per replay block
+    BATCH = 16384
 
     def __call__(self, frames: list) -> None:
+        if self.pipeline.tapped and self._pending:
+            self._flush()           # the estimates of the blocks before, ahead of this block's truth
         self._truth()               # (the truth frames tapped while the block was read: before its estimates)
-        self._estimates(frames)
+        if self.acc.n_clutch:
+            self._estimates(frames)
+        else:                       # no truth yet: nothing waits on these estimates but the statistics
+            self._pending.append(frames)
+            self._n_pending += len(frames)
+            if self._n_pending >= self.BATCH:
+                self._flush()
         self.acc.score()
+
+    def _flush(self) -> None:
+        blocks, self._pending, self._n_pending = self._pending, [], 0
+        if blocks:
+            self._estimates(blocks[0] if len(blocks) == 1 else [f for b in blocks for f in b])
 
     def _estimates(self, frames: list) -> None:
         t, c_rows = _of_id(frames, self.cid, self.clen)
@@ -268,7 +287,10 @@ class LogSummary:
                 self.acc.add_driveline(t, {k: np.asarray(dec[s], dtype=float) for k, s in DRIVELINE_TRUTH.items()})
 
     def finish(self) -> None:
+        if self.pipeline.tapped and self._pending:
+            self._flush()
         self._truth()
+        self._flush()
         self.acc.score(final=True)
 
     def columns(self) -> dict:
