@@ -111,6 +111,18 @@ def tc_error(truth: dict, est: dict, settle: float) -> float:
     return float(np.sqrt(np.mean((xe[m] - x[m]) ** 2)) / max(np.max(np.abs(x)), 1e-9))
 
 
+def to_scale(truth: dict, est: dict, settle: float) -> float:
+    """T_o's scale error (%): the least-squares gain of the held valid estimate on the truth after
+    `settle` s, minus 1 — the road-load law (eq. 22) reads its mass through T_o, so a T_o that reads
+    x % high gives a mass x % high."""
+    t = np.asarray(truth["t"], float)
+    x = np.asarray(truth["T_o"], float)
+    xe, valid = harness.held_estimates(truth, est, "T_o")
+    m = valid & (t >= t[0] + settle) & np.isfinite(xe)
+    den = float(np.sum(x[m] ** 2))
+    return 100.0 * (float(np.sum(xe[m] * x[m])) / den - 1.0) if den > 0 else math.nan
+
+
 def run_car(job: dict) -> dict:
     import vehicle_sim
     from vehicle_sim import fleet
@@ -126,6 +138,7 @@ def run_car(job: dict) -> dict:
         for name, adapt in (("off", False), ("on", True)):
             est, truth, params = replay(log, adapt)
             row[f"tc_{name}"] = tc_error(truth, est, settle)
+            row[f"to_scale_{name}"] = to_scale(truth, est, settle)
             if adapt:
                 row["learnt"] = params
     return row
@@ -156,14 +169,14 @@ def _f(x, nd=1):
 
 
 def summary(rows: list[dict]) -> str:
-    lines = ["| car | mass % | grade pp | converter % | ECU gain % | ECU bias N·m | wheel pp | T_c off / on % |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = ["| car | mass % | grade pp | converter % | ECU gain % | ECU bias N·m | wheel pp | T_c off / on % "
+             "| T_o scale on % |", "|---|---|---|---|---|---|---|---|---|"]
     errs = []
     for r in rows:
         e = errors(r)
         errs.append(e)
         lines.append(f"| {r['car']} | " + " | ".join(_f(e[k]) for k in PARAMS)
-                     + f" | {100 * r['tc_off']:.1f} / {100 * r['tc_on']:.1f} |")
+                     + f" | {100 * r['tc_off']:.1f} / {100 * r['tc_on']:.1f} | {_f(r['to_scale_on'])} |")
     lines.append("")
     lines.append("| learnt (valid at the end) | cars learnt | |error| median | p90 | worst | goal | within goal |")
     lines.append("|---|---|---|---|---|---|---|")
