@@ -498,12 +498,11 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
 
     def slow(pipe, line: bytes) -> None:
         text = line.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
-        reader._lineno = scan.lines + state["slow"]
-        for msg in reader._slow(text):
+        for msg in reader.parse_lines(text, scan.lines + state["slow"]):
             if out.channel is None and scan.first_channel is None:      # the first frame of the replay
                 out.channel = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
             take(msg)
-        state["slow"] = reader._lineno - scan.lines
+        state["slow"] = reader.lineno - scan.lines
 
     scan = CandumpScan(slow, channel.encode() if channel else None)
     try:
@@ -514,12 +513,7 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
         with f:
             head = f.read(BLOCK)
             first = head.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
-            lines = list(islice(_lines_of(first), 200))
-            mode = reader.time_mode if reader.time_mode != "auto" else reader._relative_mode(lines)
-            reader._delta = mode == "delta"
-            reader._acc = 0
-            reader._lineno = 0
-            reader._nframes = 0
+            reader.begin(list(islice(_lines_of(first), 200)))
             rest = b""
             block = head
             n_read = len(head)
@@ -550,13 +544,11 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
         raise LogError(_read_error(path, e)) from None
     scan.flush_channels()
     st = reader.stats
-    st["lines"] = scan.lines + state["slow"]
-    st["frames"] = scan.frames + reader._nframes
     if scan.other_channel:
         st["other_channel"] += scan.other_channel
     for ch, k in scan.channels.items():
         reader.channels[ch.decode("ascii")] += k
-    reader._summary()
+    reader.finish(lines=scan.lines + state["slow"], frames=scan.frames + reader.frames)
     res.log_stats.update(st)
 
 

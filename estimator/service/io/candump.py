@@ -293,6 +293,17 @@ class CandumpReader(Closeable):
             if not ln:
                 break
             head.append(ln)
+        self.begin(head)
+        try:
+            yield from self._chunks("".join(head), f)
+        finally:
+            self.finish()
+            self.close()
+
+    # -------------------------------------------- for a front end that scans the bytes itself (replay)
+    def begin(self, head: list[str]) -> None:
+        """Start a log: the time mode of the relative stamps from its first lines (`time_mode` "auto"),
+        the line and frame counts from 0."""
         mode = self.time_mode
         if mode == "auto":
             mode = self._relative_mode(head)
@@ -300,12 +311,29 @@ class CandumpReader(Closeable):
         self._acc = 0
         self._lineno = 0
         self._nframes = 0
-        try:
-            yield from self._chunks("".join(head), f)
-        finally:
-            self.stats["lines"], self.stats["frames"] = self._lineno, self._nframes
-            self._summary()
-            self.close()
+
+    def parse_lines(self, text: str, lineno: int) -> Iterator[LogMessage]:
+        """The frames of whole lines `text` (the careful path: every line classified, bad ones counted
+        and warned about with their number), the first of them line `lineno` + 1 of the log."""
+        self._lineno = lineno
+        yield from self._slow(text)
+
+    @property
+    def lineno(self) -> int:
+        """Lines read so far (the last line's number)."""
+        return self._lineno
+
+    @property
+    def frames(self) -> int:
+        """Frames taken so far (of the wanted channel)."""
+        return self._nframes
+
+    def finish(self, lines: int | None = None, frames: int | None = None) -> None:
+        """End of the log: line and frame counts into `stats` (`lines`/`frames`: the totals where a
+        front end read lines past this reader), then the summary warnings."""
+        self.stats["lines"] = self._lineno if lines is None else lines
+        self.stats["frames"] = self._nframes if frames is None else frames
+        self._summary()
 
     def _chunks(self, head: str, f) -> Iterator[LogMessage]:
         """Blocks of whole lines; the common log-format lines are matched by one regex over the block (fast
