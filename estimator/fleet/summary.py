@@ -259,6 +259,8 @@ class LogSummary:
             c = {k: v[keep_c] for k, v in c.items()}
             o = {k: v[keep_o] for k, v in o.items()}
         valid = (c["EstimateValid"] != 0) & (o["OutputEstValid"] != 0)
+        if "SplitEstValid" in c:    # the split's own flag (replay's `valid`: every output's flag)
+            valid &= c["SplitEstValid"] != 0
         values = {k: np.asarray((c if msg == CLUTCH_MSG else o)[sig], dtype=float)
                   for k, (msg, sig) in EST_SIGNALS.items()}
         self.n_est += int(t.size)
