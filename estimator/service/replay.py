@@ -41,8 +41,9 @@ log = logging.getLogger("estimator.replay")
 
 TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
-#: each frame's own flag (valid = both): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid
-FRAME_VALID_FIELDS = ("valid_c", "valid_o")
+#: each frame's own flags (valid = all): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid,
+#: ClutchTorqueEst.SplitEstValid (T_c1, T_c2; EstimateValid on an output DBC without it)
+FRAME_VALID_FIELDS = ("valid_c", "valid_o", "valid_s")
 #: bytes of a candump log read per block
 BLOCK = 1 << 22
 #: bytes of a block scanned before the kernel's output is written (whole lines): the output frames of a
@@ -113,8 +114,9 @@ class EstimateCollector:
             if c["ClutchEstStep"] != o["OutputEstStep"]:
                 return
             n_c, n_s, n_o = self.need
+            v_s = c.get("SplitEstValid", c["EstimateValid"])
             valid = (n_c or n_s or n_o) and (c["EstimateValid"] or not n_c) and (o["OutputEstValid"] or not n_o) \
-                and (c.get("SplitEstValid", c["EstimateValid"]) or not n_s)
+                and (v_s or not n_s)
             row = (tc, c["ClutchEstStep"], bool(valid),
                    c["ClutchTorqueLumpedEst"], c["Clutch1TorqueEst"], c["Clutch2TorqueEst"],
                    o["OutputShaftTorqueEst"], o["LoadTorqueEst"])
@@ -122,7 +124,7 @@ class EstimateCollector:
             if self.sink is not None:
                 self.sink(row)
             if self.keep:
-                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"])):
+                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"], v_s)):
                     col.append(v)
         elif aid == self.status_id and self.keep:
             self.state_t.append(t)
@@ -514,7 +516,7 @@ def _replay_messages(src, path, pipeline: Pipeline, out: _Output, res: ReplayRes
 
 def _replay_candump_text(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult) -> None:
     """A candump log through the candump reader (plain Python: its regex is faster there than the byte
-    scanner): the common log-format lines straight into the kernel (CandumpReader.frames(raw): no message
+    scanner): the common log-format lines straight into the kernel (CandumpReader.messages(raw): no message
     object each), the others as messages, in order; the output is passed on every 0x4000 frames."""
     from estimator.kernel.contract import F_EXTENDED
     from estimator.service.io.candump import CandumpReader
@@ -538,7 +540,7 @@ def _replay_candump_text(path: str, pipeline: Pipeline, channel, out: _Output, r
         if n % 0x4000 == 0:
             out.take(pipeline)
 
-    _replay_messages(reader, path, pipeline, out, res, 0x4000, reader.frames(raw))
+    _replay_messages(reader, path, pipeline, out, res, 0x4000, reader.messages(raw))
 
 
 def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult, progress,
@@ -554,12 +556,11 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
 
     def slow(pipe, line: bytes) -> None:
         text = line.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
-        reader._lineno = scan.lines + state["slow"]
-        for msg in reader._slow(text):
+        for msg in reader.parse_lines(text, scan.lines + state["slow"]):
             if out.channel is None and scan.first_channel is None:      # the first frame of the replay
                 out.channel = msg.channel if isinstance(msg.channel, str) and msg.channel else "can0"
             take(msg)
-        state["slow"] = reader._lineno - scan.lines
+        state["slow"] = reader.lineno - scan.lines
 
     scan = CandumpScan(slow, channel.encode() if channel else None)
     try:
@@ -570,12 +571,7 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
         with f:
             head = f.read(BLOCK)
             first = head.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
-            lines = list(islice(_lines_of(first), 200))
-            mode = reader.time_mode if reader.time_mode != "auto" else reader._relative_mode(lines)
-            reader._delta = mode == "delta"
-            reader._acc = 0
-            reader._lineno = 0
-            reader._nframes = 0
+            reader.begin(list(islice(_lines_of(first), 200)))
             rest = b""
             block = head
             n_read = len(head)
@@ -606,13 +602,11 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
         raise LogError(_read_error(path, e)) from None
     scan.flush_channels()
     st = reader.stats
-    st["lines"] = scan.lines + state["slow"]
-    st["frames"] = scan.frames + reader._nframes
     if scan.other_channel:
         st["other_channel"] += scan.other_channel
     for ch, k in scan.channels.items():
         reader.channels[ch.decode("ascii")] += k
-    reader._summary()
+    reader.finish(lines=scan.lines + state["slow"], frames=scan.frames + reader.frames)
     res.log_stats.update(st)
 
 

@@ -286,9 +286,9 @@ class CandumpReader(Closeable):
         return "zero"
 
     def __iter__(self) -> Iterator[LogMessage]:
-        return self.frames()
+        return self.messages()
 
-    def frames(self, raw=None) -> Iterator[LogMessage]:
+    def messages(self, raw=None) -> Iterator[LogMessage]:
         """The log's frames as messages; with `raw`, those of the common log-format lines are handed to
         `raw(timestamp_ns, channel, arbitration_id, is_extended, data)` instead, in order with the others (no
         message object each: the plain-Python replay's path into the kernel). Same counts either way."""
@@ -299,6 +299,17 @@ class CandumpReader(Closeable):
             if not ln:
                 break
             head.append(ln)
+        self.begin(head)
+        try:
+            yield from self._chunks("".join(head), f, raw)
+        finally:
+            self.finish()
+            self.close()
+
+    # -------------------------------------------- for a front end that scans the bytes itself (replay)
+    def begin(self, head: list[str]) -> None:
+        """Start a log: the time mode of the relative stamps from its first lines (`time_mode` "auto"),
+        the line and frame counts from 0."""
         mode = self.time_mode
         if mode == "auto":
             mode = self._relative_mode(head)
@@ -306,12 +317,29 @@ class CandumpReader(Closeable):
         self._acc = 0
         self._lineno = 0
         self._nframes = 0
-        try:
-            yield from self._chunks("".join(head), f, raw)
-        finally:
-            self.stats["lines"], self.stats["frames"] = self._lineno, self._nframes
-            self._summary()
-            self.close()
+
+    def parse_lines(self, text: str, lineno: int) -> Iterator[LogMessage]:
+        """The frames of whole lines `text` (the careful path: every line classified, bad ones counted
+        and warned about with their number), the first of them line `lineno` + 1 of the log."""
+        self._lineno = lineno
+        yield from self._slow(text)
+
+    @property
+    def lineno(self) -> int:
+        """Lines read so far (the last line's number)."""
+        return self._lineno
+
+    @property
+    def frames(self) -> int:
+        """Frames taken so far (of the wanted channel)."""
+        return self._nframes
+
+    def finish(self, lines: int | None = None, frames: int | None = None) -> None:
+        """End of the log: line and frame counts into `stats` (`lines`/`frames`: the totals where a
+        front end read lines past this reader), then the summary warnings."""
+        self.stats["lines"] = self._lineno if lines is None else lines
+        self.stats["frames"] = self._nframes if frames is None else frames
+        self._summary()
 
     def _chunks(self, head: str, f, raw=None) -> Iterator[LogMessage]:
         """Blocks of whole lines; the common log-format lines are matched by one regex over the block (fast
