@@ -351,8 +351,8 @@ CW_FLOOR = 5.0
 
 def frame_flag(signal: str) -> str:
     """The validity flag of ``signal`` in its frame: ClutchTorqueEst's EstimateValid (T_c) and SplitEstValid
-    (T_c1, T_c2), OutputTorqueEst's OutputEstValid (T_o, T_L)."""
-    return "valid_o" if signal in ("T_o", "T_L") else ("valid_s" if signal in ("T_c1", "T_c2") else "valid_c")
+    (T_c1, T_c2), OutputTorqueEst's OutputEstValid (T_o) and LoadEstValid (T_L)."""
+    return {"T_o": "valid_o", "T_L": "valid_l", "T_c1": "valid_s", "T_c2": "valid_s"}.get(signal, "valid_c")
 
 
 def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarray, np.ndarray]:
@@ -363,8 +363,9 @@ def held_estimates(truth: Mapping, est: Mapping, signal: str) -> tuple[np.ndarra
     t = np.asarray(truth["t"], dtype=float)
     x, has = resample_zoh(est["t"], np.asarray(est[signal], dtype=float), t)
     flag = frame_flag(signal)
-    if flag not in est:         # estimates decoded before SplitEstValid was collected: the clutch frame's flag
-        flag = "valid_c" if flag == "valid_s" and "valid_c" in est else "valid"
+    if flag not in est:         # estimates decoded before SplitEstValid / LoadEstValid were collected: the frame's
+        fallback = {"valid_s": "valid_c", "valid_l": "valid_o"}.get(flag)
+        flag = fallback if fallback in est else "valid"
     v, _ = resample_zoh(est["t"], np.asarray(est[flag], dtype=float), t)
     return x, has & (np.nan_to_num(v) > 0.5) & np.isfinite(x)
 

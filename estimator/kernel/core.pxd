@@ -20,11 +20,11 @@ cdef class EstimatorCore:
     cdef public Measurements meas
     cdef public int q_pos, q_len
     cdef public double t_last, t_done, t0, settle_start, stale_since, tf, last_t
-    cdef public bint anchored, fresh_state, holding, tf_known, last_valid, last_valid_c, last_valid_o, last_valid_s
+    cdef public bint anchored, fresh_state, holding, tf_known, last_valid, last_valid_c, last_valid_o, last_valid_s, last_valid_l
     cdef public long long k, last_k
     cdef public double T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat
     cdef public object bus
-    cdef public bint has_T_c, has_T_c12, has_T_o, valid_T_c, valid_T_c12, valid_T_o
+    cdef public bint has_T_c, has_T_c12, has_T_o, valid_T_c, valid_T_c12, valid_T_o, valid_T_L
 
     @cython.locals(i=int)
     cpdef void reset(self)

@@ -25,7 +25,8 @@ Pure and deterministic: time comes only from the samples' own timestamps.
   give is *not available*: always 0 and never valid. Per output, valid = available and converged:
   ``valid_T_c`` (= ``valid_c``, the clutch frame's flag) = T_c available and ``ok_c``; ``valid_T_c12``
   (the split) = T_c1/T_c2 available, ``ok_c`` and ``ok_s``; ``valid_T_o`` (= ``valid_o``, the output frame's flag:
-  T_o, T_L) = available and ``ok_o``; ``valid`` = every available output is valid (False when none is).
+  T_o) = available and ``ok_o``; ``valid_T_L`` (the load torque: LoadEstValid) = ``valid_T_o`` and ``ok_L``;
+  ``valid`` = every available output but T_L is valid (False when none is).
 
 Two entry points over the same loop: ``advance_to(now)`` (the pipeline: returns the number of steps, the
 last step's estimate in ``last_*``) and ``advance(now)`` (tests, evaluation: every step's `Estimate`).
@@ -67,9 +68,10 @@ class Estimate(NamedTuple):
     omega_w_hat: float
     valid_T_c: bool = False      # per output: available on the bus and converged (valid_c of the observer)
     valid_T_c12: bool = False
-    valid_T_o: bool = False      # T_o and T_L
+    valid_T_o: bool = False      # T_o
     valid_c: bool = False        # the clutch frame's flag (= valid_T_c)
-    valid_o: bool = False        # the output frame's flag (T_o, T_L; = valid_T_o)
+    valid_o: bool = False        # the output frame's flag (T_o; = valid_T_o)
+    valid_T_L: bool = False      # T_L (its own flag, LoadEstValid: valid_T_o and the observer's ok_L)
 
 
 class EstimatorCore:
@@ -376,6 +378,7 @@ class EstimatorCore:
         self.last_valid_c = base and o.ok_c
         self.last_valid_s = base and o.ok_c and o.ok_s     # the split: T_c's and its own (ok_s)
         self.last_valid_o = base and o.ok_o
+        self.last_valid_l = base and o.ok_o and o.ok_L     # the load torque: T_o's and its own (ok_L)
         self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
         self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
         self._availability()
@@ -392,6 +395,7 @@ class EstimatorCore:
         self.valid_T_c = self.last_valid_c and self.has_T_c
         self.valid_T_c12 = self.last_valid_s and self.has_T_c12
         self.valid_T_o = self.last_valid_o and self.has_T_o
+        self.valid_T_L = self.last_valid_l and self.has_T_o
         self.last_valid_c = self.valid_T_c          # the frames' flags: available and converged
         self.last_valid_o = self.valid_T_o
         self.last_valid = ((self.has_T_c or self.has_T_o) and (self.valid_T_c or not self.has_T_c)
@@ -401,8 +405,8 @@ class EstimatorCore:
         """A step with a stale input beyond the hold: zeros, invalid (the observer was not stepped)."""
         self.last_k = k
         self.last_t = t_k
-        self.last_valid = self.last_valid_c = self.last_valid_o = self.last_valid_s = False
-        self.valid_T_c = self.valid_T_c12 = self.valid_T_o = False
+        self.last_valid = self.last_valid_c = self.last_valid_o = self.last_valid_s = self.last_valid_l = False
+        self.valid_T_c = self.valid_T_c12 = self.valid_T_o = self.valid_T_L = False
         self.T_c = self.T_c1 = self.T_c2 = self.T_o = self.T_L = 0.0
         self.omega_t_hat = self.omega_o_hat = self.omega_w_hat = 0.0
 
@@ -412,4 +416,5 @@ class EstimatorCore:
             return None
         return Estimate(self.last_k, self.last_t, self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L,
                         self.last_valid, self.omega_t_hat, self.omega_o_hat, self.omega_w_hat,
-                        self.valid_T_c, self.valid_T_c12, self.valid_T_o, self.last_valid_c, self.last_valid_o)
+                        self.valid_T_c, self.valid_T_c12, self.valid_T_o, self.last_valid_c, self.last_valid_o,
+                        self.valid_T_L)

@@ -20,7 +20,7 @@ cdef class OutputFrames:
     cdef public SignalLayout p_mask, p_na, p_rate, p_incons, p_frozen
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
-    cdef public object s_drop, c_split
+    cdef public object s_drop, c_split, o_load
     cdef public OurMessage bounds, diag, params
     cdef public SignalLayout p_m_ok, p_g_ok, p_k_ok, p_e_ok, p_w_ok, p_mass, p_grade, p_kappa, p_gain, p_bias, p_wheel
     cdef public SignalLayout b_step, b_T_c, b_T_c1, b_T_c2, b_T_o, b_T_L
@@ -28,7 +28,7 @@ cdef class OutputFrames:
     cdef public list frames
     cdef public long long n_tx
     cpdef void estimate(self, long long t_us, int valid_c, int valid_o, int step, double T_c, double T_c1,
-                        double T_c2, double T_o, double T_L, int split_valid=*)
+                        double T_c2, double T_o, double T_L, int split_valid=*, int load_valid=*)
     cpdef void status_frame(self, long long t_us, int state, int variant, int mask, long long e2e,
                             int dbc_hash, int cal_hash, long long rx_dropped)
     cpdef void bounds_frame(self, long long t_us, int step, EstimateBounds b)

@@ -94,6 +94,7 @@ class OutputFrames:
         self.c_split = c.by_name.get("SplitEstValid")   # (an older output DBC lacks it)
         self.o_valid, self.o_step = o.signal("OutputEstValid"), o.signal("OutputEstStep")
         self.o_T_o, self.o_T_L = o.signal("OutputShaftTorqueEst"), o.signal("LoadTorqueEst")
+        self.o_load = o.by_name.get("LoadEstValid")     # (an older output DBC lacks it)
         self.s_state, self.s_variant = s.signal("EstimatorState"), s.signal("EstimatorVariant")
         self.s_mask, self.s_e2e = s.signal("InputTimeoutMask"), s.signal("E2EErrorCount")
         self.s_dbc, self.s_cal = s.signal("DbcHash"), s.signal("CalibrationHash")
@@ -132,12 +133,15 @@ class OutputFrames:
         self.n_tx = 0
 
     def estimate(self, t_us: int, valid_c: int, valid_o: int, step: int, T_c: float, T_c1: float, T_c2: float,
-                 T_o: float, T_L: float, split_valid: int = -1) -> None:
+                 T_o: float, T_L: float, split_valid: int = -1, load_valid: int = -1) -> None:
         """One observer step: ClutchTorqueEst (EstimateValid = valid_c: T_c; SplitEstValid = split_valid:
-        T_c1, T_c2, default valid_c when -1) and OutputTorqueEst (OutputEstValid = valid_o: T_o, T_L), each
-        frame with its own validity. An output not available on the bus is sent invalid (and 0)."""
+        T_c1, T_c2, default valid_c when -1) and OutputTorqueEst (OutputEstValid = valid_o: T_o; LoadEstValid
+        = load_valid: T_L, default valid_o when -1), each estimate with its own validity. An output not
+        available on the bus is sent invalid (and 0)."""
         if split_valid < 0:
             split_valid = valid_c
+        if load_valid < 0:
+            load_valid = valid_o
         self.c_valid.value = valid_c
         if self.c_split is not None:
             self.c_split.value = split_valid
@@ -147,6 +151,8 @@ class OutputFrames:
         self.c_T_c2.value = T_c2
         self._emit(self.clutch, t_us)
         self.o_valid.value = valid_o
+        if self.o_load is not None:
+            self.o_load.value = load_valid
         self.o_step.value = step
         self.o_T_o.value = T_o
         self.o_T_L.value = T_L

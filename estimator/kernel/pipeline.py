@@ -509,6 +509,7 @@ class Pipeline:
         v_c = 1 if ok and c.valid_T_c else 0
         v_s = 1 if ok and c.valid_T_c12 else 0
         v_o = 1 if ok and c.valid_T_o else 0
+        v_l = 1 if ok and c.valid_T_L else 0
         if not finite:          # never put NaN/inf on the bus: zeros, marked invalid
             T_c = T_c if isfinite(T_c) else 0.0
             T_c1 = T_c1 if isfinite(T_c1) else 0.0
@@ -516,7 +517,7 @@ class Pipeline:
             T_o = T_o if isfinite(T_o) else 0.0
             T_L = T_L if isfinite(T_L) else 0.0
         # out-of-range values saturate at the DBC limits (counted: saturations())
-        self.out.estimate(t_us, v_c, v_o, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L, v_s)
+        self.out.estimate(t_us, v_c, v_o, c.last_k & 0xFF, T_c, T_c1, T_c2, T_o, T_L, v_s, v_l)
         self.n_frames_tx += 2
         if self.out.bounds is not None:     # issue 13: the 1-sigma bounds of the same step
             self.bounds.update_from(c, valid == 1)

@@ -43,7 +43,7 @@ TRUTH_CLUTCH, TRUTH_DRIVELINE = "SimTruthClutch", "SimTruthDriveline"
 EST_FIELDS = ("t", "step", "valid", "T_c", "T_c1", "T_c2", "T_o", "T_L")
 #: each frame's own flags (valid = all): ClutchTorqueEst.EstimateValid, OutputTorqueEst.OutputEstValid,
 #: ClutchTorqueEst.SplitEstValid (T_c1, T_c2; EstimateValid on an output DBC without it)
-FRAME_VALID_FIELDS = ("valid_c", "valid_o", "valid_s")
+FRAME_VALID_FIELDS = ("valid_c", "valid_o", "valid_s", "valid_l")
 #: bytes of a candump log read per block
 BLOCK = 1 << 22
 #: bytes of a block scanned before the kernel's output is written (whole lines): the output frames of a
@@ -124,7 +124,8 @@ class EstimateCollector:
             if self.sink is not None:
                 self.sink(row)
             if self.keep:
-                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"], v_s)):
+                v_l = o.get("LoadEstValid", o["OutputEstValid"])
+                for col, v in zip(self.cols, row + (c["EstimateValid"], o["OutputEstValid"], v_s, v_l)):
                     col.append(v)
         elif aid == self.status_id and self.keep:
             self.state_t.append(t)

@@ -32,7 +32,7 @@ cdef class Observer:
     cdef public tuple required
     cdef public double settle_time
     cdef public double T_c, T_c1, T_c2, T_o, T_L, omega_t_hat, omega_o_hat, omega_w_hat
-    cdef public bint ok, ok_c, ok_o, ok_s, has_out, has_gears
+    cdef public bint ok, ok_c, ok_o, ok_s, ok_L, has_out, has_gears
     cpdef void clear_output(self)
     cpdef void reset(self)
     cpdef void step(self, Measurements meas, double dt)

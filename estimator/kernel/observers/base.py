@@ -20,7 +20,7 @@ loop). On entry ``meas.t`` / ``meas.k`` are the step *before* the first coasted 
 
 ``ok`` is the observer's own opinion (e.g. gear state usable), ``ok_c`` / ``ok_o`` its convergence per
 output (T_c and the split / T_o and T_L: innovations, residuals, covariance), ``ok_s`` the split's own on
-top of ``ok_c`` (T_c1/T_c2 consistent with their constraint); the core combines them with
+top of ``ok_c`` (T_c1/T_c2 consistent with their constraint), ``ok_L`` the load torque's on top of ``ok_o``; the core combines them with
 input freshness and settling time into ``Estimate.valid_c`` / ``valid_o``. While an input is stale the core
 keeps stepping the observer (it must predict, and correct only on what arrives), flagged invalid.
 
@@ -186,6 +186,7 @@ class Observer:
         self.ok = False
         self.ok_c = self.ok_o = True    # no opinion per output unless the variant has one
         self.ok_s = True                # the split T_c1/T_c2 on top of ok_c (improved: its constraint)
+        self.ok_L = True                # the load torque T_L on top of ok_o (improved: its mass term)
 
     def reset(self) -> None:
         """Forget all state; the next ``step`` re-initialises from the measurements."""

@@ -34,7 +34,7 @@ cdef class ImprovedObserver(Observer):
     cdef public double _t_ref_last, _t_L_last
     cdef public double b_sxx, b_sxy, t_L, res_mag, settle_o, t_init, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
     cdef public int n_uio_min
-    cdef public double claim_frac, claim_floor, peak_1, peak_2
+    cdef public double claim_frac, claim_floor, peak_1, peak_2, load_mass_tol, peak_L, a_L
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
     # adaptation (issue 13)

@@ -151,6 +151,10 @@ class ImprovedObserver(Observer):
         # largest of it claimed so far (its scale), at least claim_floor
         self.claim_frac, self.claim_floor = va.claim_fraction, va.claim_floor
         self.peak_1 = self.peak_2 = 0.0
+        # what a valid T_L claims (_validity, ok_L): eq. (22)'s J_v domega_w with the car's mass known only to
+        # load_mass_tolerance (passengers, cargo) must stay within the claim of T_L's own scale
+        self.load_mass_tol = va.load_mass_tolerance
+        self.peak_L = 0.0
         self.n_uio_min = 3          # UIO corrections after (re)initialisation before T_c is claimed
         # from a start or reset T_o is claimed no earlier than the twist loop's designed 2 % settling: its
         # residual cannot see an error of the reference itself (T_c_hat, J_o domega_o at a launch), which
@@ -249,6 +253,7 @@ class ImprovedObserver(Observer):
         self.t_beta = 0.0         # time the bias has been learning (s)
         self.b_sxx = self.b_sxy = 0.0   # its forgetting least-squares sums
         self.t_L = 0.0            # time the load torque has been averaging (s)
+        self.a_L = 0.0            # domega_w as it is in T_L (the same filter): its inertia term is J_v a_L
         self.n_uio = 0            # UIO corrections since initialisation
         self.res_o = 0.0          # low-passed twist-loop residual T_ref - T_o_hat (N m), signed
         self.res_mag = 0.0        # ... and its magnitude (with res_o: gates the wheel-speed bias)
@@ -451,7 +456,9 @@ class ImprovedObserver(Observer):
                 self.t_L += h
                 g = h / self.t_L
                 g2 = h * self.w_L
-                self.T_L += min(1.0, g if g > g2 else g2) * (target - self.T_L)
+                g = min(1.0, g if g > g2 else g2)
+                self.T_L += g * (target - self.T_L)
+                self.a_L += g * (self.b_ww - self.a_L)
             if self.adapt_on:
                 self._adapt_road(meas, t, h)
 
@@ -654,6 +661,7 @@ class ImprovedObserver(Observer):
             else 0.0
         self.dth = (T_in - self.b_o * self.tw_rate) / self.k_o
         self.T_L = T_in
+        self.a_L = 0.0
         self.res_o = 4.0 * (self.res_abs + self.res_rel * abs(T_in))   # not converged until shown
         self.res_mag = self.res_o
         self.ok_o_state = False
@@ -720,6 +728,17 @@ class ImprovedObserver(Observer):
                                 self.b_oo)
             claim = self.claim_frac * (self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
             self.ok_s = abs(u1 - self.T_c1) <= (claim if claim > self.claim_floor else self.claim_floor)
+        # the load torque (ok_L, on top of ok_o): T_L = T_o - J_v domega_w (eq. 22) with J_v = m r_w^2 of the
+        # calibration's mass; the car's may differ by load_mass_tolerance, so the inertia term's share of
+        # T_L is uncertain by that much: T_L is claimed only while that stays within the claim of its scale
+        # (the largest |T_L| with T_o converged so far), at least claim_floor
+        a = self.T_L if self.T_L >= 0.0 else -self.T_L
+        if self.ok_o and a > self.peak_L:
+            self.peak_L = a
+        claim = self.claim_frac * self.peak_L
+        a = self.a_L if self.a_L >= 0.0 else -self.a_L
+        self.ok_L = self.ok_o and self.load_mass_tol * self.J_v * a <= (claim if claim > self.claim_floor
+                                                                         else self.claim_floor)
         if self.ok_c and self.ok_s:     # the scale of each clutch: the largest torque claimed of it so far
             a = abs(self.T_c1)
             if a > self.peak_1:
