@@ -7,13 +7,16 @@ from .split cimport split_pair
 from .turbine cimport ConverterMap
 from .uio cimport LumpedClutchUIO
 
-cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR, G
+cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR, G, GAP_PERIODS
 
 cdef class Track:
-    cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0
-    cdef public long long n
-    @cython.locals(s=double, h=double)
-    cpdef void add(self, double ts, double y)
+    cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0, g1, raw, raw0, period, k_tot, scatter
+    cdef public long long n, n_far
+    @cython.locals(P=double, d=double, k=double, pred=double, e=double, a=double, t=double)
+    cdef double _time(self, double st)
+    cdef double _restart(self, double st)
+    @cython.locals(s=double, h=double, ts=double)
+    cpdef void add(self, double st, double y)
     cpdef double at(self, double t)
 
 cdef class ImprovedObserver(Observer):
@@ -25,7 +28,7 @@ cdef class ImprovedObserver(Observer):
     cdef public LumpedClutchUIO uio
     cdef public double w_c, z_c, w_L, e_clip, w_beta, w_low, w_low_loop, slip_lock, beta_max, ecu_rate
     cdef public double kappa_lim, sr_max_ecu, w_ecu, w_ecu_c, ecu_rate_coast, kappa_lim_c, coast_iw2
-    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w, settle_uio, h_min
+    cdef public double d_pt, d_w, slope_alpha_pt, slope_alpha_w, settle_uio, h_min, g_stamp
     cdef public int track_mask
     cdef public bint freeze_in_shift, use_ecu, init, low, shifting, mode_ok
     cdef public Track tr_e, tr_t, tr_s1, tr_s2, tr_o, tr_w
@@ -42,6 +45,13 @@ cdef class ImprovedObserver(Observer):
     cdef public EngineTorqueBias ecu_ad
     cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r, ad_s_gain, ad_s_map, ad_s_stiff
     cdef public RoadLoad road
+    # engine-side balance fused with the map (_fused_pump)
+    cdef public bint fusion
+    cdef public double s_map, s_map_c, s_gain, s_bias, s_inertia, ecu_lag, s_lag, s_sr, s_time, fuse_rate
+    cdef public double a_lag, d_p, w_fuse
+    cdef public long long n_fuse
+    @cython.locals(je=double, a=double, g=double, e_sr=double, vm=double, dl=double, ve=double, w=double)
+    cdef double _fused_pump(self, double T_p_map, double acc_e, double T_ecu, double h, double s_m, double dsr)
     cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
     @cython.locals(v=cython.p_double, road=RoadLoad, pb=double, a=double, vv=double, y=double, r=double, ax=double)
     cdef void _adapt_road(self, Measurements meas, double t, double h)
@@ -71,7 +81,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
     @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
-                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list,
+                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, dsr=double, s_m=double, k=double, s_k=double,
                    g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
     cdef double _turbine_torque(self, double t, double* v, double h)
     @cython.locals(n=list, m=int, i=int)

@@ -73,6 +73,8 @@ GAP_FACTOR = 5.0
 BETA_PRIOR_TIME = 0.3
 #: twist-loop residual (in validity bands) beyond which the twist is re-seeded from eq. (21)
 RESEED_FACTOR = 8.0
+#: an interval longer than this many sender periods restarts a track's stamp filter at the stamp (a gap)
+GAP_PERIODS = 20.0
 #: which clutch carries T_c (ImprovedObserver.mode_kind)
 MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT = 0, 1, 2, 3
 
@@ -84,18 +86,70 @@ class Track:
     made a slope of 0.026 rad/s / 10 us and T_o jump to 14.5 kN m): a sample closer than that to the last
     one takes the one before it as the base, or leaves the slope as it is. A sample stamped before the
     last one (a late frame) is older news and is not taken (the track never moves back in time).
+
+    Receive-stamp jitter (``g_stamp`` > 0): a frame is stamped when it is received, late by a buffering
+    delay that varies from frame to frame (up to several periods in bursts), while its sender samples on a
+    clock. The sample time ``ts`` is then the stamp through a phase-locked loop on the sender's period
+    (the mean interval since the loop's start; phase gain g): it follows the stamps' mean offset (a fixed
+    latency, compensated as before by ``delay``) but not their scatter, which a difference quotient over
+    10 ms would turn into slopes off by the jitter's share of the interval. It is never later than the
+    stamp (the sample was taken before it was received); an interval over 2.5 periods counts the periods it
+    spans (a lost frame), one over GAP_PERIODS restarts the loop at the stamp.
     """
 
-    def __init__(self, alpha: float, delay: float, h_min: float):
+    def __init__(self, alpha: float, delay: float, h_min: float, g_stamp: float = 0.0):
         self.alpha, self.delay, self.h_min = alpha, delay, h_min
+        self.g1 = g_stamp
         self.ts = self.y = self.slope = 0.0
         self.ts0 = self.y0 = 0.0        # the sample before the last
+        self.raw = self.raw0 = 0.0      # the last stamp and the first one
+        self.period = 0.0               # the sender's period (stamp filter): mean interval since raw0 ...
+        self.k_tot = 0.0                # ... over this many periods
+        self.scatter = 0.0              # mean |stamp - predicted| (low-passed)
+        self.n_far = 0                  # stamps in a row more than 3 periods off the prediction
         self.n = 0
 
-    def add(self, ts: float, y: float) -> None:
+    def _time(self, st: float) -> float:
+        """The sample time of a frame stamped st (the stamp filter; st itself when it is off)."""
+        if self.g1 <= 0.0:
+            return st
+        d = st - self.ts
+        P = self.period
+        k = 1.0
+        if P > 0.0 and d > 2.5 * P:
+            k = float(int(d / P + 0.5))
+            if k > GAP_PERIODS:
+                return self._restart(st)
+            if self.scatter > 0.25 * P:     # stamps that scatter by periods: a late frame, not a lost one
+                k = 1.0
+        self.k_tot += k
+        if self.k_tot < 3.0:
+            self.period = (st - self.raw0) / self.k_tot
+            return st
+        pred = self.ts + k * P
+        e = st - pred
+        a = e if e >= 0.0 else -e
+        self.scatter += 0.05 * (a - self.scatter)
+        self.n_far = self.n_far + 1 if a > 3.0 * P else 0
+        if self.n_far >= 3:                 # the sender's rate changed: learnt afresh
+            return self._restart(st)
+        t = pred + self.g1 * e
+        self.period = (st - self.raw0) / self.k_tot
+        if t > st:
+            t = st
+        if t < self.ts:
+            t = self.ts
+        return t
+
+    def _restart(self, st: float) -> float:
+        self.raw0, self.k_tot, self.n_far, self.scatter = st, 0.0, 0, 0.0
+        return st
+
+    def add(self, st: float, y: float) -> None:
         if self.n:
-            if ts < self.ts:
+            if st < self.raw:
                 return
+            ts = self._time(st)
             h = ts - self.ts
             if h >= self.h_min and h > 0.0:
                 s = (y - self.y) / h
@@ -105,6 +159,10 @@ class Track:
                 s = self.slope
             self.slope += self.alpha * (s - self.slope) if self.n > 1 else s
             self.ts0, self.y0 = self.ts, self.y
+        else:
+            ts = st
+            self.raw0 = st
+        self.raw = st
         self.ts, self.y = ts, y
         self.n += 1
 
@@ -173,6 +231,17 @@ class ImprovedObserver(Observer):
         self.w_ecu_c = s_c * s_c / (s_c * s_c + s_e * s_e) if s_c + s_e > 0 else 0.0
         self.ecu_rate_coast = im.ecu_rate_coast
         self.kappa_lim_c = im.kappa_limit_coast
+        # engine-side balance fused with the map (eq. 1 with eq. 8), each weighted by its own variance
+        self.fusion = bool(im.ecu_fusion)
+        self.s_map, self.s_map_c = s_m, s_c
+        self.s_gain = s_e
+        self.s_bias = im.ecu_bias_uncertainty
+        self.s_inertia = im.ecu_inertia_uncertainty
+        self.ecu_lag = im.ecu_lag
+        self.s_lag = im.ecu_lag_uncertainty
+        self.s_sr = im.map_speed_ratio_uncertainty
+        self.s_time = im.map_timing_uncertainty
+        self.fuse_rate = im.ecu_fusion_rate
         # coast-branch scale learnt per speed-ratio node (the map's error there is one of shape, not a
         # single scale): the calibration's SR nodes >= 1, continued at its last spacing up to SR 2
         sr_c = [s for s in self.tc.nodes() if s >= 1.0] or [1.0]
@@ -202,6 +271,7 @@ class ImprovedObserver(Observer):
         self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
         self.slope_alpha_pt, self.slope_alpha_w = im.slope_filter_powertrain, im.slope_filter_wheels
         self.h_min = im.slope_min_interval
+        self.g_stamp = im.stamp_filter
         self.reset()
 
     def configure(self, bus, has_out: bool, has_gears: bool) -> None:
@@ -229,8 +299,8 @@ class ImprovedObserver(Observer):
         self.uio.reset()
         self.conv.restart()         # adaptation: the open-loop twist restarts, what was learnt is kept
         self.road.restart()
-        self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min) for _ in range(N_TRACKS - 1)]
-        self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min))
+        self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min, self.g_stamp) for _ in range(N_TRACKS - 1)]
+        self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min, self.g_stamp))
         self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
             self.tr[OMEGA_S2]
         self.tr_o, self.tr_w = self.tr[OMEGA_OUT], self.tr[TR_WHEEL]
@@ -262,6 +332,10 @@ class ImprovedObserver(Observer):
         self.kappa_ecu = 1.0      # what the ECU torque alone says
         self.kappa_c = self.kappa_ecu_c = 1.0   # the same for the coast branch (SR > 1), at the last point
         self.kappa_ecu_cn = [1.0] * len(self.sr_c)   # ... per coast SR node (what the ECU says there)
+        self.a_lag = 0.0          # the map's engine torque T_p,map + J_e domega_e through the ECU's lag
+        self.d_p = 0.0            # the ECU's view of the map's pump-torque error (low-passed)
+        self.w_fuse = 0.0         # the ECU's weight at the last point
+        self.n_fuse = 0           # ECU samples fused since the (re)start
         self.T_L = 0.0
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
         self._J_o_now = self.J_o[0]
@@ -510,7 +584,7 @@ class ImprovedObserver(Observer):
         self.tc.point(w_e, w_t)
         T_p_map, TR, sr = self.tc.T_p, self.tc.TR, self.tc.SR
         coast = sr > 1.0
-        if self.use_ecu and abs(te.slope) < 400.0 and (self.mode_kind == MODE_CLUTCH1
+        if not self.fusion and self.use_ecu and abs(te.slope) < 400.0 and (self.mode_kind == MODE_CLUTCH1
                                                        or self.mode_kind == MODE_CLUTCH2):
             T_ecu = v[T_E_ECU]
             T_p_ecu = T_ecu - self.J_e * te.slope          # eq. (1)
@@ -537,8 +611,17 @@ class ImprovedObserver(Observer):
                 self.kappa_ecu += min(1.0, h * self.ecu_rate) * (r - self.kappa_ecu)
                 # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
                 self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
+        s_m = self.s_map_c if coast else self.s_map
         if self.adapt_on:           # adaptation: kappa(SR) learnt from the output side
-            return self.conv.kappa(sr) * T_p_map * TR
+            k = self.conv.kappa(sr)
+            if not self.fusion:
+                return k * T_p_map * TR
+            T_p_map = k * T_p_map   # the learnt map, as uncertain as kappa there (at most the map's prior)
+            s_k = self.conv.sigma_at(sr)
+            s_m = s_k if s_k < s_m else s_m
+        if self.fusion:
+            dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
+            return TR * self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
         if coast:                   # the coast scale at this operating point
             i, w = self._coast_node(sr)
             kn = self.kappa_ecu_cn
@@ -546,6 +629,43 @@ class ImprovedObserver(Observer):
             self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
             return self.kappa_c * T_p_map * TR
         return self.kappa * T_p_map * TR
+
+    def _fused_pump(self, T_p_map: float, acc_e: float, T_ecu: float, h: float, s_m: float, dsr: float) -> float:
+        """T_p from the converter map (eq. 8) and the engine-side balance (eq. 1, J_e domega_e = T_e - T_p with
+        the ECU's T_e), each weighted by the inverse of its variance at this operating point.
+
+        The ECU's torque lags the engine (its filter and the frame's latency), the speeds do not: the map's
+        engine torque a = T_p,map + J_e domega_e goes through the same first-order lag (ecu_lag) before it
+        is compared, so r = T_e,ecu - lag(a) is the ECU's view of the map's error (plus the ECU's own gain
+        and bias, and J_e's error times domega_e), low-passed at fuse_rate. T_p = T_p,map + w r with
+        w = var_map / (var_map + var_ecu):
+          var_map = (s_map T_p,map)^2 + ((s_sr + s_time |dSR/dt|) dT_p/dSR)^2
+                    (the car's own curve; the speed ratio's error from the speeds' timing, steep near coupling)
+          var_ecu = (s_gain T_e,ecu)^2 + s_bias^2 + (s_J J_e domega_e)^2 + (s_lag (a - lag(a)))^2
+        so the ECU leads where the engine is steady and the map is steep or uncertain (near coupling, coast),
+        the map where the engine accelerates fast (inertia phases: J_e's error) or the torque moves (lag)."""
+        if not (self.use_ecu and T_ecu == T_ecu):
+            self.w_fuse = 0.0
+            return T_p_map
+        je = self.J_e * acc_e
+        a = T_p_map + je
+        if self.n_fuse == 0:
+            self.a_lag = a
+            self.d_p = T_ecu - a
+        else:
+            g = 1.0 - exp(-h / self.ecu_lag) if self.ecu_lag > 0.0 else 1.0
+            self.a_lag += g * (a - self.a_lag)
+            g = h * self.fuse_rate
+            self.d_p += (g if g < 1.0 else 1.0) * (T_ecu - self.a_lag - self.d_p)
+        self.n_fuse += 1
+        e_sr = self.s_sr + self.s_time * (dsr if dsr >= 0.0 else -dsr)
+        vm = s_m * s_m * T_p_map * T_p_map + (e_sr * self.tc.dT_p) ** 2
+        dl = a - self.a_lag
+        ve = ((self.s_gain * T_ecu) ** 2 + self.s_bias * self.s_bias + (self.s_inertia * je) ** 2
+              + (self.s_lag * dl) ** 2)
+        w = vm / (vm + ve) if vm + ve > 0.0 else 0.0
+        self.w_fuse = w
+        return T_p_map + w * self.d_p
 
     def _open_twist(self, t: float, d_th: float) -> None:
         """The adaptation's open-loop twist on the raw wheel speed, from the anchor to t: d_th - dth less

@@ -6,7 +6,7 @@ cdef class ConverterMap:
     cdef double tr[MAX_NODES]
     cdef double cap[MAX_NODES]
     cdef public int n
-    cdef public double scale, omega_min, T_p, T_t, TR, SR
+    cdef public double scale, omega_min, T_p, T_t, TR, SR, dT_p
     @cython.locals(lo=int, hi=int, mid=int, sr=cython.p_double)
     cpdef int index(self, double s)
     @cython.locals(i=int, w=double, sr=cython.p_double)

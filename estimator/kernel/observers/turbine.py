@@ -34,8 +34,8 @@ class ConverterMap:
             self.cap[i] = float(tc.capacity[i])
         self.scale = scale          # multiplicative capacity correction
         self.omega_min = omega_min  # rad/s: below this engine speed the map gives no torque
-        # results of the last point() / turbine()
-        self.T_p = self.T_t = self.TR = self.SR = 0.0
+        # results of the last point() / turbine(); dT_p: d(T_p)/d(SR) at the point of point() (N m per unit SR)
+        self.T_p = self.T_t = self.TR = self.SR = self.dT_p = 0.0
 
     def index(self, s: float) -> int:
         """bisect_right(sr, s) - 1 for sr[0] < s < sr[-1] (the segment of s)."""
@@ -80,23 +80,24 @@ class ConverterMap:
     def point(self, omega_e: float, omega_t: float) -> None:
         """self.T_p (scale 1), self.TR, self.SR at one operating point, one table search."""
         if not omega_e > self.omega_min:
-            self.T_p, self.TR, self.SR = 0.0, self.tr[0], 0.0
+            self.T_p, self.TR, self.SR, self.dT_p = 0.0, self.tr[0], 0.0, 0.0
             return
         s = omega_t / omega_e
         n_e = omega_e * RPM_PER_RAD_S
         self.SR = s
         sr = self.sr
         if s <= sr[0]:
-            self.T_p, self.TR = self.cap[0] * n_e * n_e, self.tr[0]
+            self.T_p, self.TR, self.dT_p = self.cap[0] * n_e * n_e, self.tr[0], 0.0
             return
         if s >= sr[self.n - 1]:
-            self.T_p, self.TR = self.cap[self.n - 1] * n_e * n_e, self.tr[self.n - 1]
+            self.T_p, self.TR, self.dT_p = self.cap[self.n - 1] * n_e * n_e, self.tr[self.n - 1], 0.0
             return
         i = self.index(s)
         w = (s - sr[i]) / (sr[i + 1] - sr[i])
         cap, tr = self.cap, self.tr
         self.T_p = (cap[i] + w * (cap[i + 1] - cap[i])) * n_e * n_e
         self.TR = tr[i] + w * (tr[i + 1] - tr[i])
+        self.dT_p = (cap[i + 1] - cap[i]) / (sr[i + 1] - sr[i]) * n_e * n_e
 
     def turbine(self, omega_e: float, omega_t: float) -> None:
         """self.T_p (with scale) and self.T_t of eq. (8) for measured engine and turbine speed (rad/s)."""
