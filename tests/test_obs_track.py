@@ -10,9 +10,9 @@ import math
 import numpy as np
 import pytest
 
-from kernel_util import both
+from estimator.kernel.observers import improved
 
-MODS = both("estimator.kernel.observers.improved")
+MODS = [("imported", improved)]     # (compiled when built; tests/test_kernel_replay.py holds compiled == plain)
 
 
 def jittered_stamps(sigma: float, n: int = 600, period: float = 0.010, seed: int = 3):
