@@ -1,5 +1,5 @@
 cimport cython
-from libc.math cimport exp
+from libc.math cimport exp, sqrt
 from estimator.kernel._contract cimport *
 from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
 from .base cimport Measurements, Observer

@@ -39,7 +39,7 @@ except ModuleNotFoundError:            # plain Python without Cython installed
     from dbc import _cython_shim as cython
 
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, improved.pxd)
-    from math import exp
+    from math import exp, sqrt
 
     from estimator.kernel.contract import (A_X, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
                                            OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
@@ -616,9 +616,13 @@ class ImprovedObserver(Observer):
             k = self.conv.kappa(sr)
             if not self.fusion:
                 return k * T_p_map * TR
-            T_p_map = k * T_p_map   # the learnt map, as uncertain as kappa there (at most the map's prior)
+            # the learnt map, as uncertain as kappa there and its level (the output side reads torque through
+            # the shaft's stiffness: ConverterScales.level), at most the map's prior
             s_k = self.conv.sigma_at(sr)
-            s_m = s_k if s_k < s_m else s_m
+            if s_k < LEARNT_SHARE * self.conv.sigma0:     # applied only where the node has learnt
+                T_p_map = k * T_p_map
+                s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
+                s_m = s_k if s_k < s_m else s_m
         if self.fusion:
             dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
             return TR * self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
