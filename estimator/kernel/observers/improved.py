@@ -24,11 +24,12 @@ What it changes against ``paper`` (docs/observers.md has the equations and the m
    of its slip); a released one carries nothing. Outside a shift the current gear's clutch carries all
    of T_c; in a shift, if only one of the pair can carry it carries all (inertia phase), if both can
    (torque phase of an up- or downshift) eqs. (16)-(17) with J_o, both constrained to [0, T_c].
-6. **ECU engine torque** (eq. 1): T_p,ECU = T_e_ecu - J_e domega_e gives a capacity ratio for the
-   converter map (eq. 8), fused with the map by inverse-variance weighting (slow, rate-limited), so a
-   converter-map error does not pass 1:1 into T_c. The coast branch (SR > 1) has its own scale, learnt
-   per speed-ratio node: its map error is one of shape, so a scale learnt at idle must not be applied
-   to a rev-matching blip at another SR.
+6. **Pump torque fused from the map and the engine balance** (eq. 8 with eq. 1): T_p,map = C(SR) n_e^2
+   and the ECU's view of its error, r = T_e,ecu - lag(T_p,map + J_e domega_e) (low-passed), combined as
+   T_p = T_p,map + w r with w = var_map / (var_map + var_ecu) at each operating point (_fused_pump): the
+   ECU leads where the engine is steady and the map uncertain (near coupling, coast), the map where the
+   engine accelerates (J_e's error) or the torque moves (the ECU's lag). ``ecu_fusion = false``: the
+   former capacity scale learnt slowly from the ECU (per SR node on the coast branch).
 7. **T_L** = T_o_hat - J_v domega_w (eq. 22), low-passed.
 """
 from __future__ import annotations
@@ -578,7 +579,9 @@ class ImprovedObserver(Observer):
         return True
 
     def _turbine_torque(self, t: float, v, h: float) -> float:
-        """T_t of eq. (8) at time t; adapts the capacity scale kappa from the ECU torque (eq. 1)."""
+        """T_t of eq. (8) at time t: TR times the pump torque fused from the map and the engine balance
+        (eq. 1, _fused_pump), the map being the learnt kappa(SR) C n_e^2 where the adaptation has learnt it;
+        ecu_fusion = false: the former capacity scale kappa learnt slowly from the ECU torque."""
         te, tt = self.tr_e, self.tr_t
         w_e, w_t = te.at(t), tt.at(t)       # t is a physical (delay-compensated) time
         self.tc.point(w_e, w_t)
