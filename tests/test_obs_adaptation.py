@@ -93,13 +93,12 @@ def test_converter_scale_converges_to_the_plants_capacity(runs, k_level):
 @pytest.mark.parametrize("k_level", [0.15, -0.15])
 def test_T_c_error_on_an_off_converter_close_to_the_nominal_map_error(runs, k_level):
     """Issue 13 goal: T_c within 1.3x its nominal-map error after 60 s of mixed driving (here: over the
-    second half of the drive). Without adaptation the engine-balance fusion (improved, [improved] ecu_fusion)
-    already takes most of the map's error out: 1.41x / 0.57x (the former scale-only estimator: 3.3-3.5x)."""
+    second half of the drive); without adaptation it is 3.3-3.5x."""
     nominal = nrmse(runs[0.0]["res"], runs[0.0][True][1], "T_c")
     off = nrmse(runs[k_level]["res"], runs[k_level][False][1], "T_c")
     on = nrmse(runs[k_level]["res"], runs[k_level][True][1], "T_c")
     assert on <= 1.3 * nominal              # measured 1.24x (+15 %) / 0.74x (-15 %)
-    assert off <= 1.5 * nominal             # measured 1.41x / 0.57x (fusion on, adaptation off)
+    assert off >= 3.0 * nominal             # measured 3.3x / 3.4x: the error the adaptation removes
     # the nominal car loses a little by it (measured 3.23 % vs 2.86 % without: the level rho is fused
     # with the ECU's, biased by +6 %)
     assert nominal <= 1.2 * nrmse(runs[0.0]["res"], runs[0.0][False][1], "T_c")
@@ -211,16 +210,13 @@ def road_runs():
 @pytest.mark.parametrize("case", ROAD_CASES)
 def test_mass_and_grade_after_60_s(road_runs, case):
     """Mass +-25 %, grade +-6 % (the estimator's calibration: 1600 kg, flat): after 60 s of mixed driving the
-    mass within 11 % (goal 5 %), the grade within 1 % (goal 0.5 %; s - f_r with the nominal f_r without the
-    accelerometer). The road load reads T_o, whose eq. (21) reference is T_c: on this car (nominal converter,
-    ECU gain 1.06, +4 N m) the engine-balance fusion carries part of the ECU's +6 % into T_c, and the mass
-    came out up to +10.2 % (case 0.75 / +6 %), the grade up to 0.93 points off; with the map alone (the
-    former estimator, exact on this converter) -1.3 .. +6.0 % and 0.13-0.68 points."""
+    mass within 7 % (goal 5 %; measured -1.3 .. +6.0 %), the grade within 0.7 % (goal 0.5 %; measured 0.27-0.60
+    percentage points from the accelerometer, 0.13-0.68 without it: s - f_r with the nominal f_r)."""
     m, sin_g, acc, no_acc = road_runs[case]
     for core, have in ((acc, True), (no_acc, False)):
         rl = core.observer.road
-        assert rl.mass() == pytest.approx(m, rel=0.11), have
-        assert abs(rl.grade(have) - sin_g) < 0.010, have
+        assert rl.mass() == pytest.approx(m, rel=0.07), have
+        assert abs(rl.grade(have) - sin_g) < 0.007, have
         assert rl.sigma_mass() < 0.06 * m          # the filter's own 1-sigma (measured 1.3-4.3 %)
     assert acc.observer.road.mass() == no_acc.observer.road.mass()   # the accelerometer is the grade's only
 

@@ -28,8 +28,8 @@ What it changes against ``paper`` (docs/observers.md has the equations and the m
    and the ECU's view of its error, r = T_e,ecu - lag(T_p,map + J_e domega_e) (low-passed), combined as
    T_p = T_p,map + w r with w = var_map / (var_map + var_ecu) at each operating point (_fused_pump): the
    ECU leads where the engine is steady and the map uncertain (near coupling, coast), the map where the
-   engine accelerates (J_e's error) or the torque moves (the ECU's lag). ``ecu_fusion = false``: the
-   former capacity scale learnt slowly from the ECU (per SR node on the coast branch).
+   engine accelerates (J_e's error) or the torque moves (the ECU's lag). Opt-in (``ecu_fusion``; the
+   packaged false): a capacity scale learnt slowly from the ECU (per SR node on the coast branch).
 7. **T_L** = T_o_hat - J_v domega_w (eq. 22), low-passed.
 """
 from __future__ import annotations
@@ -234,7 +234,7 @@ class ImprovedObserver(Observer):
         self.kappa_lim_c = im.kappa_limit_coast
         # engine-side balance fused with the map (eq. 1 with eq. 8), each weighted by its own variance
         self.fusion = bool(im.ecu_fusion)
-        self.s_map, self.s_map_c = s_m, s_c
+        self.s_map, self.s_map_c = im.fusion_map_uncertainty, im.fusion_map_uncertainty_coast
         self.s_gain = s_e
         self.s_bias = im.ecu_bias_uncertainty
         self.s_inertia = im.ecu_inertia_uncertainty
