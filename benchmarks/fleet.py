@@ -265,7 +265,7 @@ def format_goals(gs: list[dict]) -> str:
                                                    "estimate in a window")
         elif g["unit"] == "x":
             txt = "—" if a is None else f"{a:.2f} x"
-            off = "" if g["met"] or a is None else f"{a / lim:.2f} x too high"
+            off = "" if g["met"] or a is None else f"{a / lim:.2f} x the goal"
         else:
             txt = str(a)
             off = "" if g["met"] else f"{a} intervals"
