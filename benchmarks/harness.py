@@ -93,6 +93,18 @@ def estimates_dict(ests: Sequence[Any]) -> dict[str, np.ndarray]:
     return d
 
 
+def advance_before_each(core, meas: Sequence[tuple[float, str, float]]) -> list:
+    """Feed ``meas`` (time order) to ``core``, advancing it up to each new sample time's predecessor before
+    that time's samples go in, and to the last one at the end; returns every step's Estimate."""
+    out, t_prev = [], meas[0][0]
+    for t, name, value in meas:
+        if t > t_prev:
+            out += core.advance(t_prev)
+            t_prev = t
+        core.update(name, t, value)
+    return out + core.advance(t_prev)
+
+
 def run_estimator(meas: Sequence[tuple[float, str, float]], cal, variant: str, dt: float = 1e-3,
                   t_end: float | None = None) -> dict[str, np.ndarray]:
     """Feed canonical measurements to a fresh EstimatorCore in time order; advance after each

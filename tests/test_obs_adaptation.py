@@ -47,14 +47,10 @@ def drive(k_level: float):
 
 def run(meas, cal):
     """(core, every step's estimate), advancing up to each sample's predecessor (as the service does)."""
+    from benchmarks import harness
+
     core = EstimatorCore(cal, "improved")
-    out, t_prev = [], meas[0][0]
-    for t, name, value in meas:
-        if t > t_prev:
-            out += core.advance(t_prev)
-            t_prev = t
-        core.update(name, t, value)
-    return core, out + core.advance(t_prev)
+    return core, harness.advance_before_each(core, meas)
 
 
 def nrmse(res, est, signal, t_from=30.0):

@@ -39,14 +39,9 @@ def drive(k_level: float, scenario: str, **kw):
 
 def t_c_error(res, meas, cal, t0: float, t1: float) -> float:
     """RMS error of the valid T_c estimates in [t0, t1] over the drive's peak |T_c| (truth T_c1 + T_c2)."""
-    core = EstimatorCore(cal, "improved")
-    out, t_prev = [], meas[0][0]
-    for t, name, value in meas:
-        if t > t_prev:
-            out += core.advance(t_prev)
-            t_prev = t
-        core.update(name, t, value)
-    out += core.advance(t_prev)
+    from benchmarks import harness
+
+    out = harness.advance_before_each(EstimatorCore(cal, "improved"), meas)
     tt = np.asarray(res.t)
     tc = np.asarray(res["T_c1"]) + np.asarray(res["T_c2"])
     e = [(x.t, x.T_c) for x in out if x.valid and t0 <= x.t <= t1]
