@@ -38,9 +38,8 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from benchmarks import fleet as fleet_bench  # noqa: E402
-from benchmarks import harness  # noqa: E402
+from benchmarks import fleet_bounds, harness  # noqa: E402
 
-PARAM_MSG = "ParameterEst"
 #: learnt parameter -> (bus signal, valid bit, bus value -> the unit of the table)
 PARAMS = {
     "mass_pct": ("VehicleMassEst", "MassValid"),
@@ -71,33 +70,6 @@ def car_truth(car, scenario) -> dict:
             # calibration's (nominal) one, ω_w,meas = (1 + β) ω_w
             "wheel_pct": 100.0 * ((1.0 + float(np.mean(prof.wheel_scale_error))) * car.params.r_w
                                   / default_params().r_w - 1.0)}
-
-
-def last_parameters(out_log: Path, codec, frame_id: int) -> dict | None:
-    import can
-
-    last = None
-    with can.CanutilsLogReader(str(out_log)) as reader:
-        for m in reader:
-            if m.arbitration_id == frame_id:
-                last = bytes(m.data)
-    return None if last is None else codec.decode(frame_id, last)
-
-
-def replay(log: Path, adapt: bool):
-    """(estimates, truth, last ParameterEst values) of `improved` with/without adaptation."""
-    from estimator.kernel.pipeline import Pipeline
-    from estimator.service.replay import run_replay
-    from estimator.service.setup import load_setup
-
-    s = load_setup(None, {"estimator": {"variant": "improved"}})
-    cal = harness.with_adaptation(s.calibration, adapt)
-    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
-    with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
-        out = Path(d) / "est.log"
-        res = run_replay([str(log)], p, collect=True, out_path=str(out))
-        params = last_parameters(out, s.out_codec, s.out_codec.message(PARAM_MSG).frame_id)
-    return res.estimates, res.truth, params
 
 
 def tc_error(truth: dict, est: dict, settle: float) -> float:
@@ -135,11 +107,12 @@ def run_car(job: dict) -> dict:
     with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
         log = Path(d) / "drive.log"
         harness.write_bus_log(res, car.profile, fleet_bench.sensor_seed(seed, "random"), log)
-        for name, adapt in (("off", False), ("on", True)):
-            est, truth, params = replay(log, adapt)
+        for name, variant in (("off", "improved"), ("on", "improved" + fleet_bounds.ADAPT_SUFFIX)):
+            est, truth, extras = fleet_bounds.replay_with_extras(log, variant)
+            params = extras["params"]
             row[f"tc_{name}"] = tc_error(truth, est, settle)
             row[f"to_scale_{name}"] = to_scale(truth, est, settle)
-            if adapt:
+            if name == "on":
                 row["learnt"] = params
     return row
 

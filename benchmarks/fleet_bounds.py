@@ -57,7 +57,8 @@ ADAPT_SUFFIX = "+adapt"
 def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float] | None = None):
     """harness.replay_service's replay (public API only), keeping the output log to decode the optional
     messages. Returns (estimates, truth, extras) with extras = {"bounds": {t, sigma per signal},
-    "diag": rows (t, count, E1, E2, energy_ok, load1, load2, load_ok)}."""
+    "diag": rows (t, count, E1, E2, energy_ok, load1, load2, load_ok), "params": the last ParameterEst
+    frame decoded (None without one)}."""
     import can
 
     from benchmarks.harness import with_adaptation, with_kalman_tuning
@@ -78,7 +79,8 @@ def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float
             raise ValueError(f"{log_path}: no SimTruth frames to score against")
         codec = s.out_codec
         b_id, g_id = p.bounds_id, p.diag_id
-        brows, grows = [], []
+        q_id = codec.message("ParameterEst").frame_id if "ParameterEst" in codec else -1
+        brows, grows, last_q = [], [], None
         with can.CanutilsLogReader(str(out)) as reader:
             for m in reader:
                 if m.arbitration_id == b_id:
@@ -89,9 +91,12 @@ def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float
                     grows.append((m.timestamp, x["ShiftCount"], 1e3 * x["Clutch1ShiftSlipEnergy"],
                                   1e3 * x["Clutch2ShiftSlipEnergy"], x["ShiftEnergyValid"], x["Clutch1ThermalLoad"],
                                   x["Clutch2ThermalLoad"], x["ThermalLoadValid"]))
+                elif m.arbitration_id == q_id:
+                    last_q = bytes(m.data)
     a = np.array(brows, dtype=float).reshape(-1, 1 + len(BOUND_SIGNALS))
     bounds = {"t": a[:, 0], **{s_: a[:, 1 + i] for i, s_ in enumerate(BOUND_SIGNALS)}}
-    return res.estimates, res.truth, {"bounds": bounds, "diag": grows}
+    params = None if last_q is None else codec.decode(q_id, last_q)
+    return res.estimates, res.truth, {"bounds": bounds, "diag": grows, "params": params}
 
 
 # ------------------------------------------------------------------------------------------ scores
