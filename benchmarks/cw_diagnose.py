@@ -52,7 +52,7 @@ class Recorder:
         for k in ("mode_kind", "shifting", "ok", "ok_c", "ok_o", "ok_o_state", "need_ref", "res_o", "res_lim",
                   "res_mag", "n_uio", "low", "kappa", "kappa_c", "kappa_ecu", "kappa_ecu_c", "beta", "T_c", "T_c1",
                   "T_c2", "T_o", "T_L", "mode_ia", "mode_ib", "b_oo", "b_ww", "a_o", "a_w", "T_t", "t_beta",
-                  "t_closed", "drift", "dth"):
+                  "t_closed", "drift", "dth", "sig_t", "peak_c", "ok_m", "sig_ref", "peak_o"):
             r["mode" if k == "mode_kind" else k] = float(getattr(o, k, np.nan))
         r["since_init"] = core.last_t - getattr(o, "t_init", np.nan)
         r["J_o"] = float(getattr(o, "_J_o_now", np.nan))
@@ -60,6 +60,10 @@ class Recorder:
             r["w_e"], r["w_t"], r["w_s1"], r["w_s2"] = o.tr_e.y, o.tr_t.y, o.tr_s1.y, o.tr_s2.y
             r["dw_e"], r["dw_t"] = o.tr_e.slope, o.tr_t.slope
             r["sr"], r["TR"], r["T_p"] = float(o.tc.SR), float(o.tc.TR), float(o.tc.T_p)
+            if hasattr(o, "prior_cn"):      # the map's share left in the coast scale at this SR (1 on the drive side)
+                i, w = o._coast_node(r["sr"])
+                pn = o.prior_cn
+                r["map_share"] = pn[i] + w * (pn[i + 1] - pn[i]) if r["sr"] > 1.0 else 1.0
         r["late"] = [bool(m.late(i)) for i in range(5)]
         r["sig_c"], r["sig_c1"], r["sig_c2"], r["sig_o"], r["sig_L"] = (b.sigma_c, b.sigma_c1, b.sigma_c2,
                                                                         b.sigma_o, b.sigma_L)

@@ -13,7 +13,9 @@ below 95 %), the split's and T_o's share of the shift windows (min / median / me
 benchmarks/fleet.py computes it (median / p90 over the runs).
 
 The claim of every rule is the fleet's criterion: ``CLAIM`` x the largest |estimate| so far, at least
-``FLOOR`` N m.
+``FLOOR`` N m. The "converter map" rules are the kernel's T_c claim ([validity] claim_sigmas, docs/observers.md
+"Validity") with other factors, on the recorded sig_t / peak_c (a dump made with the packaged claim_sigmas
+already has it applied in its flags: record with ``claim_sigmas = 0`` to see it from the start).
 """
 from __future__ import annotations
 
@@ -95,7 +97,17 @@ def rules(cal) -> dict:
             lp[j] = a
         return ~((np.abs(lp) > claim(st["T_c"]) + 5.0 * st["TR"]) & (np.abs(st["dw_e"]) < 400.0))
 
-    return {
+    def map_claim(z, tol=1.0):
+        """T_c invalid while z x the converter map's 1-sigma of T_t (the kernel's sig_t, [validity] claim_sigmas;
+        scaled by tol) exceeds the claim of T_c's scale (the kernel's peak_c)."""
+        def f(st):
+            if "sig_t" not in st:
+                return ones(st), ones(st), ones(st)
+            c = np.maximum(CLAIM * st["peak_c"], FLOOR)
+            return z * tol * st["sig_t"] <= c, ones(st), ones(st)
+        return f
+
+    out = {
         "none": lambda st: (ones(st), ones(st), ones(st)),
         "torque-phase split outside [0, T_c] by more than the claim (the kernel's)":
             lambda st: (ones(st), split_residual(st, cal) <= split_claim(st), ones(st)),
@@ -111,6 +123,9 @@ def rules(cal) -> dict:
             lambda st: (~((st["sr"] > 1.0) & (Z95 * 0.2 * np.abs(st["T_c"]) > claim(st["T_c"]))), ones(st),
                         ones(st)),
     }
+    for z in (1.0, 1.5, 2.0, 2.5, 3.0):
+        out[f"converter map: {z} x sig_t > claim of T_c (claim_sigmas = {z})"] = map_claim(z)
+    return out
 
 
 def score(r: dict, rule) -> tuple:

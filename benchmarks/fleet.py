@@ -86,13 +86,37 @@ def write_drive_log(car_seed: int, cls: str, path) -> dict:
             "truth_diag": fleet_bounds.truth_shift_energies(res)}      # issue 13: clutch diagnostics
 
 
-def score(truth: dict, est: dict) -> dict:
-    """Fleet scores of one run: evaluate's NRMSE, the valid shares, the confidently-wrong intervals."""
+#: which frame flag scores which signal (benchmarks.harness.frame_flag): T_c EstimateValid, T_c1/T_c2
+#: SplitEstValid, T_o OutputEstValid, T_L LoadEstValid; the per-signal valid shares of the shift windows
+SHARE_SIGNALS = ("T_c", "T_c1", "T_o", "T_L")
+
+
+def own_flag_metrics(truth: dict, est: dict, signals=SIGNALS) -> dict:
+    """estimator.evaluate of each signal over the instants where *its own* frame flag claims it
+    (benchmarks.harness.frame_flag; the overall ``valid`` = T_c's and T_o's together would score T_c only where
+    T_o is valid too, and T_L wherever T_o is). Windows as evaluate's (their sizes do not depend on a flag)."""
     from estimator.evaluate import evaluate
 
-    m = evaluate(truth, est, signals=SIGNALS, lags=False)
+    out = None
+    for s in signals:
+        x, valid = harness.held_estimates(truth, est, s)
+        e = {"t": truth["t"], s: x, "valid": valid}
+        m = evaluate(truth, e, signals=(s,), lags=False)
+        if out is None:
+            out = m
+        else:
+            out["signals"][s] = m["signals"][s]
+    return out
+
+
+def score(truth: dict, est: dict) -> dict:
+    """Fleet scores of one run: evaluate's NRMSE of each signal on its own flag's instants, the valid shares
+    (T_c's flag: the goal; and each signal's own), the confidently-wrong intervals."""
+    m = own_flag_metrics(truth, est)
     cw = [iv for s in SIGNALS for iv in harness.confidently_wrong(truth, est, s)]
     return {"metrics": _trim(m), "valid_shares": harness.shift_window_valid_shares(truth, est),
+            "valid_shares_by_signal": {s: harness.shift_window_valid_shares(truth, est, signal=s)
+                                       for s in SHARE_SIGNALS},
             "confidently_wrong": cw}
 
 
@@ -192,12 +216,19 @@ def aggregate(rows: list[dict], classes, variants) -> dict:
             nr = {w: {s: stats([nrmse_of(r, s, w) for r in rs]) for s in SIGNALS} for w in WINDOWS}
             shares = [x["share"] for r in rs for x in r["valid_shares"]]
             cw = [iv for r in rs for iv in r["confidently_wrong"]]
+            by_sig = {}
+            for s in SHARE_SIGNALS:
+                x = [w["share"] for r in rs for w in r.get("valid_shares_by_signal", {}).get(s, [])]
+                if x:
+                    by_sig[s] = {"min": float(min(x)), "median": float(np.median(x)), "mean": float(np.mean(x)),
+                                 "below_goal": int(sum(1 for y in x if y < VALID_SHARE_GOAL)), "windows": len(x)}
             out[v][c] = {
                 "runs": len(rs),
                 "nrmse": nr,
                 "valid": {"windows": len(shares), "median": float(np.median(shares)) if shares else None,
                           "min": float(min(shares)) if shares else None,
                           "below_goal": int(sum(1 for x in shares if x < VALID_SHARE_GOAL))},
+                "valid_by_signal": by_sig,
                 "cw": {s: sum(1 for iv in cw if iv["signal"] == s) for s in SIGNALS},
                 "cw_runs": sum(1 for r in rs if any(iv["signal"] in GOAL_SIGNALS for iv in r["confidently_wrong"])),
                 "extras": fleet_bounds.aggregate_extras(rs),          # issue 13: bounds, diagnostics
@@ -291,6 +322,25 @@ def format_table(agg: dict, classes, variants, window: str = "shift") -> str:
             va = a["valid"]
             cells.append("—" if not va["windows"] else f"{_pct(va['min'])} / {_pct(va['median'])}")
             cells.append(f"{sum(a['cw'][s] for s in GOAL_SIGNALS)} / {a['cw']['T_L']}")
+            out.append("| " + " | ".join(cells) + " |")
+    return "\n".join(out)
+
+
+def format_valid_by_signal(agg: dict, classes, variants) -> str:
+    """Valid share of the shift windows after the first second by each signal's own flag: min / median / mean %,
+    windows below the goal."""
+    head = ["class", "variant"] + [f"{s} ({harness.frame_flag(s)}) min/med/mean, < 95 %" for s in SHARE_SIGNALS]
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for c in list(classes) + ["all"]:
+        for v in variants:
+            a = agg.get(v, {}).get(c)
+            if not a or not a.get("valid_by_signal"):
+                continue
+            cells = [c if v == variants[0] else "", f"**{v}**" if v == "improved" else v]
+            for s in SHARE_SIGNALS:
+                x = a["valid_by_signal"].get(s)
+                cells.append("—" if not x else f"{_pct(x['min'])} / {_pct(x['median'])} / {_pct(x['mean'])}, "
+                             f"{x['below_goal']} of {x['windows']}")
             out.append("| " + " | ".join(cells) + " |")
     return "\n".join(out)
 
@@ -441,6 +491,10 @@ def main(argv=None) -> int:
           "median / p90 / worst over the runs; valid share of each shift window after the first second "
           "(min / median); confidently-wrong intervals.\n")
     print(format_table(agg, classes, variants))
+    print("\nEach signal is scored on the instants its own frame flag claims it valid: T_c EstimateValid, T_c1/T_c2 "
+          "SplitEstValid, T_o OutputEstValid, T_L LoadEstValid; the valid share column is T_c's (EstimateValid).\n")
+    print("\n## Valid share of the shift windows after the first second, by each signal's own flag\n")
+    print(format_valid_by_signal(agg, classes, variants))
     print("\n## Bounds (issue 13 item 2): share of truth inside the 95 % bound / mean ± half-width 1.96 sigma "
           "as % of peak, shift window, pooled over the valid instants of the runs (goal 90-98 %)\n")
     print(fleet_bounds.format_bounds(agg, classes, variants))

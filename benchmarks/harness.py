@@ -415,16 +415,16 @@ def confidently_wrong(truth: Mapping, est: Mapping, signal: str, fraction: float
     return out
 
 
-def shift_window_valid_shares(truth: Mapping, est: Mapping, skip: float = 1.0, margin: float = 0.5
-                              ) -> list[dict]:
+def shift_window_valid_shares(truth: Mapping, est: Mapping, skip: float = 1.0, margin: float = 0.5,
+                              signal: str = "T_c") -> list[dict]:
     """Per shift window (torque + inertia phase ± ``margin``, estimator.evaluate.windows; one entry per
     contiguous window) the share of its instants after the first ``skip`` seconds of the drive in
-    which the estimate is flagged valid. Windows wholly inside the first ``skip`` s are left out."""
+    which ``signal`` is flagged valid (its own frame flag). Windows wholly inside the first ``skip`` s are left out."""
     from estimator.evaluate import windows
 
     t = np.asarray(truth["t"], dtype=float)
     w = windows(t, np.asarray(truth["phase"]), margin)["shift"]
-    _, valid = held_estimates(truth, est, "T_c")
+    _, valid = held_estimates(truth, est, signal)
     late = t >= t[0] + skip
     out = []
     for a, b in _runs(w):

@@ -140,3 +140,31 @@ def test_common_scores_put_two_variants_on_the_same_instants():
     for s in fb.GOAL_SIGNALS:
         assert common["improved"][s] == pytest.approx(common["kalman"][s])
         assert common["improved"][s] == pytest.approx(2.0 / 250.0, rel=0.05)   # only the easy instants
+
+
+def test_each_signal_is_scored_on_its_own_flag():
+    """T_c on EstimateValid, T_c1/T_c2 on SplitEstValid, T_o on OutputEstValid, T_L on LoadEstValid — not on the
+    overall `valid` (T_c's and T_o's together): an error while only another signal's flag is off counts."""
+    n = 200
+    t = np.arange(n) * 0.01
+    phase = np.zeros(n, dtype=int)
+    phase[60:140] = 1
+    x = 100.0 + 50.0 * np.sin(2 * np.pi * t / 2.0)
+    truth = {"t": t, "phase": phase, **{s: x.copy() for s in fb.SIGNALS}}
+    est = {"t": t.copy(), **{s: x.copy() for s in fb.SIGNALS}}
+    est["T_c"] = x + np.where((t >= 0.8) & (t < 1.0), 40.0, 0.0)   # wrong while T_o is not claimed
+    est["T_L"] = x + np.where(t >= 1.0, 60.0, 0.0)                 # wrong while T_L's own flag is off
+    v_c = np.ones(n, bool)
+    v_o = ~((t >= 0.8) & (t < 1.0))
+    v_l = v_o & (t < 1.0)
+    est.update(valid_c=v_c, valid_s=v_c, valid_o=v_o, valid_l=v_l, valid=v_c & v_o)
+    m = fb.score(truth, est)["metrics"]["signals"]
+    assert m["T_c"]["shift"]["nrmse"] > 0.05                        # the 0.8-1.0 s error counts for T_c ...
+    assert m["T_o"]["shift"]["nrmse"] == pytest.approx(0.0)
+    assert m["T_L"]["shift"]["nrmse"] == pytest.approx(0.0)         # ... T_L's does not (its flag is off)
+    assert m["T_c"]["shift"]["valid_fraction"] == pytest.approx(1.0)
+    assert m["T_L"]["shift"]["valid_fraction"] < m["T_o"]["shift"]["valid_fraction"] < 1.0
+    old = dict(est, valid_c=est["valid"], valid_s=est["valid"], valid_o=est["valid"], valid_l=est["valid"])
+    assert fb.score(truth, old)["metrics"]["signals"]["T_c"]["shift"]["nrmse"] == pytest.approx(0.0)
+    shares = fb.score(truth, est)["valid_shares_by_signal"]
+    assert shares["T_c"][0]["share"] == pytest.approx(1.0) and shares["T_L"][0]["share"] == pytest.approx(0.0)

@@ -38,6 +38,9 @@ cdef class ImprovedObserver(Observer):
     cdef public double b_sxx, b_sxy, t_L, res_mag, settle_o, t_init, res_abs, res_rel, w_res, open_max, beta_settle, t_beta, res_o, res_lim, t_closed
     cdef public int n_uio_min
     cdef public double claim_frac, claim_floor, peak_1, peak_2, load_mass_tol, peak_L, a_L
+    cdef public double claim_sigmas, tol_map, tol_map_c, peak_c, peak_o, sig_t, sig_p, sig_ref
+    cdef public bint ok_m
+    cdef public list prior_cn
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
     # adaptation (issue 13)
@@ -82,9 +85,11 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
     @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
-                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, dsr=double, s_m=double, k=double, s_k=double,
+                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, pn=list, T_p=double, s_e=double, dsr=double, s_m=double, k=double, s_k=double,
                    g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
     cdef double _turbine_torque(self, double t, double* v, double h)
+    @cython.locals(te=Track, tt=Track, dsr=double, e_sr=double, a=double, b=double, s=double)
+    cdef void _map_sigma(self, double T_p, double TR, double s_rel, double k, double w_e, double w_t)
     @cython.locals(n=list, m=int, i=int)
     cdef tuple _coast_node(self, double sr)
     @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, kind=int, T_in=double, w0=double)
@@ -92,8 +97,9 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
-    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint, a=double, u1=double, u2=double,
-                   claim=double)
+    @cython.locals(c=double)
+    cdef double _claim(self, double scale)
+    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint, a=double, u1=double, u2=double)
     cdef void _validity(self, Measurements meas)
     cdef bint _ref_fresh(self, Measurements meas)
     cpdef void step(self, Measurements meas, double dt)

@@ -214,6 +214,12 @@ class ImprovedObserver(Observer):
         # load_mass_tolerance (passengers, cargo) must stay within the claim of T_L's own scale
         self.load_mass_tol = va.load_mass_tolerance
         self.peak_L = 0.0
+        # what a valid T_c claims (_validity, ok_m): the 1-sigma of T_t from the converter map's tolerances at
+        # the operating point (sig_t, _map_sigma) times claim_sigmas stays within the claim of T_c's scale (the
+        # largest |T_c| with the UIO converged so far), at least claim_floor; 0: not checked
+        self.claim_sigmas = va.claim_sigmas
+        self.tol_map, self.tol_map_c = va.converter_tolerance, va.converter_tolerance_coast
+        self.peak_c = self.peak_o = 0.0
         self.n_uio_min = 3          # UIO corrections after (re)initialisation before T_c is claimed
         # from a start or reset T_o is claimed no earlier than the twist loop's designed 2 % settling: its
         # residual cannot see an error of the reference itself (T_c_hat, J_o domega_o at a launch), which
@@ -342,6 +348,11 @@ class ImprovedObserver(Observer):
         self.kappa_ecu = 1.0      # what the ECU torque alone says
         self.kappa_c = self.kappa_ecu_c = 1.0   # the same for the coast branch (SR > 1), at the last point
         self.kappa_ecu_cn = [1.0] * len(self.sr_c)   # ... per coast SR node (what the ECU says there)
+        self.prior_cn = [1.0] * len(self.sr_c)       # ... and the map's share left in it (1: not learnt yet)
+        self.sig_t = 0.0          # 1-sigma of T_t from the converter map's tolerances (N m): _map_sigma
+        self.sig_p = 0.0          # ... of the fused pump torque (_fused_pump)
+        self.ok_m = True          # T_c's claim holds against sig_t (_validity)
+        self.sig_ref = 0.0        # 1-sigma of the twist loop's reference i_f i T_c from sig_t, at the loop's bandwidth
         self.a_lag = 0.0          # the map's engine torque T_p,map + J_e domega_e through the ECU's lag
         self.d_p = 0.0            # the ECU's view of the map's pump-torque error (low-passed)
         self.w_fuse = 0.0         # the ECU's weight at the last point
@@ -507,6 +518,10 @@ class ImprovedObserver(Observer):
             e = T_ref - T_o
             h = max(1e-4, min(0.05, to.ts - self._t_ref_last))
             self._t_ref_last = to.ts
+            # the reference's own uncertainty (T_c's map sigma through the gear), followed at the loop's bandwidth:
+            # the loop makes T_o agree with T_ref, its residual cannot see an error of T_ref (ok_o, _validity)
+            g = h * self.w_c
+            self.sig_ref += (g if g < 1.0 else 1.0) * (self.i_f * self.mode_ia * self.sig_t - self.sig_ref)
             if self._validity_o(e, T_ref, h, t):
                 e = 0.0             # re-seeded from the reference
             lim = self.e_clip + 0.2 * abs(T_ref)        # Huber clip: T_c_hat lags in transients
@@ -613,6 +628,7 @@ class ImprovedObserver(Observer):
                     lc = self.kappa_lim_c
                     r = max(1.0 - lc, min(1.0 + lc, T_p_ecu / T_p_map))
                     kn = self.kappa_ecu_cn
+                    pn = self.prior_cn
                     g = min(1.0, h * self.ecu_rate_coast)
                     iw2 = self.coast_iw2
                     for j in range(len(self.sr_c)):
@@ -620,6 +636,7 @@ class ImprovedObserver(Observer):
                         phi = exp(-d * d * iw2)
                         if phi > 1e-3:
                             kn[j] += g * phi * (r - kn[j])
+                            pn[j] *= 1.0 - g * phi
             elif T_ecu == T_ecu and T_ecu > 30.0 and T_p_map > 30.0 and sr < self.sr_max_ecu:
                 r = max(1.0 - lim, min(1.0 + lim, T_p_ecu / T_p_map))
                 self.kappa_ecu += min(1.0, h * self.ecu_rate) * (r - self.kappa_ecu)
@@ -629,6 +646,12 @@ class ImprovedObserver(Observer):
         if self.adapt_on:           # adaptation: kappa(SR) learnt from the output side
             k = self.conv.kappa(sr)
             if not self.fusion:
+                s_m = self.tol_map_c if coast else self.tol_map
+                s_k = self.conv.sigma_at(sr)
+                if s_k < LEARNT_SHARE * self.conv.sigma0:
+                    s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
+                    s_m = s_k if s_k < s_m else s_m
+                self._map_sigma(k * T_p_map, TR, s_m, k, w_e, w_t)
                 return k * T_p_map * TR
             # the learnt map, as uncertain as kappa there and its level (the output side reads torque through
             # the shaft's stiffness: ConverterScales.level), at most the map's prior
@@ -639,14 +662,42 @@ class ImprovedObserver(Observer):
                 s_m = s_k if s_k < s_m else s_m
         if self.fusion:
             dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
-            return TR * self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
+            T_p = self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
+            self.sig_t = TR * self.sig_p if TR >= 0.0 else -TR * self.sig_p
+            return TR * T_p
         if coast:                   # the coast scale at this operating point
             i, w = self._coast_node(sr)
             kn = self.kappa_ecu_cn
             self.kappa_ecu_c = kn[i] + w * (kn[i + 1] - kn[i])
             self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
+            # the map's share left at this SR (its tolerance) and the ECU's learnt one (gain and offset)
+            pn = self.prior_cn
+            r = pn[i] + w * (pn[i + 1] - pn[i])
+            k = self.kappa_c * T_p_map
+            k = k if k >= 0.0 else -k
+            s_e = self.s_bias / k if k > 1.0 else self.s_bias
+            s_e = sqrt(self.s_gain * self.s_gain + s_e * s_e)
+            s_k = sqrt((r * self.tol_map_c) ** 2 + ((1.0 - r) * s_e) ** 2)
+            self._map_sigma(self.kappa_c * T_p_map, TR, s_k, self.kappa_c, w_e, w_t)
             return self.kappa_c * T_p_map * TR
+        self._map_sigma(self.kappa * T_p_map, TR, self.tol_map, self.kappa, w_e, w_t)
         return self.kappa * T_p_map * TR
+
+    def _map_sigma(self, T_p: float, TR: float, s_rel: float, k: float, w_e: float, w_t: float) -> None:
+        """sig_t: the 1-sigma of T_t = TR T_p from the converter map's tolerances at this point (T_c's
+        validity, ok_m): the capacity's relative tolerance s_rel ([validity] converter_tolerance, _coast; on the
+        coast branch as much of it as the ECU's scale has not yet replaced at this SR, prior_cn, the rest the ECU's
+        own gain and offset tolerance; where the adaptation has learnt kappa its sigma) and the speed ratio's error
+        from the speeds' relative timing ([improved] map_timing_uncertainty x |dSR/dt|, a bias while SR moves)
+        through the map's slope dT_p/dSR (steep near coupling). Not the SR's quantisation (the fusion's
+        map_speed_ratio_uncertainty): that is zero-mean noise which does not persist as an error."""
+        te, tt = self.tr_e, self.tr_t
+        dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
+        e_sr = self.s_time * (dsr if dsr >= 0.0 else -dsr)
+        a = s_rel * T_p
+        b = e_sr * k * self.tc.dT_p
+        s = sqrt(a * a + b * b)
+        self.sig_t = TR * s if TR >= 0.0 else -TR * s
 
     def _fused_pump(self, T_p_map: float, acc_e: float, T_ecu: float, h: float, s_m: float, dsr: float) -> float:
         """T_p from the converter map (eq. 8) and the engine-side balance (eq. 1, J_e domega_e = T_e - T_p with
@@ -664,6 +715,8 @@ class ImprovedObserver(Observer):
         the map where the engine accelerates fast (inertia phases: J_e's error) or the torque moves (lag)."""
         if not (self.use_ecu and T_ecu == T_ecu):
             self.w_fuse = 0.0
+            e_sr = self.s_sr + self.s_time * (dsr if dsr >= 0.0 else -dsr)
+            self.sig_p = sqrt((s_m * T_p_map) ** 2 + (e_sr * self.tc.dT_p) ** 2)
             return T_p_map
         je = self.J_e * acc_e
         a = T_p_map + je
@@ -683,6 +736,7 @@ class ImprovedObserver(Observer):
               + (self.s_lag * dl) ** 2)
         w = vm / (vm + ve) if vm + ve > 0.0 else 0.0
         self.w_fuse = w
+        self.sig_p = sqrt(vm * ve / (vm + ve)) if vm + ve > 0.0 else 0.0   # the fused estimate's 1-sigma
         return T_p_map + w * self.d_p
 
     def _open_twist(self, t: float, d_th: float) -> None:
@@ -790,6 +844,8 @@ class ImprovedObserver(Observer):
         self.T_L = T_in
         self.a_L = 0.0
         self.res_o = 4.0 * (self.res_abs + self.res_rel * abs(T_in))   # not converged until shown
+        self.sig_ref = self.i_f * self.mode_ia * self.sig_t if kind == MODE_CLUTCH1 or kind == MODE_CLUTCH2 \
+            else 0.0
         self.res_mag = self.res_o
         self.ok_o_state = False
         self.t_closed = t
@@ -828,6 +884,11 @@ class ImprovedObserver(Observer):
         self.omega_w_hat = self.a_w + self.b_ww * ts
         self.ok = self.mode_ok or not self.has_gears
 
+    def _claim(self, scale: float) -> float:
+        """What a valid estimate of that scale claims of its error: claim_fraction x scale, at least claim_floor."""
+        c = self.claim_frac * scale
+        return c if c > self.claim_floor else self.claim_floor
+
     def _validity(self, meas: Measurements) -> None:
         """ok_c / ok_o / ok_s of the current step: the observer's own convergence, and no input it leans on
         overdue (Measurements.late: well before the core's timeout); the split's constraint (ok_s)."""
@@ -840,10 +901,26 @@ class ImprovedObserver(Observer):
             self.need_ref = True
         self.ok_o = (self.ok_o_state and not self.need_ref and meas.t - self.t_closed <= self.open_max
                      and not late_o and not late_w and not meas.late(self.wheel_b))
+        # ... and the eq. (21) reference's own uncertainty (sig_ref: T_c's converter-map sigma through the gear,
+        # at the loop's bandwidth): claim_sigmas x sig_ref within the claim of T_o's scale (its largest |T_o|
+        # claimed so far), at least claim_floor
+        if self.ok_o and self.claim_sigmas > 0.0:
+            a = self.T_o if self.T_o >= 0.0 else -self.T_o
+            if a > self.peak_o:
+                self.peak_o = a
+            self.ok_o = self.claim_sigmas * self.sig_ref <= self._claim(self.peak_o)
         # the clutch frame: T_c once the UIO has corrected a few times since (re)start or a turbine gap;
         # in a split, T_c1/T_c2 lean on T_o too
         self.ok_c = (self.n_uio >= self.n_uio_min and not late_t and not late_e
                      and (self.mode_kind != MODE_SPLIT or self.ok_o or not self.has_out))
+        # ... and the converter map's own uncertainty at this operating point (ok_m): claim_sigmas x sig_t
+        # within the claim of T_c's scale (the largest |T_c| since the UIO converged), at least claim_floor
+        if self.ok_c and self.claim_sigmas > 0.0:
+            a = self.T_c if self.T_c >= 0.0 else -self.T_c
+            if a > self.peak_c:
+                self.peak_c = a
+            self.ok_m = self.claim_sigmas * self.sig_t <= self._claim(self.peak_c)
+            self.ok_c = self.ok_m
         # the split (ok_s, on top of ok_c): in a torque phase both clutches carry torque of T_c's sign, each
         # within [0, T_c] (_output clips eqs. 16-17 to it). A solution outside by more than the claim means
         # that T_c and T_o disagree by more than that through the split's equations (a residual of the
@@ -853,8 +930,7 @@ class ImprovedObserver(Observer):
         if self.mode_kind == MODE_SPLIT:
             u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
                                 self.b_oo)
-            claim = self.claim_frac * (self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
-            self.ok_s = abs(u1 - self.T_c1) <= (claim if claim > self.claim_floor else self.claim_floor)
+            self.ok_s = abs(u1 - self.T_c1) <= self._claim(self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
         # the load torque (ok_L, on top of ok_o): T_L = T_o - J_v domega_w (eq. 22) with J_v = m r_w^2 of the
         # calibration's mass; the car's may differ by load_mass_tolerance, so the inertia term's share of
         # T_L is uncertain by that much: T_L is claimed only while that stays within the claim of its scale
@@ -862,10 +938,8 @@ class ImprovedObserver(Observer):
         a = self.T_L if self.T_L >= 0.0 else -self.T_L
         if self.ok_o and a > self.peak_L:
             self.peak_L = a
-        claim = self.claim_frac * self.peak_L
         a = self.a_L if self.a_L >= 0.0 else -self.a_L
-        self.ok_L = self.ok_o and self.load_mass_tol * self.J_v * a <= (claim if claim > self.claim_floor
-                                                                         else self.claim_floor)
+        self.ok_L = self.ok_o and self.load_mass_tol * self.J_v * a <= self._claim(self.peak_L)
         if self.ok_c and self.ok_s:     # the scale of each clutch: the largest torque claimed of it so far
             a = abs(self.T_c1)
             if a > self.peak_1:

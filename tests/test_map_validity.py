@@ -1,0 +1,83 @@
+"""T_c's and T_o's flags as a claim about the converter map's error (docs/observers.md "Validity",
+[validity] claim_sigmas, converter_tolerance, converter_tolerance_coast): `improved` does not claim T_c while
+the 1-sigma of the turbine torque from the map's tolerances at the operating point (sig_t), times claim_sigmas,
+exceeds the claim of T_c's scale; T_o not while that sigma through the gear (the twist loop's reference) exceeds
+T_o's. Tuning car 1000 (not a test car), a coast downshift: right after the 2-1 the speed ratio is 1.07-1.09, on
+the coast branch where the ECU's drag has not yet replaced the map's scale; before (claim_sigmas = 0) T_c1 was
+flagged valid 17 N·m off a 53 N·m peak and T_o 254 N·m off a 743 N·m peak (benchmarks/cw_diagnose.py)."""
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks import fleet, harness  # noqa: E402
+
+SIGNALS = ("T_c", "T_c1", "T_c2", "T_o")
+
+
+def _replay(log, **validity):
+    from estimator.calibration import Section
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+
+    s = load_setup(None, {"estimator": {"variant": "improved"}})
+    cal = s.calibration
+    if validity:
+        cal = replace(cal, validity=Section("validity", {**cal.validity.as_dict(), **validity}))
+    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
+    res = run_replay([str(log)], p, collect=True)
+    return res.estimates, res.truth
+
+
+@pytest.fixture(scope="module")
+def coast_downshift(tmp_path_factory):
+    log = tmp_path_factory.mktemp("map-validity") / "drive.log"
+    fleet.write_drive_log(1000, "coast downshift", log)
+    return log
+
+
+def _cw(est, truth):
+    return [iv for s in SIGNALS for iv in harness.confidently_wrong(truth, est, s)]
+
+
+def test_the_packaged_claim_is_checked_and_the_built_in_default_is_the_packaged_one():
+    from estimator.calibration import load_calibration
+
+    va = load_calibration().validity
+    assert va.claim_sigmas > 0.0 and 0.0 < va.converter_tolerance < va.converter_tolerance_coast
+
+
+def test_a_coast_branch_the_ecu_has_not_learnt_is_not_claimed(coast_downshift):
+    before, truth = _replay(coast_downshift, claim_sigmas=0.0)
+    after, truth2 = _replay(coast_downshift)
+    assert len(_cw(before, truth)) >= 2                     # T_c1 and T_o after the 2-1, flagged valid
+    assert _cw(after, truth2) == []
+    t = np.asarray(truth["t"])
+    _, v0 = harness.held_estimates(truth, before, "T_c")
+    _, v1 = harness.held_estimates(truth2, after, "T_c")
+    assert not (v1 & ~v0).any()                             # only ever takes a claim away ...
+    lost = v0 & ~v1
+    # taken away at the start (the coast branch before the ECU's drag has replaced the map's scale: 0.27-0.72 s)
+    # and after the 2-1 (the inertia phase and the new speed ratio, 1.5-1.85 s), nowhere else
+    assert lost[t < 0.8].sum() > 10 and lost[(t > 1.4) & (t < 1.9)].sum() > 10
+    assert not lost[(t >= 0.8) & (t <= 1.4)].any() and not lost[t >= 1.9].any()
+    # where it is taken away after the 2-1, the map's error is real: up to more than the criterion's quarter
+    x, _ = harness.held_estimates(truth, before, "T_c")
+    err = np.abs(x - np.asarray(truth["T_c"]))
+    assert np.max(err[lost & (t > 1.4)]) > 0.25 * np.max(np.abs(truth["T_c"]))
+    late = t > 1.0
+    assert v1[late].mean() > 0.75                           # before: 1.0
+
+
+def test_the_claim_is_not_checked_with_claim_sigmas_zero(coast_downshift):
+    """claim_sigmas = 0 is the flag as before (convergence only): the replay is the same estimate, more valid."""
+    a, _ = _replay(coast_downshift, claim_sigmas=0.0)
+    b, _ = _replay(coast_downshift)
+    for s in SIGNALS:
+        assert np.array_equal(a[s], b[s])                   # the estimates themselves do not change
+    assert a["valid_c"].sum() > b["valid_c"].sum()
