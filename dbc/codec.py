@@ -288,15 +288,30 @@ def _dbc_text(data: bytes) -> str:
         return data.decode("cp1252", errors="replace")   # cantools' own default for DBC files
 
 
+def _parse_lenient(text: str):
+    """(Database, repair notes): non-strict, after dbc/repair.py's repairs of what cantools refuses even so."""
+    from .repair import repair
+
+    try:
+        return _parse(text, False), []
+    except Exception:
+        fixed, notes = repair(text)
+        if not notes:
+            raise
+        return _parse(fixed, False), notes
+
+
 def _parse_checked(path, text: str):
     """(Database, strict, warnings): strict when cantools accepts it so, else non-strict with a warning."""
     try:
         return _parse(text, True), True, []
     except Exception as e:  # cantools raises many kinds; give one line
         try:  # real DBCs often have overlapping signals etc.: usable, but say so
-            return _parse(text, False), False, [f"DBC {path} loaded non-strict: {_first_line(e)}"]
+            db, notes = _parse_lenient(text)
         except Exception:
             raise CodecError(f"invalid DBC {path}: {_first_line(e)}") from None
+        how = f" after repairs ({'; '.join(notes)})" if notes else ""
+        return db, False, [f"DBC {path} loaded non-strict{how}: {_first_line(e)}"]
 
 
 # -- the cache record (dbc/codec_cache.py): the specs as JSON data ------------------------------------
@@ -391,7 +406,7 @@ class Codec:
     def db(self):
         """The cantools Database of the DBC (parsed on first use when the codec was built from its cache)."""
         if self._db is None:
-            self._db = _parse(self._text, self._strict)
+            self._db = _parse(self._text, True) if self._strict else _parse_lenient(self._text)[0]
             self._text = None
         return self._db
 
