@@ -129,7 +129,7 @@ def rules(cal) -> dict:
 
 
 def score(r: dict, rule) -> tuple:
-    from estimator.evaluate import evaluate, windows
+    from estimator.evaluate import windows
 
     est, truth = dict(r["est"]), r["truth"]
     dc, ds, do = rule(r["st"])
@@ -145,7 +145,7 @@ def score(r: dict, rule) -> tuple:
     for s, flag in (("split", "T_c1"), ("T_o", "T_o")):
         v = harness.held_estimates(truth, est, flag)[1]
         own[s] = float(v[w].mean()) if w.any() else None
-    m = evaluate(truth, est, signals=SIG, lags=False)
+    m = fleet.own_flag_metrics(truth, est, SIG)         # each signal on its own flag, as the fleet scores it
     nr = {}
     for s in SIG:
         x = m["signals"][s]["windows"]["shift"]["nrmse"]
