@@ -18,7 +18,13 @@ path, replayed twice with the nominal packaged calibration: `improved` (adaptati
   without adaptation, and the ratio;
 * the goals of issue 13: mass within 5 %, grade within 0.5 points, ECU bias within 2 % (the gain), T_c
   on a converter off its map within 1.3x the nominal-map error (here: adaptation on vs off on the same
-  car is printed; the nominal-map reference is tests/test_obs_adaptation.py's).
+  car is printed; the nominal-map reference is tests/test_obs_adaptation.py's);
+* what the valid bits claim (estimator/kernel/adaptation.claims(): |learnt - true| within the claim) against
+  the truth, over every ParameterEst frame of the drive: the (car, parameter) pairs valid but off by more
+  than the claim at the end and at any time, the share of frames valid and valid but off.
+
+``--logs DIR`` keeps the simulated bus logs (the plant is the slow part) and replays them on the next run;
+``--set KEY=VALUE`` sets an [adaptation] key for the adaptive replay (e.g. ``apply_converter=false``).
 
 The estimator never sees the drawn car: the truth columns come from the plant side of this script only.
 """
@@ -50,6 +56,16 @@ PARAMS = {
     "wheel_pp": ("WheelSpeedScaleEst", "WheelScaleValid"),
 }
 GOALS = {"mass_pct": 5.0, "grade_pp": 0.5, "ecu_gain_pct": 2.0}
+
+
+def _claims() -> dict:
+    """What a set valid bit claims, |learnt - true| within this, in the table's units (the kernel's CLAIM_*:
+    docs/observers.md "Adaptation" item 4)."""
+    from estimator.kernel.adaptation import claims
+
+    m, g, k, e, b, w = claims()
+    return {"mass_pct": 100 * m, "grade_pp": 100 * g, "conv_pct": 100 * k, "ecu_gain_pct": 100 * e, "ecu_bias_Nm": b,
+            "wheel_pp": 100 * w}
 
 
 def car_truth(car, scenario) -> dict:
@@ -102,24 +118,29 @@ def run_car(job: dict) -> dict:
     seed, seconds, settle = job["car"], job["seconds"], job["settle"]
     car = fleet.draw_car(seed)
     sc = fleet.fleet_scenario("random", seed, random_duration=seconds)
-    res = vehicle_sim.simulate(sc, params=car.params)
-    row = {"car": seed, "truth": car_truth(car, sc), "duration": float(res.t[-1])}
+    row = {"car": seed, "truth": car_truth(car, sc)}
     with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
-        log = Path(d) / "drive.log"
-        harness.write_bus_log(res, car.profile, fleet_bench.sensor_seed(seed, "random"), log)
+        log = Path(job["logs"] or d) / f"car{seed}-{seconds:g}s.log"
+        if not log.exists():            # (--logs: the bus log of a previous run is replayed again)
+            res = vehicle_sim.simulate(sc, params=car.params)
+            tmp = log.with_name(log.stem + ".part.log")
+            harness.write_bus_log(res, car.profile, fleet_bench.sensor_seed(seed, "random"), tmp)
+            tmp.replace(log)
         for name, variant in (("off", "improved"), ("on", "improved" + fleet_bounds.ADAPT_SUFFIX)):
-            est, truth, extras = fleet_bounds.replay_with_extras(log, variant)
-            params = extras["params"]
+            est, truth, extras = fleet_bounds.replay_with_extras(log, variant, adaptation=job.get("set"))
             row[f"tc_{name}"] = tc_error(truth, est, settle)
             row[f"to_scale_{name}"] = to_scale(truth, est, settle)
             if name == "on":
-                row["learnt"] = params
+                row["learnt"] = extras["params"]
+                row["series"] = [(t, p) for t, p in extras["params_all"]]
+        row["duration"] = float(truth["t"][-1] - truth["t"][0])
     return row
 
 
-def errors(row: dict) -> dict:
-    """Learnt minus true, per parameter; None where its valid bit is 0 (not learnt)."""
-    p, tr = row["learnt"] or {}, row["truth"]
+def errors(row: dict, p: dict | None = None) -> dict:
+    """Learnt minus true, per parameter, of the ParameterEst frame p (the last one by default); None where
+    its valid bit is 0 (not learnt)."""
+    p, tr = (row["learnt"] if p is None else p) or {}, row["truth"]
     if not p:
         return {k: None for k in PARAMS}
 
@@ -137,19 +158,61 @@ def errors(row: dict) -> dict:
     return out
 
 
+def claims(rows: list[dict]) -> dict:
+    """Per parameter, what its valid bit claims against the truth (CLAIMS): over the (car, parameter) pairs,
+    valid at the end / valid at the end but off by more than the claim / off by more than the claim while
+    valid in any frame of the drive; over the frames, the share valid and the share valid but off."""
+    out = {}
+    for k, tol in _claims().items():
+        end = end_bad = any_bad = frames = f_valid = f_bad = 0
+        for r in rows:
+            e = errors(r)[k]
+            end += e is not None
+            end_bad += e is not None and abs(e) > tol
+            bad = False
+            for _t, p in r.get("series", []):
+                x = errors(r, p)[k]
+                frames += 1
+                f_valid += x is not None
+                if x is not None and abs(x) > tol:
+                    f_bad += 1
+                    bad = True
+            any_bad += bad
+        out[k] = {"claim": tol, "cars": len(rows), "valid_end": end, "wrong_end": end_bad, "wrong_any": any_bad,
+                  "frames": frames, "frames_valid": f_valid, "frames_wrong": f_bad}
+    return out
+
+
+def format_claims(c: dict) -> str:
+    lines = ["| learnt | claim (valid: within) | valid at the end | valid but off, at the end | valid but off, "
+             "any time | frames valid | frames valid but off |", "|---|---|---|---|---|---|---|"]
+    for k, x in c.items():
+        n, f = x["cars"], max(x["frames"], 1)
+        lines.append(f"| {k} | {x['claim']:g} | {x['valid_end']} of {n} | {x['wrong_end']} of {n} | "
+                     f"{x['wrong_any']} of {n} | {100 * x['frames_valid'] / f:.0f} % | "
+                     f"{100 * x['frames_wrong'] / f:.1f} % |")
+    tot = sum(x["wrong_end"] for x in c.values()), sum(x["cars"] for x in c.values())
+    lines.append("")
+    lines.append(f"(car, parameter) valid at the end but off by more than the claim: {tot[0]} of {tot[1]} "
+                 f"({100 * tot[0] / max(tot[1], 1):.0f} %); off while valid at any time: "
+                 f"{sum(x['wrong_any'] for x in c.values())} of {tot[1]}")
+    return "\n".join(lines)
+
+
 def _f(x, nd=1):
     return "—" if x is None else ("inf" if not math.isfinite(x) else f"{x:+.{nd}f}")
 
 
 def summary(rows: list[dict]) -> str:
     lines = ["| car | mass % | grade pp | converter % | ECU gain % | ECU bias N·m | wheel pp | T_c off / on % "
-             "| T_o scale on % |", "|---|---|---|---|---|---|---|---|---|"]
+             "| T_o scale off / on % |", "|---|---|---|---|---|---|---|---|---|"]
     errs = []
     for r in rows:
         e = errors(r)
         errs.append(e)
         lines.append(f"| {r['car']} | " + " | ".join(_f(e[k]) for k in PARAMS)
-                     + f" | {100 * r['tc_off']:.1f} / {100 * r['tc_on']:.1f} | {_f(r['to_scale_on'])} |")
+                     + f" | {100 * r['tc_off']:.1f} / {100 * r['tc_on']:.1f} | {_f(r['to_scale_off'])} / "
+                     f"{_f(r['to_scale_on'])} |")
     lines.append("")
     lines.append("| learnt (valid at the end) | cars learnt | |error| median | p90 | worst | goal | within goal |")
     lines.append("|---|---|---|---|---|---|---|")
@@ -173,6 +236,19 @@ def summary(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def _setting(text: str) -> tuple:
+    """KEY=VALUE of --set: the value as TOML reads it (true, 0.17, ...)."""
+    import tomllib
+
+    k, sep, v = text.partition("=")
+    if not sep or not k.strip():
+        raise ValueError(f"--set wants KEY=VALUE, got {text!r}")
+    try:
+        return k.strip(), tomllib.loads(f"x = {v.strip()}")["x"]
+    except tomllib.TOMLDecodeError:
+        raise ValueError(f"--set {k.strip()}: {v.strip()!r} is not a TOML value") from None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--cars", default="0-9", help="test car seeds (e.g. 0-9)")
@@ -180,6 +256,10 @@ def main(argv=None) -> int:
     ap.add_argument("--settle", type=float, default=60.0, help="score T_c after this many seconds")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", default="")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="an [adaptation] calibration key for the adaptive replay (e.g. apply_converter=true)")
+    ap.add_argument("--logs", default="", help="keep the simulated bus logs in this directory and replay "
+                                               "them again on the next run (the plant is the slow part)")
     a = ap.parse_args(argv)
     try:
         seeds = fleet_bench.parse_seeds(a.cars)
@@ -189,11 +269,21 @@ def main(argv=None) -> int:
     if a.settle >= a.seconds:
         print("fleet_adapt: --settle must be shorter than --seconds", file=sys.stderr)
         return 2
-    jobs = [{"car": s, "seconds": a.seconds, "settle": a.settle} for s in seeds]
+    try:
+        sets = dict(_setting(x) for x in a.set)
+    except ValueError as e:
+        print(f"fleet_adapt: {e}", file=sys.stderr)
+        return 2
+    if a.logs:
+        Path(a.logs).mkdir(parents=True, exist_ok=True)
+    jobs = [{"car": s, "seconds": a.seconds, "settle": a.settle, "logs": a.logs, "set": sets} for s in seeds]
     rows = harness.map_jobs(run_car, jobs, a.workers)
     print(f"## Adaptation on the fleet: {len(rows)} test cars, one {a.seconds:g} s mixed drive each, "
           f"nominal calibration; learnt - true at the end of the drive\n")
     print(summary(rows))
+    c = claims(rows)
+    print("\n### What the valid bits claim\n")
+    print(format_claims(c))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
     return 0

@@ -54,11 +54,13 @@ def truth_shift_energies(res, cal=None) -> dict:
 ADAPT_SUFFIX = "+adapt"
 
 
-def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float] | None = None):
+def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float] | None = None,
+                       adaptation: Mapping | None = None):
     """harness.replay_service's replay (public API only), keeping the output log to decode the optional
     messages. Returns (estimates, truth, extras) with extras = {"bounds": {t, sigma per signal},
     "diag": rows (t, count, E1, E2, energy_ok, load1, load2, load_ok), "params": the last ParameterEst
-    frame decoded (None without one)}."""
+    frame decoded (None without one), "params_all": every ParameterEst frame as (t, decoded)}. ``adaptation``:
+    [adaptation] keys set on top of the calibration (with the "+adapt" variants)."""
     import can
 
     from benchmarks.harness import with_adaptation, with_kalman_tuning
@@ -71,6 +73,11 @@ def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float
     cal = s.calibration if kalman_tuning is None else with_kalman_tuning(s.calibration, kalman_tuning)
     if adapt:
         cal = with_adaptation(cal)
+        if adaptation:
+            from dataclasses import replace
+
+            from estimator.calibration import Section
+            cal = replace(cal, adaptation=Section("adaptation", {**cal.adaptation.as_dict(), **adaptation}))
     p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
     with tempfile.TemporaryDirectory(prefix="fleet-out-") as d:
         out = Path(d) / "est.log"
@@ -80,7 +87,7 @@ def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float
         codec = s.out_codec
         b_id, g_id = p.bounds_id, p.diag_id
         q_id = codec.message("ParameterEst").frame_id if "ParameterEst" in codec else -1
-        brows, grows, last_q = [], [], None
+        brows, grows, qrows = [], [], []
         with can.CanutilsLogReader(str(out)) as reader:
             for m in reader:
                 if m.arbitration_id == b_id:
@@ -92,11 +99,11 @@ def replay_with_extras(log_path, variant: str, kalman_tuning: Mapping[str, float
                                   1e3 * x["Clutch2ShiftSlipEnergy"], x["ShiftEnergyValid"], x["Clutch1ThermalLoad"],
                                   x["Clutch2ThermalLoad"], x["ThermalLoadValid"]))
                 elif m.arbitration_id == q_id:
-                    last_q = bytes(m.data)
+                    qrows.append((m.timestamp, codec.decode(q_id, bytes(m.data))))
     a = np.array(brows, dtype=float).reshape(-1, 1 + len(BOUND_SIGNALS))
     bounds = {"t": a[:, 0], **{s_: a[:, 1 + i] for i, s_ in enumerate(BOUND_SIGNALS)}}
-    params = None if last_q is None else codec.decode(q_id, last_q)
-    return res.estimates, res.truth, {"bounds": bounds, "diag": grows, "params": params}
+    params = qrows[-1][1] if qrows else None
+    return res.estimates, res.truth, {"bounds": bounds, "diag": grows, "params": params, "params_all": qrows}
 
 
 # ------------------------------------------------------------------------------------------ scores

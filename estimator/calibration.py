@@ -152,7 +152,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
     ),
     # online adaptation of the car's uncertain parameters (issue 13; estimator/kernel/adaptation.py)
     "adaptation": (
-        _BOOL("enabled"), _k("kappa_sigma", 0.001, 1.0), _k("kappa_limit", 0.0, 0.9),
+        _BOOL("enabled"), _BOOL("apply_converter"), _k("kappa_sigma", 0.001, 1.0), _k("kappa_limit", 0.0, 0.9),
         _k("kappa_walk", 0.0, 1.0, "1/s"), _k("offset_walk", 0.0, 1e10, "N^2 m^2/s"),
         _k("noise_abs", 0.1, 1e5, "N m"), _k("noise_rel", 0.0, 10.0), _k("min_interval", 0.0, 1.0, "s"),
         _k("ecu_gain_sigma", 0.001, 1.0), _k("ecu_bias_sigma", 0.01, 1000.0, "N m"),

@@ -1,7 +1,10 @@
 cimport cython
 from libc.math cimport exp, log, sqrt
 
-cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE, REPORT_SHARE
+cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE, REPORT_SHARE, SKEW_LIMIT, SKEW_SIGMA
+cdef double CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL, CLAIM_Z
+cdef double TO_LEVEL_SIGMA, RADIUS_SIGMA, ACCEL_GRADE_SIGMA, ROLLING_SIGMA, KAPPA_SHAPE_SIGMA
+cdef int SPREAD_N, N_PARAMS
 
 cdef class ScalarKF:
     cdef public int m
@@ -15,18 +18,19 @@ cdef class ScalarKF:
     cpdef void walk(self, double h)
     cpdef double sigma(self, int i)
     @cython.locals(m=int, P=list, x=list, ph=list, j=int, k=int, s=double, e=double, v=double, pj=double)
-    cpdef double update4(self, int i0, double h0, int i1, double h1, int i2, double h2, int i3, double h3,
-                         double y, double r)
+    cpdef double update5(self, int i0, double h0, int i1, double h1, int i2, double h2, int i3, double h3,
+                         int i4, double h4, double y, double r)
 
 cdef class ConverterScales:
     cdef public list nodes
     cdef public int n, i
-    cdef public double sigma0, sigma_beta, w, th_ol, omega_int, t_last, rho, drive_level, drive_info
+    cdef public double sigma0, sigma_beta, w, th_ol, omega_int, t_last, rho, var_rho, var_rho_ref, drive_level, drive_info
     cdef public ScalarKF kf
     cdef public bint offset_known
     cpdef void reset(self)
     cpdef void restart(self)
     cpdef double beta(self)
+    cpdef double skew(self)
     @cython.locals(nd=list, n=int, i=int)
     cpdef void segment(self, double sr)
     @cython.locals(x=list)
@@ -36,11 +40,11 @@ cdef class ConverterScales:
                    w=double, v=double, sd=double, sdx=double)
     cpdef void level(self, double gamma, double var_gamma, double s_gain, double s_map, double s_stiff)
     cpdef double sigma_at(self, double sr)
-    @cython.locals(kf=ScalarKF, n=int, k=double, s=double, h=double)
-    cpdef void update(self, double t, double sr, double u, double y, double r, double k_o)
+    @cython.locals(kf=ScalarKF, n=int, k=double, s=double, h=double, x=list)
+    cpdef void update(self, double t, double sr, double u, double y, double r, double k_o, double omega_w)
 
 cdef class EngineTorqueBias:
-    cdef public double sigma_gain, sigma_bias, t_last
+    cdef public double sigma_gain, sigma_bias, t_last, T_p_mean
     cdef public ScalarKF kf
     cpdef void reset(self)
     @cython.locals(kf=ScalarKF, h=double)
@@ -49,6 +53,7 @@ cdef class EngineTorqueBias:
 
 cdef class RoadLoad:
     cdef public double m0, f_r, w_grade, sigma_m, sigma_s, t_last, grade_ax, t_ax, w_filter, interval, y_f, v_f, t_f, t_start
+    cdef public double var_grade
     cdef public ScalarKF kf
     cpdef void reset(self)
     cpdef void restart(self)
@@ -59,14 +64,25 @@ cdef class RoadLoad:
     cpdef double mass(self)
     cpdef double slope(self)
     cpdef double grade(self, bint have_accel)
+    @cython.locals(s_s=double, v_r=double, g_r=double, v_a=double)
+    cpdef double grade_fused(self, bint have_accel)
+    @cython.locals(s_s=double, v_r=double, v_a=double)
+    cpdef double var_grade_claim(self, bint have_accel, double c)
     cpdef double sigma_mass(self)
     @cython.locals(m=double, p=double, P=list, v=double)
     cpdef double sigma_slope(self)
 
 cdef class ParameterEstimates:
     cdef public double m_nominal, f_r, mass, grade, kappa, gain, bias, wheel_scale
+    cdef public double sigma_mass, sigma_grade, sigma_kappa, sigma_gain, sigma_bias, sigma_wheel
     cdef public bint mass_ok, grade_ok, kappa_ok, ecu_ok, wheel_ok
+    cdef public list spread, mean, n_pe
+    cdef public long long n_rep
     cpdef void clear(self)
-    @cython.locals(conv=ConverterScales, ecu=EngineTorqueBias, road=RoadLoad, rs=double,
-                   ekf=ScalarKF, ckf=ScalarKF, have_ax=bint)
+    @cython.locals(a=double, d=double)
+    cpdef double _spread(self, int k, double v)
+    cpdef bint _excited(self, int k, bint learnt, int n)
+    @cython.locals(conv=ConverterScales, ecu=EngineTorqueBias, road=RoadLoad, rs=double, z=double,
+                   ekf=ScalarKF, ckf=ScalarKF, have_ax=bint, v=double, gam=double, s0=double, d=double,
+                   m=double, sm=double, sb=double, c=double, sw=double)
     cpdef void update_from(self, object observer)

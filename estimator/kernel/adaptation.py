@@ -41,6 +41,33 @@ REPORT_SHARE = 0.25
 OFFSET_PRIOR = 1e12
 #: the road-load filter's start transient has decayed to 5 % after this many of its time constants
 FILTER_SETTLE = 3.0
+#: |timing skew| bound (s) of the output-shaft speed against the wheel speeds (ConverterScales)
+SKEW_LIMIT = 0.05
+#: its prior 1-sigma (s): the two ECUs' latencies each within 0-15 ms of what the signal map compensates
+SKEW_SIGMA = 0.01
+#: what a set ParameterEst valid bit claims, |learnt - true| within (ParameterEstimates): mass (share), grade
+#: (sin theta), converter level (share), ECU gain (share), ECU bias (N m), wheel-speed scale
+CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL = 0.15, 0.015, 0.15, 0.10, 5.0, 0.005
+#: ... claimed at this many sigma of the whole error (the filter's own and the references' it cannot see)
+CLAIM_Z = 2.0
+#: ... the spread of its last SPREAD_N reports (exponentially weighted) counted in its error, and learnt
+#: (excited) for SPREAD_N reports in a row (the converter level and the ECU gain, which learn against each
+#: other through the level rho: twice that)
+SPREAD_N = 10
+N_PARAMS = 6
+#: what the filters cannot see (1-sigma): the output torque's level (T_o's least-squares scale on the fleet
+#: with adaptation off, -5 .. +9 %: benchmarks/fleet_adapt.py), the tyre's rolling radius against the
+#: calibration's (wear, pressure, make: +-3 %), the accelerometer's grade (its offset 0.05 m/s^2 and the scatter
+#: of its 2 s low-pass: pitch, the wheels' acceleration), the rolling resistance coefficient against K_rr
+TO_LEVEL_SIGMA, RADIUS_SIGMA, ACCEL_GRADE_SIGMA, ROLLING_SIGMA = 0.05, 0.02, 0.01, 0.002
+#: the converter's node values scatter this much about the car's curve (the fleet's cars: shape +-4 % per node)
+KAPPA_SHAPE_SIGMA = 0.05
+
+
+def claims() -> tuple:
+    """(mass share, grade, converter share, ECU gain share, ECU bias N m, wheel-speed scale): what a set
+    ParameterEst valid bit claims (the CLAIM_* constants, readable from Python when compiled)."""
+    return CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL
 
 
 class ScalarKF:
@@ -85,16 +112,17 @@ class ScalarKF:
     def sigma(self, i: int) -> float:
         return sqrt(self.P[i * self.m + i])
 
-    def update4(self, i0: int, h0: float, i1: int, h1: float, i2: int, h2: float, i3: int, h3: float,
-                y: float, r: float) -> float:
-        """Measurement y = h0 x[i0] + h1 x[i1] + h2 x[i2] + h3 x[i3] + noise (variance r; the indices
-        distinct or their h 0): the sparse row of every filter here. Returns the innovation."""
+    def update5(self, i0: int, h0: float, i1: int, h1: float, i2: int, h2: float, i3: int, h3: float,
+                i4: int, h4: float, y: float, r: float) -> float:
+        """Measurement y = h0 x[i0] + ... + h4 x[i4] + noise (variance r; the indices distinct or their h 0):
+        the sparse row of every filter here. Returns the innovation."""
         m = self.m
         P, x, ph = self.P, self.x, self.ph
         for j in range(m):
-            ph[j] = P[j * m + i0] * h0 + P[j * m + i1] * h1 + P[j * m + i2] * h2 + P[j * m + i3] * h3
-        s = h0 * ph[i0] + h1 * ph[i1] + h2 * ph[i2] + h3 * ph[i3] + r
-        e = y - (h0 * x[i0] + h1 * x[i1] + h2 * x[i2] + h3 * x[i3])
+            ph[j] = (P[j * m + i0] * h0 + P[j * m + i1] * h1 + P[j * m + i2] * h2 + P[j * m + i3] * h3
+                     + P[j * m + i4] * h4)
+        s = h0 * ph[i0] + h1 * ph[i1] + h2 * ph[i2] + h3 * ph[i3] + h4 * ph[i4] + r
+        e = y - (h0 * x[i0] + h1 * x[i1] + h2 * x[i2] + h3 * x[i3] + h4 * x[i4])
         if not s > 0.0:
             return e
         for j in range(m):
@@ -109,19 +137,21 @@ class ScalarKF:
 
 
 class ConverterScales:
-    """kappa(SR) per node, the twist offset c and the wheel-speed scale error beta (module docstring);
-    one filter over both branches: x = (kappa_1 .. kappa_n, c, beta)."""
+    """kappa(SR) per node, the twist offset c, the wheel-speed scale error beta and the timing skew delta of
+    the output-shaft against the wheel speeds (module docstring); one filter over both branches:
+    x = (kappa_1 .. kappa_n, c, beta, delta)."""
 
     def __init__(self, nodes: list, sigma0: float, q_kappa: float, q_offset: float, limit: float,
-                 sigma_beta: float, beta_limit: float):
+                 sigma_beta: float, beta_limit: float, sigma_skew: float):
         self.nodes = list(nodes)
         self.n = len(self.nodes)
         n = self.n
         self.sigma0 = sigma0
         self.sigma_beta = sigma_beta
-        self.kf = ScalarKF([1.0] * n + [0.0, 0.0], [sigma0 * sigma0] * n + [OFFSET_PRIOR, sigma_beta * sigma_beta],
-                           [q_kappa] * n + [q_offset, 0.0], [1.0 - limit] * n + [-1e9, -beta_limit],
-                           [1.0 + limit] * n + [1e9, beta_limit])
+        self.kf = ScalarKF([1.0] * n + [0.0, 0.0, 0.0],
+                           [sigma0 * sigma0] * n + [OFFSET_PRIOR, sigma_beta * sigma_beta, sigma_skew * sigma_skew],
+                           [q_kappa] * n + [q_offset, 0.0, 0.0], [1.0 - limit] * n + [-1e9, -beta_limit, -SKEW_LIMIT],
+                           [1.0 + limit] * n + [1e9, beta_limit, SKEW_LIMIT])
         self.i = 0
         self.w = 0.0
         self.th_ol = 0.0              # the twist integrated open loop on the raw wheel speed (rad) ...
@@ -129,6 +159,8 @@ class ConverterScales:
         self.offset_known = False     # c set since the last restart of th_ol
         self.t_last = 0.0
         self.rho = 1.0                # the level: k_o,cal / k_o,car (`level`); kappa = x / rho
+        self.var_rho = 0.0            # ... the variance of log rho, and the same without the ECU reference
+        self.var_rho_ref = 0.0
         self.drive_level = 1.0        # kappa over the drive nodes (information-weighted geometric mean) ...
         self.drive_info = 0.0         # ... and the information behind it (1/variance)
 
@@ -147,6 +179,10 @@ class ConverterScales:
     def beta(self) -> float:
         """The learnt wheel-speed scale error (omega_w,meas = (1 + beta) omega_w)."""
         return self.kf.x[self.n + 1]
+
+    def skew(self) -> float:
+        """The learnt timing skew (s): the output-shaft speed's residual latency less the wheel speeds'."""
+        return self.kf.x[self.n + 2]
 
     def segment(self, sr: float) -> None:
         """self.i, self.w: sr between nodes i and i + 1 (clamped at the ends)."""
@@ -197,11 +233,13 @@ class ConverterScales:
             v = s_map * s_map + 1.0 / sw
             num += swx / sw / v
             den += 1.0 / v
+        self.var_rho_ref = 1.0 / den
         if var_gamma > 0.0 and gamma > 0.0:
             v = s_gain * s_gain + var_gamma / (gamma * gamma)
             num -= log(gamma) / v
             den += 1.0 / v
         self.rho = exp(num / den)
+        self.var_rho = 1.0 / den
         self.drive_info = sd
         self.drive_level = exp(sdx / sd) / self.rho if sd > 0.0 else 1.0
 
@@ -210,14 +248,17 @@ class ConverterScales:
         self.segment(sr)
         return self.kf.sigma(self.i if self.w < 0.5 else self.i + 1)
 
-    def update(self, t: float, sr: float, u: float, y: float, r: float, k_o: float) -> None:
-        """One observation y = kappa(sr) u + c - k_o beta omega_int (module docstring), noise variance r."""
+    def update(self, t: float, sr: float, u: float, y: float, r: float, k_o: float, omega_w: float) -> None:
+        """One observation y = kappa(sr) u + c - k_o beta omega_int + k_o delta omega_w (module docstring),
+        noise variance r."""
         kf = self.kf
         n = self.n
+        x = kf.x
         if not self.offset_known:           # c from this sample and the current kappa, as uncertain
             k = self.scale(sr)              # as the sample and kappa's share of it
             s = self.sigma_at(sr)
-            kf.restart(n, y - k * u + k_o * self.beta() * self.omega_int, r + u * u * s * s)
+            kf.restart(n, y - k * u + k_o * x[n + 1] * self.omega_int - k_o * x[n + 2] * omega_w,
+                       r + u * u * s * s)
             self.offset_known = True
             self.t_last = t
             return
@@ -225,7 +266,8 @@ class ConverterScales:
         self.t_last = t
         kf.walk(h if h > 0.0 else 0.0)
         self.segment(sr)
-        kf.update4(self.i, (1.0 - self.w) * u, self.i + 1, self.w * u, n, 1.0, n + 1, -k_o * self.omega_int, y, r)
+        kf.update5(self.i, (1.0 - self.w) * u, self.i + 1, self.w * u, n, 1.0, n + 1, -k_o * self.omega_int,
+                   n + 2, k_o * omega_w, y, r)
 
 
 class EngineTorqueBias:
@@ -236,17 +278,20 @@ class EngineTorqueBias:
         self.kf = ScalarKF([1.0, 0.0], [sigma_gain * sigma_gain, sigma_bias * sigma_bias], [q_gain, q_bias],
                            [0.5, -200.0], [1.5, 200.0])
         self.t_last = 0.0
+        self.T_p_mean = 0.0         # mean |T_p| of the observations (the bias's share of a node's error)
 
     def reset(self) -> None:
         self.kf.reset()
         self.t_last = 0.0
+        self.T_p_mean = 0.0
 
     def update(self, t: float, T_p: float, y: float, r: float) -> None:
         kf = self.kf
         h = t - self.t_last if kf.n_upd else 0.0
         self.t_last = t
+        self.T_p_mean += ((T_p if T_p > 0.0 else -T_p) - self.T_p_mean) / (kf.n_upd + 1.0)
         kf.walk(h if h > 0.0 else 0.0)
-        kf.update4(0, T_p, 1, 1.0, 1, 0.0, 1, 0.0, y, r)
+        kf.update5(0, T_p, 1, 1.0, 1, 0.0, 1, 0.0, 1, 0.0, y, r)
 
     def corrected(self, T_ecu: float) -> float:
         """The ECU torque corrected by the learnt gain and bias."""
@@ -271,6 +316,7 @@ class RoadLoad:
         self.t_last = 0.0
         self.grade_ax = 0.0          # sin(theta) from the accelerometer, low-passed
         self.t_ax = 0.0              # time it has been averaging (s)
+        self.var_grade = 0.0         # the variance of grade_fused's last value
 
     def reset(self) -> None:
         self.kf.reset()
@@ -301,7 +347,7 @@ class RoadLoad:
         h = t - self.t_last if kf.n_upd else 0.0
         self.t_last = t
         kf.walk(h if h > 0.0 else 0.0)
-        kf.update4(0, r_w * a_f, 1, r_w * g, 1, 0.0, 1, 0.0, self.y_f, r)
+        kf.update5(0, r_w * a_f, 1, r_w * g, 1, 0.0, 1, 0.0, 1, 0.0, self.y_f, r)
 
     def update_accel(self, h: float, a_x: float, a_w: float, g: float) -> None:
         """The accelerometer's specific force a_x = dv/dt + g sin(theta) against the wheels' a_w = dv/dt."""
@@ -322,6 +368,30 @@ class RoadLoad:
         """sin(theta): from the accelerometer when the bus has it, else s less the nominal f_r."""
         return self.grade_ax if have_accel else self.slope() - self.f_r
 
+    def grade_fused(self, have_accel: bool) -> float:
+        """sin(theta) from the road law (s less the nominal f_r) and, when the bus has it, the accelerometer,
+        each weighted by the inverse of its variance (the road law's: its filter's and f_r's; the
+        accelerometer's: its offset); the variance in var_grade."""
+        s_s = self.sigma_slope() if self.kf.n_upd else self.sigma_s
+        v_r = s_s * s_s + ROLLING_SIGMA * ROLLING_SIGMA
+        g_r = self.slope() - self.f_r
+        if not have_accel:
+            self.var_grade = v_r
+            return g_r
+        v_a = ACCEL_GRADE_SIGMA * ACCEL_GRADE_SIGMA
+        self.var_grade = v_r * v_a / (v_r + v_a)
+        return g_r + v_r / (v_r + v_a) * (self.grade_ax - g_r)
+
+    def var_grade_claim(self, have_accel: bool, c: float) -> float:
+        """The variance of grade_fused with the road law's filter variance scaled by c (its samples per
+        independent one)."""
+        s_s = self.sigma_slope() if self.kf.n_upd else self.sigma_s
+        v_r = c * s_s * s_s + ROLLING_SIGMA * ROLLING_SIGMA
+        if not have_accel:
+            return v_r
+        v_a = ACCEL_GRADE_SIGMA * ACCEL_GRADE_SIGMA
+        return v_r * v_a / (v_r + v_a)
+
     def sigma_mass(self) -> float:
         return self.kf.sigma(0)
 
@@ -335,36 +405,100 @@ class RoadLoad:
 
 class ParameterEstimates:
     """The learnt parameters as ParameterEst carries them (docs/conventions.md "Parameter estimates"), each
-    with its validity: learnt (its 1-sigma below REPORT_SHARE of its prior 1-sigma) by an `improved`
-    observer with its adaptation on. Anything else (another variant, the adaptation off, nothing learnt
-    yet) is sent invalid with the calibration's nominal value."""
+    with its validity. A valid bit is a claim about the error: |learnt - true| within the parameter's CLAIM_*,
+    sent only when (a) the parameter has been excited (its filter's 1-sigma below REPORT_SHARE of its prior)
+    for SPREAD_N reports in a row (its persistence-of-excitation counter),
+    (b) CLAIM_Z times the 1-sigma of its whole error is within the claim — the filter's own variance, the
+    references the filter cannot see (the output torque's level and the tyre radius for the mass, the
+    accelerometer's offset and the rolling resistance for the grade, the shaft's stiffness and the map's
+    level for the converter and the ECU gain) and the spread of its recent reports (a value that still
+    moves). Anything else (another variant, the adaptation off, nothing
+    learnt yet) is sent invalid with the calibration's nominal value. docs/observers.md "Adaptation" item 4."""
 
     def __init__(self, cal):
         self.m_nominal, self.f_r = cal.vehicle.m_v, cal.vehicle.K_rr
+        self.spread = [0.0] * N_PARAMS
+        self.mean = [0.0] * N_PARAMS
+        self.n_pe = [0] * N_PARAMS       # consecutive reports with the parameter excited (learnt)
+        self.n_rep = 0
         self.clear()
 
     def clear(self) -> None:
         self.mass, self.grade, self.kappa, self.gain, self.bias, self.wheel_scale = \
             self.m_nominal, 0.0, 1.0, 1.0, 0.0, 0.0
         self.mass_ok = self.grade_ok = self.kappa_ok = self.ecu_ok = self.wheel_ok = False
+        self.sigma_mass = self.sigma_grade = self.sigma_kappa = self.sigma_gain = self.sigma_bias = \
+            self.sigma_wheel = 0.0
+
+    def _spread(self, k: int, v: float) -> float:
+        """The variance of parameter k's recent reports (exponentially weighted over SPREAD_N reports; a
+        parameter that still moves is that much less certain), tracked with this report v."""
+        a = 1.0 / SPREAD_N
+        d = v - self.mean[k] if self.n_rep > 1 else 0.0
+        if self.n_rep <= 1:
+            self.mean[k] = v
+        self.mean[k] += a * d
+        self.spread[k] = (1.0 - a) * (self.spread[k] + a * d * d)
+        return self.spread[k]
+
+    def _excited(self, k: int, learnt: bool, n: int) -> bool:
+        """Parameter k's persistence-of-excitation counter: True once it has been learnt (its filter's 1-sigma
+        below REPORT_SHARE of its prior) for n reports in a row."""
+        self.n_pe[k] = self.n_pe[k] + 1 if learnt else 0
+        return self.n_pe[k] >= n
 
     def update_from(self, observer) -> None:
         """Read the adaptation state of `observer` (any variant)."""
         self.clear()
         if not getattr(observer, "adapt_on", False):
+            self.n_rep = 0
             return
+        self.n_rep += 1
         conv, ecu, road = observer.conv, observer.ecu_ad, observer.road
         rs = REPORT_SHARE
-        self.kappa = conv.drive_level       # the drive branch's level (the scale at one SR moves with it)
-        self.kappa_ok = conv.drive_info * (rs * conv.sigma0) ** 2 > 1.0
+        z = CLAIM_Z
+        # converter capacity, drive branch: its learnt nodes' level over rho (the level's own variance)
+        self.kappa = conv.drive_level
+        v = conv.var_rho + (1.0 / conv.drive_info if conv.drive_info > 0.0 else 1.0)
+        self.sigma_kappa = sqrt(self.kappa * self.kappa * v + self._spread(0, self.kappa))
+        self.kappa_ok = (self._excited(0, conv.drive_info * (rs * conv.sigma0) ** 2 > 1.0, 2 * SPREAD_N)
+                         and z * self.sigma_kappa <= CLAIM_KAPPA)
+        # ECU gain g = gamma rho: gamma against the output side, rho from the shaft and the map (its references
+        # other than the ECU), fused with the gain's prior
         ekf = ecu.kf
-        self.gain, self.bias = ekf.x[0] * conv.rho, ekf.x[1]
-        self.ecu_ok = ekf.sigma(0) < rs * ecu.sigma_gain and ekf.sigma(1) < rs * ecu.sigma_bias
+        gam = ekf.x[0]
+        self.gain, self.bias = gam * conv.rho, ekf.x[1]
+        v = conv.var_rho_ref + ekf.P[0] / (gam * gam)
+        s0 = ecu.sigma_gain
+        self.sigma_gain = sqrt(self.gain * self.gain / (1.0 / (s0 * s0) + 1.0 / v) + self._spread(1, self.gain))
+        sb = ekf.sigma(1)           # (a learnt node off by KAPPA_SHAPE_SIGMA moves T_p by that share: b takes it)
+        self.sigma_bias = sqrt(sb * sb + (KAPPA_SHAPE_SIGMA * ecu.T_p_mean) ** 2 + self._spread(2, self.bias))
+        self.ecu_ok = (self._excited(1, ekf.n_upd > 0 and ekf.sigma(0) < rs * s0 and sb < rs * ecu.sigma_bias, 2 * SPREAD_N)
+                       and z * self.sigma_gain <= CLAIM_GAIN * self.gain and z * self.sigma_bias <= CLAIM_BIAS)
+        # wheel-speed scale: the filter's beta, agreeing with the speed ratio's (two estimates)
         ckf = conv.kf
         self.wheel_scale = conv.beta()
-        self.wheel_ok = ckf.sigma(conv.n + 1) < rs * conv.sigma_beta
-        self.mass = road.mass()
-        self.mass_ok = road.sigma_mass() < rs * road.sigma_m
+        sw = ckf.sigma(conv.n + 1)
+        self.sigma_wheel = sqrt(sw * sw + self._spread(3, self.wheel_scale))
+        d = self.wheel_scale - observer.beta
+        self.wheel_ok = (self._excited(3, sw < rs * conv.sigma_beta, SPREAD_N) and z * self.sigma_wheel <= CLAIM_WHEEL
+                         and abs(d) <= 0.5 * CLAIM_WHEEL)
+        # mass: the filter's variance, T_o's level (eq. 22 reads the mass through it) and the tyre radius (twice:
+        # in the wheel torque's lever and in the acceleration); the filter's variance scaled by its samples per
+        # independent one (both sides are low-passed at w: the noise is correlated over 1/w, observed every
+        # interval)
+        m = road.mass()
+        self.mass = m
+        c = 1.0 / (road.w_filter * road.interval) if road.w_filter * road.interval < 1.0 else 1.0
+        sm = road.sigma_mass()
+        self.sigma_mass = sqrt(c * sm * sm + m * m * (TO_LEVEL_SIGMA ** 2 + (2.0 * RADIUS_SIGMA) ** 2)
+                               + self._spread(4, m))
+        self.mass_ok = self._excited(4, sm < rs * road.sigma_m, SPREAD_N) and z * self.sigma_mass <= CLAIM_MASS * m
+        # grade: the road law's (s less the nominal rolling resistance) fused with the accelerometer's; its
+        # variance with the road law's share scaled as the mass's
         have_ax = road.t_ax >= FILTER_SETTLE / road.w_grade
-        self.grade = road.grade(have_ax)
-        self.grade_ok = have_ax or (road.kf.n_upd > 0 and road.sigma_slope() < rs * road.sigma_s)
+        self.grade = road.grade_fused(have_ax)
+        v = road.var_grade_claim(have_ax, c)
+        self.sigma_grade = sqrt(v + self._spread(5, self.grade))
+        self.grade_ok = (self._excited(5, road.kf.n_upd > 0 and road.sigma_slope() < rs * road.sigma_s, SPREAD_N)
+                         and z * self.sigma_grade <= CLAIM_GRADE)

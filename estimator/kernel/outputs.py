@@ -221,17 +221,19 @@ class OutputFrames:
         deviations from 1 in %."""
         if self.params is None:
             return
-        self.p_m_ok.value = 1 if p.mass_ok else 0
-        self.p_g_ok.value = 1 if p.grade_ok else 0
-        self.p_k_ok.value = 1 if p.kappa_ok else 0
-        self.p_e_ok.value = 1 if p.ecu_ok else 0
-        self.p_w_ok.value = 1 if p.wheel_ok else 0
         self.p_mass.value = 1e-3 * p.mass
         self.p_grade.value = 100.0 * p.grade
         self.p_kappa.value = 100.0 * (p.kappa - 1.0)
         self.p_gain.value = 100.0 * (p.gain - 1.0)
         self.p_bias.value = p.bias
         self.p_wheel.value = 100.0 * p.wheel_scale
+        # a value outside its signal's range is sent clamped: never valid
+        self.p_m_ok.value = 1 if p.mass_ok and self.p_mass.in_range(self.p_mass.value) else 0
+        self.p_g_ok.value = 1 if p.grade_ok and self.p_grade.in_range(self.p_grade.value) else 0
+        self.p_k_ok.value = 1 if p.kappa_ok and self.p_kappa.in_range(self.p_kappa.value) else 0
+        self.p_e_ok.value = 1 if (p.ecu_ok and self.p_gain.in_range(self.p_gain.value)
+                                  and self.p_bias.in_range(self.p_bias.value)) else 0
+        self.p_w_ok.value = 1 if p.wheel_ok and self.p_wheel.in_range(self.p_wheel.value) else 0
         self._emit(self.params, t_us)
 
     def _emit(self, m: OurMessage, t_us: int) -> None:

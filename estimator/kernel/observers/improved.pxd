@@ -1,7 +1,7 @@
 cimport cython
 from libc.math cimport exp, sqrt
 from estimator.kernel._contract cimport *
-from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
+from estimator.kernel.adaptation cimport LEARNT_SHARE, SKEW_SIGMA, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
 from .base cimport Measurements, Observer
 from .split cimport split_pair
 from .turbine cimport ConverterMap
@@ -41,7 +41,7 @@ cdef class ImprovedObserver(Observer):
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
     # adaptation (issue 13)
-    cdef public bint adapt_on
+    cdef public bint adapt_on, adapt_kappa
     cdef public ConverterScales conv
     cdef public EngineTorqueBias ecu_ad
     cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r, ad_s_gain, ad_s_map, ad_s_stiff

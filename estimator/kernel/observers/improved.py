@@ -48,7 +48,7 @@ from estimator.kernel.adaptation import ConverterScales, EngineTorqueBias, RoadL
 from .base import Measurements, Observer
 from .common import wheel_indices
 if not cython.compiled:                # compiled: cimported C functions / constants (improved.pxd)
-    from estimator.kernel.adaptation import LEARNT_SHARE
+    from estimator.kernel.adaptation import LEARNT_SHARE, SKEW_SIGMA
     from .split import split_pair
 from .turbine import ConverterMap
 from .uio import LumpedClutchUIO
@@ -263,9 +263,10 @@ class ImprovedObserver(Observer):
         #      kappa(SR) per node of both branches from the output side, the ECU torque's gain and bias
         ad = cal.adaptation
         self.adapt_on = ad.enabled
+        self.adapt_kappa = ad.enabled and ad.apply_converter     # the learnt kappa used in T_t
         self.conv = ConverterScales([s for s in self.tc.nodes() if s < 1.0] + sr_c, ad.kappa_sigma,
                                     ad.kappa_walk, ad.offset_walk, ad.kappa_limit, ad.wheel_scale_sigma,
-                                    im.scale_bias_limit)
+                                    im.scale_bias_limit, SKEW_SIGMA)
         self.ecu_ad = EngineTorqueBias(ad.ecu_gain_sigma, ad.ecu_bias_sigma, ad.ecu_gain_walk, ad.ecu_bias_walk)
         self.ad_interval, self.ad_r_abs, self.ad_r_rel = ad.min_interval, ad.noise_abs, ad.noise_rel
         self.ad_ecu_accel, self.ad_ecu_r = ad.ecu_max_engine_accel, ad.ecu_noise
@@ -626,14 +627,14 @@ class ImprovedObserver(Observer):
                 # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
                 self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
         s_m = self.s_map_c if coast else self.s_map
-        if self.adapt_on:           # adaptation: kappa(SR) learnt from the output side
-            k = self.conv.kappa(sr)
-            if not self.fusion:
-                return k * T_p_map * TR
-            # the learnt map, as uncertain as kappa there and its level (the output side reads torque through
-            # the shaft's stiffness: ConverterScales.level), at most the map's prior
-            s_k = self.conv.sigma_at(sr)
-            if s_k < LEARNT_SHARE * self.conv.sigma0:     # applied only where the node has learnt
+        if self.adapt_kappa:        # adaptation: kappa(SR) learnt from the output side, applied only where
+            s_k = self.conv.sigma_at(sr)            # its node has learnt (elsewhere as without adaptation)
+            if s_k < LEARNT_SHARE * self.conv.sigma0:
+                k = self.conv.kappa(sr)
+                if not self.fusion:
+                    return k * T_p_map * TR
+                # the learnt map, as uncertain as kappa there and its level (the output side reads torque
+                # through the shaft's stiffness: ConverterScales.level), at most the map's prior
                 T_p_map = k * T_p_map
                 s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
                 s_m = s_k if s_k < s_m else s_m
@@ -719,7 +720,7 @@ class ImprovedObserver(Observer):
         y = (self.k_o * conv.th_ol + self.b_o * self.tw_rate + self._J_o_now * self.b_oo
              + i * self.J_t * tt.slope)
         r = self.ad_r_abs + self.ad_r_rel * abs(y)
-        conv.update(t, sr, u, y, r * r, self.k_o)
+        conv.update(t, sr, u, y, r * r, self.k_o, self.tr_w.at(t))
         T_ecu = meas.value[T_E_ECU]
         if (T_ecu == T_ecu and abs(te.slope) < self.ad_ecu_accel
                 and conv.sigma_at(sr) < LEARNT_SHARE * conv.sigma0):
