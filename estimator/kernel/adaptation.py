@@ -14,11 +14,15 @@ outside it:
   integrated open loop on the measured speeds (no eq. 21 feedback: the reference is not the estimate),
   theta_0 unknown. So  y = k_o theta_ol + b_o (omega_o - omega_w) + J_o domega_o + i J_t domega_t
   = sum_j phi_j(SR) kappa_j (i TR C n_e^2) + c,  c = -k_o theta_0: linear in (kappa_1..kappa_n, c) with
-  phi_j the hat functions of the nodes (kappa is interpolated linearly between them).
+  phi_j the hat functions of the nodes (kappa is interpolated linearly between them); with the wheel-speed
+  scale error beta (- k_o beta Omega) and the output-shaft speed's timing skew delta against the wheel
+  speeds (+ k_o delta omega_w: an open-loop integral of a speed read delta late is off by delta omega).
 * `EngineTorqueBias` — gain g and bias b of the ECU's engine torque, eq. (1) against the driveline:
   T_e,ecu - J_e domega_e = g T_p + b with T_p = kappa(SR) C(SR) n_e^2 the learnt converter's pump torque,
   when the engine is steady (the ECU signal lags) and the node of the operating point has been learnt.
-* `ParameterEstimates` — what the ParameterEst message carries (issue 13 item 3), each with its validity.
+* `ParameterEstimates` — what the ParameterEst message carries (issue 13 item 3), each with its validity:
+  a claim that its error is within CLAIM_* (2 sigma of the whole error, the filter's own and what it
+  cannot see, after its persistence-of-excitation counter).
 * `RoadLoad` — mass m and effective grade s = sin(theta) + f_r cos(theta) from the longitudinal dynamics
   (eq. 22 with eq. 7): T_o - J_w domega_w - r_w F_aero(v) = m r_w (r_w domega_w + g s); with the
   accelerometer (LongitudinalAccel a_x = dv/dt + g sin(theta)) the grade is a_x - dv/dt and f_r separable.
