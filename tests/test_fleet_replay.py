@@ -235,6 +235,46 @@ def test_streamed_accuracy_equals_evaluate(logs, monkeypatch):
                 assert col[f"{sig}_max_err_all"] == pytest.approx(w["all"]["max_err"], rel=1e-12)
 
 
+def test_the_records_sink_gives_the_columns_of_the_tuples_sink(logs, tmp_path):
+    """run_replay hands the summary the compiled kernel's packed records (LogSummary.records, read with
+    numpy); a sink without `records` gets (t, id, ext, data) tuples: the same columns bit for bit, and
+    the same output log bytes as a replay without a sink (compiled or plain Python)."""
+    from estimator.fleet.summary import LogSummary
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import _fast_scan, run_replay
+    from estimator.service.setup import load_setup
+
+    s = load_setup()
+    for log in (logs / "a.log", logs / "sub" / "c.log"):
+        run_replay([log], Pipeline.from_setup(s), out_path=tmp_path / "ref.log", collect=False)
+        cols = {}
+        for how in ("records", "tuples"):
+            p = Pipeline.from_setup(s)
+            sm = LogSummary(p)
+            calls = []
+
+            def tuples(frames, sm=sm, calls=calls):
+                calls.append(-1)
+                sm(frames)
+
+            class Records:
+                __call__ = staticmethod(tuples)     # (plain Python: tuples, whatever the sink)
+
+                def records(self, records, n, sm=sm, calls=calls):
+                    calls.append(n)
+                    sm.records(records, n)
+
+            run_replay([log], p, out_path=tmp_path / f"{how}.log", collect=False,
+                       sink=Records() if how == "records" else tuples)
+            sm.finish()
+            cols[how] = sm.columns()
+            assert (tmp_path / f"{how}.log").read_bytes() == (tmp_path / "ref.log").read_bytes()
+            records = how == "records" and _fast_scan()
+            assert calls and (all(n > 0 for n in calls) if records else set(calls) == {-1})
+        assert cols["records"]["has_truth"] and cols["records"]["estimates"] > 200
+        assert repr(cols["records"]) == repr(cols["tuples"])
+
+
 def test_json_manifest_and_recording_needs_one_setting(tmp_path, logs):
     from estimator.fleet.inputs import InputError, read_manifest
 
@@ -310,7 +350,7 @@ def test_a_log_without_truth_is_summarised_in_batches_with_the_same_statistics(t
         sm.BATCH = batch
         calls = []
         real = sm._estimates
-        sm._estimates = lambda frames, real=real, calls=calls: (calls.append(len(frames)), real(frames))
+        sm._estimates = lambda records, n, real=real, calls=calls: (calls.append(n), real(records, n))
         replay.run_replay([log], p, collect=False, sink=sm)
         sm.finish()
         cols[batch], decodes[batch] = sm.columns(), calls

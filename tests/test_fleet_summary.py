@@ -94,3 +94,23 @@ def test_a_time_base_that_goes_back_gives_no_accuracy(stream):
     col = _feed(acc, t, clutch, td, drive, te, valid, est, [1000, 2000])
     assert acc.unordered and not acc.available
     assert all(v is None for v in col.values())
+
+
+@pytest.mark.parametrize("lengths", [(8, 8, 8, 8), (8, 3, 8, 0, 12, 8), (0, 0), (5,)])
+def test_records_read_back_as_the_frames_they_pack(lengths):
+    """The kernel's output records (kernel/outputs.py RECORD_HEAD) read with numpy: the same times, IDs
+    and bytes as the frames, one length (the strided view) or several (offsets one by one)."""
+    from estimator.fleet.summary import Records, records_of
+
+    rng = np.random.default_rng(len(lengths))
+    frames = [(int(t), int(i), bool(i > 0x7FF), bytes(rng.integers(0, 256, n, dtype=np.uint8)))
+              for t, i, n in zip(rng.integers(-2**40, 2**62, len(lengths)), (0x300, 0x301, 0x1ABCDEF, 0x300,
+                                                                              0x310, 0x301), lengths)]
+    f = Records(*records_of(frames))
+    assert f.t.tolist() == [x[0] for x in frames] and f.ids.tolist() == [x[1] for x in frames]
+    assert f.lens.tolist() == list(lengths)
+    assert [bytes(row[:n]) for row, n in zip(f.data, lengths)] == [x[3] for x in frames]
+    sel, t, rows = f.of_id(0x300, 8)
+    want = [x for x in frames if x[1] == 0x300 and len(x[3]) >= 8]
+    assert sel.sum() == len(want) and t.tolist() == [x[0] for x in want]
+    assert rows.shape == (len(want), 8) and [bytes(r) for r in rows] == [x[3][:8] for x in want]

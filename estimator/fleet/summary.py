@@ -5,7 +5,10 @@
     s.finish(); s.columns()                  # {column: value} of the estimates and the accuracy
 
 Estimates: the ClutchTorqueEst + OutputTorqueEst frames of one step, decoded as `estimator replay --csv`
-decodes them (the same quantised values), a block at a time with the codec's vectorised decoder. Per
+decodes them (the same quantised values), a block at a time with the codec's vectorised decoder, read
+straight from the compiled kernel's packed output records (run_replay hands a sink with `records` them:
+np.frombuffer with a structured dtype, no Python object per frame; the plain-Python kernel's tuples are
+packed into the same records first). Per
 estimate the valid share and, over the valid estimates, count / mean / std / min / max (running sums,
 merged per block: the same numbers whatever the block boundaries of one log are, since those are fixed).
 
@@ -22,12 +25,13 @@ cost.
 from __future__ import annotations
 
 import math
-from operator import itemgetter
+import struct
 
 import numpy as np
 
 from estimator.evaluate import TORQUE_SIGNALS
 from estimator.kernel.contract import CLUTCH_MSG, OUTPUT_MSG
+from estimator.kernel.outputs import RECORD_HEAD
 
 #: estimate -> (message, signal) of our frames
 EST_SIGNALS = {"T_c": (CLUTCH_MSG, "ClutchTorqueLumpedEst"), "T_c1": (CLUTCH_MSG, "Clutch1TorqueEst"),
@@ -41,24 +45,54 @@ ACC_WINDOWS = ("all", "shift", "steady")
 STATS = ("mean", "std", "min", "max")
 
 
-def _of_id(frames, aid: int, length: int) -> tuple[np.ndarray, np.ndarray]:
-    """Times (int64 us) and data ((n, length) uint8) of the frames of one ID (shorter frames left out):
-    one pass over the block; `_pair` counts frames by the same rule."""
-    sel = [f for f in frames if f[1] == aid]
-    data = list(map(_DATA, sel))
-    lens = set(map(len, data))
-    if lens and min(lens) < length:
-        sel = [f for f in sel if len(f[3]) >= length]
-        data = [d[:length] for d in map(_DATA, sel)]
-    elif len(lens) > 1:
-        data = [d[:length] for d in data]
-    if not sel:
-        return np.zeros(0, dtype=np.int64), np.zeros((0, length), dtype=np.uint8)
-    rows = np.frombuffer(b"".join(data), dtype=np.uint8).reshape(len(sel), length)
-    return np.fromiter(map(_TIME, sel), dtype=np.int64, count=len(sel)), rows
+#: a record's head as kernel/outputs.py writes it (RECORD_HEAD bytes: t_us, ID, is_extended, data length)
+_HEAD = struct.Struct("<qIBB")
+assert _HEAD.size == RECORD_HEAD
 
 
-_TIME, _DATA = itemgetter(0), itemgetter(3)
+def records_of(frames: list) -> tuple[bytes, int]:
+    """(t_us, id, is_extended, data) tuples (the plain-Python kernel's output) as the compiled kernel's
+    records: one decoding path for both."""
+    pack = _HEAD.pack
+    return b"".join([pack(t, i, 1 if e else 0, len(d)) + bytes(d) for t, i, e, d in frames]), len(frames)
+
+
+class Records:
+    """`n` records (kernel/outputs.py RECORD_HEAD) as arrays, without a Python object per frame: t (int64
+    µs), ids, lens, data ((n, width) uint8: each frame's bytes, zero-padded to the longest)."""
+
+    __slots__ = ("t", "ids", "lens", "data")
+
+    def __init__(self, records, n: int):
+        buf = np.frombuffer(records, dtype=np.uint8)
+        width = int(buf[13]) if n else 0
+        stride = RECORD_HEAD + width
+        if width and buf.size == n * stride and bool(np.all(buf[13::stride] == width)):
+            # one length (our 8-byte messages): each record's length byte says so, so each starts at k * stride
+            rec = np.frombuffer(records, dtype=np.dtype([("t", "<i8"), ("id", "<u4"), ("ext", "u1"),
+                                                         ("n", "u1"), ("d", "u1", (width,))]), count=n)
+            self.t, self.ids, self.lens, self.data = rec["t"], rec["id"], rec["n"], rec["d"]
+            return
+        offs = np.empty(n, dtype=np.int64)      # frames of several lengths (or none): offsets one by one
+        o = 0
+        for k in range(n):
+            offs[k] = o
+            o += RECORD_HEAD + records[o + 13]
+        self.lens = buf[offs + 13]
+        width = int(self.lens.max())
+        self.t = buf[offs[:, None] + np.arange(8)].copy().view("<i8").reshape(n)
+        self.ids = buf[offs[:, None] + np.arange(8, 12)].copy().view("<u4").reshape(n)
+        col = np.arange(width)
+        idx = np.minimum(offs[:, None] + RECORD_HEAD + col, buf.size - 1)
+        self.data = np.where(col < self.lens[:, None], buf[idx], 0).astype(np.uint8)
+
+    def of_id(self, aid: int, length: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Which frames are of ID `aid` with at least `length` bytes (shorter ones left out: `_pair`
+        counts frames by the same rule), their times and their (k, length) data."""
+        sel = (self.ids == aid) & (self.lens >= length)
+        if self.data.shape[1] < length or not sel.any():
+            return sel, np.zeros(0, dtype=np.int64), np.zeros((0, length), dtype=np.uint8)
+        return sel, self.t[sel], self.data[sel, :length]
 
 
 class _Moments:
@@ -228,33 +262,39 @@ class LogSummary:
     BATCH = 16384
 
     def __call__(self, frames: list) -> None:
+        """A block of output frames as (t_us, id, is_extended, data) tuples (the plain-Python kernel)."""
+        self.records(*records_of(frames))
+
+    def records(self, records, n: int) -> None:
+        """A block of `n` output frames as the compiled kernel's records (run_replay hands them so:
+        kernel/outputs.py RECORD_HEAD), read with numpy, no Python object per frame."""
         if self.pipeline.tapped and self._pending:
             self._flush()           # the estimates of the blocks before, ahead of this block's truth
         self._truth()               # (the truth frames tapped while the block was read: before its estimates)
         if self.acc.n_clutch:
-            self._estimates(frames)
+            self._estimates(records, n)
         else:                       # no truth yet: nothing waits on these estimates but the statistics
-            self._pending.append(frames)
-            self._n_pending += len(frames)
+            self._pending.append(records)
+            self._n_pending += n
             if self._n_pending >= self.BATCH:
                 self._flush()
         self.acc.score()
 
     def _flush(self) -> None:
-        blocks, self._pending, self._n_pending = self._pending, [], 0
+        blocks, n, self._pending, self._n_pending = self._pending, self._n_pending, [], 0
         if blocks:
-            self._estimates(blocks[0] if len(blocks) == 1 else [f for b in blocks for f in b])
+            self._estimates(blocks[0] if len(blocks) == 1 else b"".join(blocks), n)
 
-    def _estimates(self, frames: list) -> None:
-        t, c_rows = _of_id(frames, self.cid, self.clen)
+    def _estimates(self, records, n: int) -> None:
+        f = Records(records, n)
+        c_sel, t, c_rows = f.of_id(self.cid, self.clen)
         if c_rows.shape[0] == 0:
             return
-        _t, o_rows = _of_id(frames, self.oid, self.olen)
+        o_sel, _t, o_rows = f.of_id(self.oid, self.olen)
         c = self.codec.decode_many(CLUTCH_MSG, c_rows)
         o = self.codec.decode_many(OUTPUT_MSG, o_rows)
         if c_rows.shape[0] != o_rows.shape[0] or not np.array_equal(c["ClutchEstStep"], o["OutputEstStep"]):
-            keep_c, keep_o = _pair(frames, self.cid, self.oid, self.clen, self.olen, c["ClutchEstStep"],
-                                   o["OutputEstStep"])
+            keep_c, keep_o = _pair(c_sel, o_sel, c["ClutchEstStep"], o["OutputEstStep"])
             t = t[keep_c]
             c = {k: v[keep_c] for k, v in c.items()}
             o = {k: v[keep_o] for k, v in o.items()}
@@ -305,17 +345,18 @@ class LogSummary:
         return out
 
 
-def _pair(frames, cid, oid, clen, olen, c_step, o_step):
-    """Indices of the clutch/output frames that pair (an output frame with the clutch frame just before
-    it, same step), as replay's EstimateCollector pairs them."""
+def _pair(c_sel: np.ndarray, o_sel: np.ndarray, c_step, o_step):
+    """Indices of the clutch/output frames (`c_sel`, `o_sel`: which frames of the block are each) that
+    pair (an output frame with the clutch frame just before it, same step), as replay's
+    EstimateCollector pairs them."""
     keep_c, keep_o = [], []
     ci = oi = 0
     pending = None
-    for _t, i, _e, d in frames:
-        if i == cid and len(d) >= clen:
+    for is_c, is_o in zip(c_sel.tolist(), o_sel.tolist()):
+        if is_c:
             pending = ci
             ci += 1
-        elif i == oid and len(d) >= olen:
+        elif is_o:
             if pending is not None and c_step[pending] == o_step[oi]:
                 keep_c.append(pending)
                 keep_o.append(oi)

@@ -281,10 +281,13 @@ class _Output:
                 raise LogError(f"cannot write log {out_path}: {e.strerror or e}") from None
 
     def take(self, pipeline: Pipeline) -> None:
-        """The kernel's output since the last call: where only a candump text log wants it (no collector,
-        signer or sink) and the kernel is compiled, as text straight from its records (no Python object
-        per frame: kernel/outputs.py take_records), else as frames()."""
-        if self.f is None or self.signer is not None or self.est is not None or self.sink is not None \
+        """The kernel's output since the last call: where only a candump text log and/or a sink that
+        reads records (`sink.records(records, n)`) want it (no collector, signer, other writer) and the
+        kernel is compiled, straight from its records (no Python object per frame: kernel/outputs.py
+        take_records), else as frames()."""
+        rec_sink = getattr(self.sink, "records", None) if self.sink is not None else None
+        if (self.f is None and rec_sink is None) or (self.sink is not None and rec_sink is None) \
+                or self.writer is not None or self.signer is not None or self.est is not None \
                 or self.scored is not None or not _fast_scan():
             self.frames(pipeline.take_frames())
             return
@@ -292,13 +295,16 @@ class _Output:
         records, n = pipeline.take_records()
         if not n:
             return
-        from estimator.service.io.candump_scan import format_records
-
         self.res.frames_out += n
-        try:
-            self.f.write(format_records(records, n, self.channel or "can0"))
-        except OSError as e:
-            raise _WriteError(e) from None
+        if self.f is not None:
+            from estimator.service.io.candump_scan import format_records
+
+            try:
+                self.f.write(format_records(records, n, self.channel or "can0"))
+            except OSError as e:
+                raise _WriteError(e) from None
+        if rec_sink is not None:
+            rec_sink(records, n)
 
     def _feed_truth(self) -> None:
         if self.truth is not None and self.pipeline.tapped:     # decoded block by block, not held as frames
@@ -397,7 +403,9 @@ def run_replay(logs, pipeline: Pipeline, *, out_path=None, channel=None, out_cha
     nowhere). Without either, nothing grows with the log. `progress(done_bytes, total_bytes)` is called
     after each block of a log, if given. `signer` (estimator.service.secoc.Signer): an EstimatorAuth frame
     after each of our frames. `sink(frames)`, if given, is called with each block of output frames as they
-    are written ((t_us, id, is_extended, data) tuples; bounded-memory summaries, estimator/fleet).
+    are written ((t_us, id, is_extended, data) tuples; bounded-memory summaries, estimator/fleet); a sink
+    with a `records` method is given the compiled kernel's records instead where the output allows
+    (`sink.records(records, n)`: kernel/outputs.py RECORD_HEAD; tuples otherwise).
     `score`: what `report()` needs, collected in bounded memory as the log streams (res.scored, the metrics
     and the figures' series: estimator/service/report_stream.py) instead of the whole series."""
     res = ReplayResult(pipeline=pipeline, logs=[str(p) for p in logs])
