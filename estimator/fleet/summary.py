@@ -61,17 +61,20 @@ class Records:
     """`n` records (kernel/outputs.py RECORD_HEAD) as arrays, without a Python object per frame: t (int64
     µs), ids, lens, data ((n, width) uint8: each frame's bytes, zero-padded to the longest)."""
 
-    __slots__ = ("t", "ids", "lens", "data")
+    __slots__ = ("t", "ids", "lens", "data", "d64")
 
     def __init__(self, records, n: int):
         buf = np.frombuffer(records, dtype=np.uint8)
         width = int(buf[13]) if n else 0
         stride = RECORD_HEAD + width
+        self.d64 = None
         if width and buf.size == n * stride and bool(np.all(buf[13::stride] == width)):
             # one length (our 8-byte messages): each record's length byte says so, so each starts at k * stride
-            rec = np.frombuffer(records, dtype=np.dtype([("t", "<i8"), ("id", "<u4"), ("ext", "u1"),
-                                                         ("n", "u1"), ("d", "u1", (width,))]), count=n)
+            head = [("t", "<i8"), ("id", "<u4"), ("ext", "u1"), ("n", "u1")]
+            rec = np.frombuffer(records, dtype=np.dtype(head + [("d", "u1", (width,))]), count=n)
             self.t, self.ids, self.lens, self.data = rec["t"], rec["id"], rec["n"], rec["d"]
+            if width == 8:          # the data as one 64-bit word: gathered ~4x faster than 8 bytes
+                self.d64 = np.frombuffer(records, dtype=np.dtype(head + [("d", "<u8")]), count=n)["d"]
             return
         offs = np.empty(n, dtype=np.int64)      # frames of several lengths (or none): offsets one by one
         o = 0
@@ -92,6 +95,8 @@ class Records:
         sel = (self.ids == aid) & (self.lens >= length)
         if self.data.shape[1] < length or not sel.any():
             return sel, np.zeros(0, dtype=np.int64), np.zeros((0, length), dtype=np.uint8)
+        if self.d64 is not None:
+            return sel, self.t[sel], self.d64[sel].view(np.uint8).reshape(-1, 8)[:, :length]
         return sel, self.t[sel], self.data[sel, :length]
 
 
