@@ -552,6 +552,18 @@ def _replay_candump_text(path: str, pipeline: Pipeline, channel, out: _Output, r
     _replay_messages(reader, path, pipeline, out, res, 0x4000, reader.messages(raw))
 
 
+def _head_lines(head: bytes, n: int) -> bytes:
+    """The bytes of `head` up to its n-th b"\n" (all of it if fewer): its first n lines once decoded and
+    \r/\r\n turned into \n are the first n of the whole (a \n byte ends any UTF-8 sequence; \r only adds
+    line ends), without decoding the whole 4 MiB block (~10-20 ms a log)."""
+    k = 0
+    for _ in range(n):
+        k = head.find(b"\n", k) + 1
+        if not k:
+            return head
+    return head[:k]
+
+
 def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: ReplayResult, progress,
                     done: int, total: int) -> None:
     """A candump log scanned from its bytes into the kernel (io/candump_scan.py); other lines through
@@ -579,7 +591,7 @@ def _replay_candump(path: str, pipeline: Pipeline, channel, out: _Output, res: R
     try:
         with f:
             head = f.read(BLOCK)
-            first = head.decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
+            first = _head_lines(head, 200).decode("utf-8", "replace").replace("\r\n", "\n").replace("\r", "\n")
             reader.begin(list(islice(_lines_of(first), 200)))
             rest = b""
             block = head
