@@ -553,9 +553,9 @@ def _replay_candump_text(path: str, pipeline: Pipeline, channel, out: _Output, r
 
 
 def _head_lines(head: bytes, n: int) -> bytes:
-    """The bytes of `head` up to its n-th b"\n" (all of it if fewer): its first n lines once decoded and
-    \r/\r\n turned into \n are the first n of the whole (a \n byte ends any UTF-8 sequence; \r only adds
-    line ends), without decoding the whole 4 MiB block (~10-20 ms a log)."""
+    """The bytes of `head` up to its n-th newline byte (all of it if fewer): decoded, with CR and CR LF
+    turned into LF, its first n lines are those of the whole block (a newline byte ends any UTF-8
+    sequence; a CR only adds line ends), without decoding the whole 4 MiB block (~10-20 ms a log)."""
     k = 0
     for _ in range(n):
         k = head.find(b"\n", k) + 1
