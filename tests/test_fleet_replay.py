@@ -273,6 +273,11 @@ def test_the_records_sink_gives_the_columns_of_the_tuples_sink(logs, tmp_path):
             assert calls and (all(n > 0 for n in calls) if records else set(calls) == {-1})
         assert cols["records"]["has_truth"] and cols["records"]["estimates"] > 200
         assert repr(cols["records"]) == repr(cols["tuples"])
+        p = Pipeline.from_setup(s)                  # no estimate log (fleet --no-logs): records all the same
+        sm = LogSummary(p)
+        run_replay([log], p, collect=False, sink=sm)
+        sm.finish()
+        assert repr(sm.columns()) == repr(cols["tuples"])
 
 
 def test_json_manifest_and_recording_needs_one_setting(tmp_path, logs):
