@@ -256,13 +256,25 @@ def breakdown(logs: list[Path], out_dir: Path) -> dict:
             b = min(b, time.process_time() - c) if b is not None else time.process_time() - c
         return b, r
 
+    import gc
+
+    tot["gc"] = 0
+
+    def count(phase, info):
+        if phase == "start":
+            tot["gc"] += 1
+
     for job, spec, settings in work:
         tot["hash"] += best(lambda: storage.hash_file(job.path))[0]
         c, res = best(lambda: run_replay([job.path], Pipeline.from_setup(setup), out_path=out, collect=False))
         tot["engine"] += c
         tot["frames"] += res.frames_in
         tot["log_s"] += res.duration
-        tot["task"] += best(lambda: run_job(job, spec, settings, str(out_dir)))[0]
+        gc.callbacks.append(count)          # the garbage collector's runs during the tasks (both tries)
+        try:
+            tot["task"] += best(lambda: run_job(job, spec, settings, str(out_dir)))[0]
+        finally:
+            gc.callbacks.remove(count)
     tot["logs"] = len(work)
     return tot
 
@@ -435,7 +447,7 @@ def main(argv=None) -> int:
               f"per log = engine (run_replay: scanner + kernel + output log) {bd['engine'] / bd['logs'] * 1e3:.0f} ms "
               f"({bd['engine'] / bd['task'] * 100:.0f} %) + hash {bd['hash'] / bd['logs'] * 1e3:.0f} ms + summary/row "
               f"{(rest - bd['hash'] / bd['logs']) * 1e3:.0f} ms; engine {eng_f * 1e6:.2f} us per frame "
-              f"({fpl:,.0f} frames per log)")
+              f"({fpl:,.0f} frames per log); garbage collections {bd['gc'] / (2 * bd['logs']):.1f} per task")
         for e in (1.0, 0.9):
             budget = a.workers * e * (bd["log_s"] / bd["logs"]) / GOAL_SPEED - rest
             print(f"  {GOAL_SPEED:,.0f}x on {a.workers} cores at efficiency {e:.1f} needs <= "
