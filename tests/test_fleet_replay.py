@@ -356,7 +356,19 @@ def test_a_log_without_truth_is_summarised_in_batches_with_the_same_statistics(t
         calls = []
         real = sm._estimates
         sm._estimates = lambda records, n, real=real, calls=calls: (calls.append(n), real(records, n))
-        replay.run_replay([log], p, collect=False, sink=sm)
+
+        class Blocks:       # the plain-Python replay hands 16,384 frames a block: cut into replay-sized ones
+            def __call__(self, frames, sm=sm):      # (after an OutputTorqueEst: a step is never split)
+                a = 0
+                for k, f in enumerate(frames):
+                    if k - a >= 1024 and f[1] == sm.oid:
+                        sm(frames[a:k + 1])
+                        a = k + 1
+                sm(frames[a:])
+
+            records = sm.records
+
+        replay.run_replay([log], p, collect=False, sink=Blocks())
         sm.finish()
         cols[batch], decodes[batch] = sm.columns(), calls
     per_block, batched = cols[1], cols[LogSummary.BATCH]
