@@ -1,7 +1,7 @@
 cimport cython
 from libc.math cimport exp, sqrt
 from estimator.kernel._contract cimport *
-from estimator.kernel.adaptation cimport LEARNT_SHARE, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
+from estimator.kernel.adaptation cimport LEARNT_SHARE, SKEW_SIGMA, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
 from .base cimport Measurements, Observer
 from .split cimport split_pair
 from .turbine cimport ConverterMap
@@ -44,7 +44,7 @@ cdef class ImprovedObserver(Observer):
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
     # adaptation (issue 13)
-    cdef public bint adapt_on
+    cdef public bint adapt_on, adapt_kappa
     cdef public ConverterScales conv
     cdef public EngineTorqueBias ecu_ad
     cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r, ad_s_gain, ad_s_map, ad_s_stiff
@@ -85,7 +85,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
     @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
-                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, pn=list, T_p=double, s_e=double, dsr=double, s_m=double, k=double, s_k=double,
+                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, pn=list, T_p=double, s_e=double, s_t=double, dsr=double, s_m=double, k=double, s_k=double,
                    g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
     cdef double _turbine_torque(self, double t, double* v, double h)
     @cython.locals(te=Track, tt=Track, dsr=double, e_sr=double, a=double, b=double, s=double)
