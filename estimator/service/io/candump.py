@@ -52,6 +52,10 @@ _ANSI_RE = re.compile(r"\x1b\[[0-9;]*m")
 _BLOCK = 1 << 20        # characters read per block
 # a classic data frame in candump's log format, one whole line (error frames re-checked in Python)
 _FAST_RE = re.compile(r"\((\d+)\.(\d+)\) (\S+) ([0-9A-Fa-f]{3}|[0-9A-Fa-f]{8})#((?:[0-9A-Fa-f]{2}){0,8})( [RT])?\r?\n")
+# one line of a block: a classic data frame in candump's log format, whole (groups 1-7; an odd number of hex
+# digits and error frames are re-checked in Python), or any other line (group 8)
+_LINE_RE = re.compile(r"\((\d+)\.(\d+)\) (\S+) ([0-9A-Fa-f]{3}(?:[0-9A-Fa-f]{5})?)#([0-9A-Fa-f]{0,16})( [RT])?(\r?)\n"
+                      r"|([^\n]*\n|[^\n]+)")
 _FD_LEN = frozenset((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))
 
 
@@ -342,75 +346,89 @@ class CandumpReader(Closeable):
         self._summary()
 
     def _chunks(self, head: str, f, raw=None) -> Iterator[LogMessage]:
-        """Blocks of whole lines; the common log-format lines are matched by one regex over the block (fast
-        path), every other line goes through `_line` (the careful path, which classifies errors)."""
-        stats, channels, want = self.stats, self.channels, self.channel
+        """Blocks of whole lines, every line one match of `_LINE_RE` over the block (findall: no match object
+        per line): the common log-format lines (fast path) field by field, every other line (and an error
+        frame, an odd number of hex digits) through `_slow` (the careful path, which classifies errors), in
+        order. The fast lines' counts are kept in locals and added to the reader's (`_count`) before every
+        slow line, every message yielded and at the end."""
+        stats, want = self.stats, self.channel
         if LogMessage is None:
             _bind_message_type()
-        make, fromhex, finditer, new, direct = _make, bytes.fromhex, _FAST_RE.finditer, _new, _DIRECT
+        make, fromhex, findall, new, direct = _make, bytes.fromhex, _LINE_RE.findall, _new, _DIRECT
+        n_lines = n_frames = 0              # fast lines and frames not yet counted in _lineno / _nframes
+        ch_last, ch_n, ch_ok = None, 0, True    # the last fast line's channel, its lines not yet counted, wanted
         rest = head
-        while True:
-            block = f.read(_BLOCK)
-            text = rest + block
-            if not block:
-                rest = ""
-                cut = len(text)
-            else:
-                cut = text.rfind("\n") + 1
-                rest = text[cut:]
-            pos = 0
-            for m in finditer(text, 0, cut):
-                start = m.start()
-                if start != pos:                     # lines the regex did not take, or a match mid-line
-                    gap = text[pos:start]
-                    if gap.endswith("\n"):
-                        yield from self._slow(gap)
-                    else:                            # the match began inside a line: that whole line is slow
-                        pos = m.end()
-                        yield from self._slow(text[start - len(gap):pos])
+        try:
+            while True:
+                block = f.read(_BLOCK)
+                text = rest + block
+                if not block:
+                    rest = ""
+                    cut = len(text)
+                else:
+                    cut = text.rfind("\n") + 1
+                    rest = text[cut:]
+                slow = []                   # consecutive other lines, taken before the next fast one
+                for sec, frac, ch, idp, hexdata, dirn, cr, other in findall(text, 0, cut):
+                    if not other:
+                        arb = int(idp, 16)
+                        ext = len(idp) == 8
+                        if len(hexdata) & 1 or (ext and arb & CAN_ERR_FLAG):    # careful path: the line as read
+                            other = f"({sec}.{frac}) {ch} {idp}#{hexdata}{dirn}{cr}\n"
+                    if other:
+                        slow.append(other)
                         continue
-                pos = m.end()
-                self._lineno += 1
-                sec, frac, ch, idp, hexdata, dirn = m.groups()
-                arb = int(idp, 16)
-                ext = len(idp) == 8
-                if ext and arb & CAN_ERR_FLAG:       # error frame: careful path
-                    self._lineno -= 1
-                    yield from self._slow(m.group(0))
-                    continue
-                ts_ns = int(sec) * _NS + int((frac + "000000000")[:9])
-                if raw is not None:                  # (counted as below, no message made)
-                    channels[ch] += 1
-                    if want is not None and ch != want:
+                    if slow:
+                        self._count(n_lines, n_frames, ch_last, ch_n)
+                        n_lines = n_frames = ch_n = 0
+                        yield from self._slow("".join(slow))
+                        slow = []
+                    n_lines += 1
+                    if ch != ch_last:
+                        if ch_n:
+                            self.channels[ch_last] += ch_n
+                        ch_last, ch_n, ch_ok = ch, 0, want is None or ch == want
+                    ch_n += 1
+                    if not ch_ok:
                         stats["other_channel"] += 1
                         continue
-                    self._nframes += 1
-                    raw(ts_ns, ch, arb & CAN_ERR_MASK, ext, fromhex(hexdata))
-                    continue
-                if direct:           # _make inlined (the hot loop of every replay)
-                    msg = new(LogMessage)
-                    msg.timestamp = ts_ns / _NS
-                    msg.timestamp_ns = ts_ns
-                    msg.arbitration_id = arb & CAN_ERR_MASK
-                    msg.is_extended_id = ext
-                    msg.is_error_frame = msg.is_remote_frame = msg.is_fd = False
-                    msg.bitrate_switch = msg.error_state_indicator = False
-                    msg.is_rx = dirn != " T"
-                    msg.channel = ch
-                    msg.data = data = bytearray(fromhex(hexdata))
-                    msg.dlc = len(data)
-                else:
-                    msg = make(ts_ns, ch, arb & CAN_ERR_MASK, ext, False, fromhex(hexdata), is_rx=dirn != " T")
-                channels[ch] += 1
-                if want is not None and ch != want:
-                    stats["other_channel"] += 1
-                    continue
-                self._nframes += 1
-                yield msg
-            if pos < cut:
-                yield from self._slow(text[pos:cut])
-            if not block:
-                return
+                    n_frames += 1
+                    ts_ns = int(sec + (frac + "000000000")[:9])     # (sec * 1e9 + the fraction's first 9 digits)
+                    if raw is not None:              # (counted as below, no message made)
+                        raw(ts_ns, ch, arb & CAN_ERR_MASK, ext, fromhex(hexdata))
+                        continue
+                    if direct:           # _make inlined (the hot loop of every replay)
+                        msg = new(LogMessage)
+                        msg.timestamp = ts_ns / _NS
+                        msg.timestamp_ns = ts_ns
+                        msg.arbitration_id = arb & CAN_ERR_MASK
+                        msg.is_extended_id = ext
+                        msg.is_error_frame = msg.is_remote_frame = msg.is_fd = False
+                        msg.bitrate_switch = msg.error_state_indicator = False
+                        msg.is_rx = dirn != " T"
+                        msg.channel = ch
+                        msg.data = data = bytearray(fromhex(hexdata))
+                        msg.dlc = len(data)
+                    else:
+                        msg = make(ts_ns, ch, arb & CAN_ERR_MASK, ext, False, fromhex(hexdata), is_rx=dirn != " T")
+                    self._count(n_lines, n_frames, ch_last, ch_n)
+                    n_lines = n_frames = ch_n = 0
+                    yield msg
+                if slow:
+                    self._count(n_lines, n_frames, ch_last, ch_n)
+                    n_lines = n_frames = ch_n = 0
+                    yield from self._slow("".join(slow))
+                if not block:
+                    return
+        finally:
+            self._count(n_lines, n_frames, ch_last, ch_n)
+
+    def _count(self, lines: int, frames: int, channel, channel_lines: int) -> None:
+        """Fast lines and frames the block loop counted in locals, `channel_lines` of them on `channel`."""
+        self._lineno += lines
+        self._nframes += frames
+        if channel_lines:
+            self.channels[channel] += channel_lines
 
     def _slow(self, text: str) -> Iterator[LogMessage]:
         stats, channels, want = self.stats, self.channels, self.channel
