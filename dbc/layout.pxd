@@ -8,7 +8,7 @@ cdef int INIT, XOR_OUT
 cdef class SignalLayout:
     cdef public str name
     cdef public int index, length, pos, first_byte, last_byte, frame_length, mux_parent
-    cdef public bint big_endian, signed, is_float, present
+    cdef public bint big_endian, signed, is_float, present, exact
     cdef public unsigned long long mask, raw
     cdef public double scale, offset, lo, hi, value, inv_lo, inv_hi
     cdef public tuple invalid, mux_ids
@@ -42,7 +42,7 @@ cpdef unsigned long long raw_of(SignalLayout s, double v)
 @cython.locals(f=double, d=double, r=cython.longlong)
 cpdef long long round_half_even(double x)
 @cython.locals(s=SignalLayout, v=double, j=int, c=int, L=int, words=bint, le=cython.ulonglong, be=cython.ulonglong,
-               r=cython.ulonglong)
+               r=cython.ulonglong, x=double)
 cdef void encode(MessageLayout lay, int counter, unsigned char* buf)
 cpdef bytes encode_bytes(MessageLayout lay, int counter)
 @cython.locals(crc=int, j=int, b=int, tbl=cython.p_const_uchar)

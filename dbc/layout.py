@@ -58,6 +58,7 @@ class SignalLayout:
         self.mask = (1 << spec.length) - 1
         self.signed = spec.is_signed
         self.is_float = spec.is_float
+        self.exact = not self.is_float and self.length <= 52    # the raw value is exact in a double (raw_of)
         self.scale = float(spec.scale)
         self.offset = float(spec.offset)
         self.lo = float(spec.lo)
@@ -197,8 +198,10 @@ def decode(lay: MessageLayout, data) -> None:
         s.raw = raw
         if s.is_float:
             s.value = _float_value(s, raw)
-        else:
+        elif s.signed:
             s.value = physical(s, raw)
+        else:                       # physical() of an unsigned field, inlined (a call less in plain Python)
+            s.value = raw * s.scale + s.offset
 
 
 def decode_bytes(lay: MessageLayout, data: bytes) -> None:
@@ -233,7 +236,7 @@ def raw_of(s: SignalLayout, v: float) -> int:
         fmt = _FLOAT_FMT[s.length]
         return int.from_bytes(struct.pack(fmt[0], (v - s.offset) / s.scale), "little")
     x = (v - s.offset) / s.scale
-    if s.length <= 52:                  # the raw value is exact in a double: the C path
+    if s.exact:                         # the raw value is exact in a double: the C path
         if not cython.compiled:         # (plain Python: the builtin round() of a float is round_half_even)
             return round(x) & s.mask
         return round_half_even(x) & s.mask   # (a negative field: its two's complement bits)
@@ -276,7 +279,11 @@ def encode(lay: MessageLayout, counter: int, buf) -> None:
         elif v > s.hi:
             v = s.hi
             s.saturations += 1
-        r = raw_of(s, v)
+        if s.exact:                 # raw_of()'s C path, inlined (a call less per signal in plain Python)
+            x = (v - s.offset) / s.scale
+            r = (round_half_even(x) if cython.compiled else round(x)) & s.mask
+        else:
+            r = raw_of(s, v)
         if not words:
             put_raw(s, buf, r)
         elif s.big_endian:

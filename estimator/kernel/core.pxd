@@ -33,7 +33,7 @@ cdef class EstimatorCore:
     @cython.locals(k=cython.longlong, n=int, j=int)
     cdef void _make_room(self)
     cpdef void invalidate(self, int i)
-    @cython.locals(m=Measurements, lo=double, i=int, j=int)
+    @cython.locals(valid=cython.p_bint, stamp=cython.p_double, req=cython.p_int, lo=double, ts=double, i=int, j=int)
     cdef double _fresh_until(self)
     @cython.locals(t0=double, dt=double, k=cython.longlong)
     cdef long long _k_last_at_or_before(self, double x)

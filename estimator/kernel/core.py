@@ -207,14 +207,15 @@ class EstimatorCore:
     # ------------------------------------------------------------------ stepping
     def _fresh_until(self) -> float:
         """Latest step time at which all required inputs are still fresh (-inf if one is invalid)."""
-        m = self.meas
+        valid, stamp, req = self.meas.valid, self.meas.stamp, self.req
         lo = INF
         for j in range(self.n_required):
-            i = self.req[j]
-            if not m.valid[i]:
+            i = req[j]
+            if not valid[i]:
                 return -INF
-            if m.stamp[i] < lo:
-                lo = m.stamp[i]
+            ts = stamp[i]
+            if ts < lo:
+                lo = ts
         return lo + self.timeout
 
     def _k_last_at_or_before(self, x: float) -> int:

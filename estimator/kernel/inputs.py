@@ -61,7 +61,7 @@ def _maybe_invalid(v: float, invalid: tuple) -> bool:
 
     round(v, 6) == w implies |v - w| <= 5e-7 + ulp(w) / 2 (v to 6 decimals, then to the nearest double):
     inside 1e-6 + 1e-12 |w|. An infinite w matches only v == w; a NaN never matches (as `in` with a new
-    float: never the same object). Compiled only (plain Python: `in` on the tuple is cheaper than this)."""
+    float: never the same object). (round(v, 6) goes through a decimal conversion: ~6x this in plain Python.)"""
     for w in invalid:
         if v == w or fabs(v - w) <= 1e-6 + 1e-12 * fabs(w):
             return True
@@ -197,8 +197,8 @@ class InputStage:
                     n_pend += 1
                 continue
             v = s.value
-            if e.invalid and (not cython.compiled or _maybe_invalid(v, e.invalid)) and round(v, 6) in e.invalid:
-                # the signal map's not-available values (compiled: round() only near one of them)
+            if e.invalid and _maybe_invalid(v, e.invalid) and round(v, 6) in e.invalid:
+                # the signal map's not-available values (round() only near one of them)
                 plaus.not_available(e.meas, t)
                 self.pend[n_pend] = e.meas
                 n_pend += 1

@@ -21,7 +21,7 @@ cdef class Pipeline:
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs
     cdef public dict tx_ids
-    cdef public long clutch_id, output_id, status_id, bounds_id, diag_id, plaus_id
+    cdef public long clutch_id, output_id, status_id, bounds_id, diag_id, plaus_id, own_lo, own_hi
     cdef public ClutchDiagnostics diag
     cdef public EstimateBounds bounds
     cdef public OutputFrames out

@@ -108,6 +108,9 @@ class Pipeline:
         self.plaus_id = self.out.plaus.frame_id if self.out.plaus is not None else -1
         if self.plaus_id >= 0:
             self.tx_ids[PLAUS_MSG] = self.plaus_id
+        own = [i for i in (self.clutch_id, self.output_id, self.status_id, self.bounds_id, self.diag_id,
+                           self.plaus_id, self.param_id) if i >= 0]
+        self.own_lo, self.own_hi = min(own), max(own)     # our IDs lie in [own_lo, own_hi] (take_raw)
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
         self.status_every = round(tx.status_period * 1e6) // self.period_us
@@ -303,8 +306,10 @@ class Pipeline:
     def take_raw(self, t_us: int, aid: int, flags: int, data, n: int) -> None:
         """One received frame (stamp in whole µs, flags F_*, n data bytes); output frames go to `out`."""
         self.n_frames_rx += 1
-        if aid == self.clutch_id or aid == self.output_id or aid == self.status_id or aid == self.bounds_id \
-                or aid == self.diag_id or aid == self.plaus_id or aid == self.param_id:
+        if self.own_lo <= aid <= self.own_hi and (aid == self.clutch_id or aid == self.output_id
+                                                  or aid == self.status_id or aid == self.bounds_id
+                                                  or aid == self.diag_id or aid == self.plaus_id
+                                                  or aid == self.param_id):
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1

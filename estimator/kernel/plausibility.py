@@ -169,39 +169,42 @@ class Plausibility:
         self.na[i] = False
         if not self.on:
             return -1
-        fresh = self.has[i] and t - self.vt[i] <= self.stale
-        if fresh and self.rate_max[i] > 0.0 and fabs(v - self.val[i]) > self.rate_max[i] * (t - self.vt[i]
-                                                                                           + RATE_SLACK):
+        last, t_last = self.val[i], self.vt[i]      # the last plausible sample
+        fresh = self.has[i] and t - t_last <= self.stale
+        rate = self.rate_max[i]
+        if fresh and rate > 0.0 and fabs(v - last) > rate * (t - t_last + RATE_SLACK):
             self.good[i] = False
             self._count(i, P_RATE)
             return P_RATE
-        if (i == GEAR_ACTUAL or i == GEAR_TARGET) and (not fresh or v != self.val[i]):
+        if (i == GEAR_ACTUAL or i == GEAR_TARGET) and (not fresh or v != last):
             self.gear_t = t
         p = self.partner[i]
-        if fresh and v == self.val[i]:
-            if not self.frozen[i] and p >= 0 and fabs(v) > self.still[i] and self.frozen_time > 0.0:
+        if fresh and v == last:
+            frozen = self.frozen[i]
+            if not frozen and p >= 0 and fabs(v) > self.still[i] and self.frozen_time > 0.0:
                 if not self.has_ref0[i]:
                     if self.has[p]:
                         self.ref0[i] = self.val[p]
                         self.has_ref0[i] = True
                 elif (t - self.same_t[i] >= self.frozen_time and self._usable(p, t)
                       and fabs(self.val[p] - self.ref0[i]) > self.move[i]):
+                    frozen = True
                     self.frozen[i] = True
                     self._count(i, P_FROZEN)
-        else:
+        else:                           # a new value: not frozen, the partner's value is the reference
             self.same_t[i] = t
+            frozen = False
             self.frozen[i] = False
-            self.has_ref0[i] = False
-            if p >= 0 and self.has[p]:
+            ref = p >= 0 and self.has[p]
+            if ref:
                 self.ref0[i] = self.val[p]
-                self.has_ref0[i] = True
+            self.has_ref0[i] = ref
         self.val[i] = v
         self.vt[i] = t
         self.has[i] = True
-        if self.frozen[i]:
-            self.good[i] = False
+        self.good[i] = not frozen
+        if frozen:
             return P_FROZEN
-        self.good[i] = True
         if self.incons[i] > 0:
             return P_INCONSISTENT
         return -1
@@ -218,8 +221,9 @@ class Plausibility:
         if not self.on:
             return 0
         g = self._steady_gear(t)        # (once for the clutch-lock and the gear-ratio check)
+        u_out = self._usable(OMEGA_OUT, t)      # (once for the gear-ratio and the wheel check)
         for c in range(N_CROSS):
-            r = self._check(c, t, g)
+            r = self._check(c, t, g, u_out)
             if r < 0:                   # does not apply now: the debounce restarts, the verdict stays
                 self.x_failing[c] = False
             elif r == 1:
@@ -264,13 +268,12 @@ class Plausibility:
             return 0
         return g
 
-    def _check(self, c: int, t: float, g: int) -> int:
+    def _check(self, c: int, t: float, g: int, u_out: bool) -> int:
         """1 passes, 0 fails, -1 does not apply (inputs missing, stale, implausible, or off); `g`: the
-        steady gear (_steady_gear), 0 if none."""
+        steady gear (_steady_gear), 0 if none; `u_out`: the output-shaft speed usable (_usable)."""
         if c == X_WHEELS:
             a, b = self.wheel_a, self.wheel_b
-            if self.wheel_tol <= 0.0 or not (self._usable(OMEGA_OUT, t) and self._usable(a, t)
-                                             and self._usable(b, t)):
+            if self.wheel_tol <= 0.0 or not (u_out and self._usable(a, t) and self._usable(b, t)):
                 return -1
             v_out = fabs(self.val[OMEGA_OUT]) * self.r_w / self.i_f
             v_w = 0.5 * (self.val[a] + self.val[b])
@@ -292,7 +295,7 @@ class Plausibility:
                 return 1
             self._involve(c, OMEGA_T, shaft, -1)
             return 0
-        if self.ratio_tol <= 0.0 or not self._usable(OMEGA_OUT, t) or self.val[OMEGA_OUT] < self.ratio_min_speed:
+        if self.ratio_tol <= 0.0 or not u_out or self.val[OMEGA_OUT] < self.ratio_min_speed:
             return -1
         expect = self.ratios[g] * self.val[OMEGA_OUT]
         if fabs(self.val[shaft] - expect) <= self.ratio_tol * expect:

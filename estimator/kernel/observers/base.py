@@ -114,14 +114,11 @@ class Measurements:
             self.h_avg[i] = a + 0.1 * (h - a)
             self.n_odd[i] = 0
 
-    def late(self, i: int) -> bool:
-        """Measurement i is overdue at the current step: invalid, or older than LATE_FACTOR of its usual
-        intervals (plus one step), as the pipeline's input timeouts (an observer stops relying on it)."""
-        return self.late_by(i, LATE_FACTOR)
-
-    def late_by(self, i: int, factor: float) -> bool:
-        """Invalid, or older than ``factor`` of its usual intervals plus one step (the core's timeout
-        before the interval is known). A measurement the bus does not carry is never late (not waited for)."""
+    def late(self, i: int, factor: float = LATE_FACTOR) -> bool:
+        """Measurement i is overdue at the current step: invalid, or older than ``factor`` (LATE_FACTOR) of
+        its usual intervals plus one step (the core's timeout before the interval is known), as the
+        pipeline's input timeouts (an observer stops relying on it). A measurement the bus does not carry is
+        never late (not waited for)."""
         if self.absent[i]:
             return False
         if not self.valid[i]:
@@ -129,6 +126,10 @@ class Measurements:
         a = self.h_avg[i]
         lim = factor * a + self.dt if a > 0.0 else self.timeout
         return self.t - self.stamp[i] > lim
+
+    def late_by(self, i: int, factor: float) -> bool:
+        """late() by ``factor`` of the usual intervals."""
+        return self.late(i, factor)
 
     def clear_new(self) -> None:
         if self.n_new == 0:             # (most steps: plain Python then makes no range object)

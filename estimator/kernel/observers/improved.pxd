@@ -8,6 +8,8 @@ from .turbine cimport ConverterMap
 from .uio cimport LumpedClutchUIO
 
 cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR, G, GAP_PERIODS
+cdef int TOUCH_TRACK, TOUCH_WHEEL, TOUCH_OUT, TOUCH_TURB, TOUCH_MODE, RELEVANT, TR_WHEEL, N_TRACKS
+cdef int MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT
 
 cdef class Track:
     cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0, g1, raw, raw0, period, k_tot, scatter
@@ -77,7 +79,7 @@ cdef class ImprovedObserver(Observer):
                    w_new=int, o_new=int, t_new=int, a=int, b=int, to=Track, tw=Track, tt=Track,
                    inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
                    x=double, lam=double, T_in=double, T_ref=double, T_o=double, e=double, lim=double,
-                   target=double, h_t=double, g=double, g2=double, d_th=double)
+                   target=double, h_t=double, g=double, g2=double, d_th=double, tk=Track)
     cdef void _events(self, Measurements meas)
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)

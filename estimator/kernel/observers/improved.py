@@ -150,7 +150,7 @@ class Track:
         if self.n:
             if st < self.raw:
                 return
-            ts = self._time(st)
+            ts = self._time(st) if self.g1 > 0.0 else st      # (the stamp filter off: the stamp itself)
             h = ts - self.ts
             if h >= self.h_min and h > 0.0:
                 s = (y - self.y) / h
@@ -427,7 +427,8 @@ class ImprovedObserver(Observer):
             i = meas.new[j]
             c = self.touch[i]
             if c & TOUCH_TRACK:
-                tr[i].add(st[i], v[i])
+                tk = tr[i]              # (compiled: a Track, so add() is a C call)
+                tk.add(st[i], v[i])
             mask |= c
         w_new = mask & TOUCH_WHEEL
         o_new = mask & TOUCH_OUT
