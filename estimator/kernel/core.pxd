@@ -44,11 +44,12 @@ cdef class EstimatorCore:
                    k_now=cython.longlong, k=cython.longlong, t_k=double, pos=int, i=int, n=cython.longlong,
                    n_s=cython.longlong, n_f=cython.longlong, t_fresh=double, j=cython.longlong, ts=double,
                    q_t=cython.p_double, q_i=cython.p_int, q_v=cython.p_double, q_len=int, m_value=cython.p_double,
-                   m_stamp=cython.p_double, m_valid=cython.p_bint)
+                   m_stamp=cython.p_double, m_valid=cython.p_bint, m_new=cython.p_int,
+                   m_is_new=cython.p_bint, n_new=int)
     cdef long long _run(self, double now, list record) except? -1
     @cython.locals(meas=Measurements)
     cdef void _one(self, long long k, double t_k, bint fresh, list record)
-    @cython.locals(o=Observer, base=bint)
+    @cython.locals(o=Observer, base=bint, v_c=bint, v_s=bint, v_o=bint, v_l=bint, has_c=bint, has_c12=bint,
+                   has_o=bint)
     cdef void _keep(self, long long k, double t_k, bint fresh) noexcept
     cdef void _keep_invalid(self, long long k, double t_k) noexcept
-    cdef void _availability(self) noexcept

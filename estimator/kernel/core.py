@@ -283,6 +283,9 @@ class EstimatorCore:
                 m_value = meas.value
                 m_stamp = meas.stamp
                 m_valid = meas.valid
+                m_new = meas.new
+                m_is_new = meas.is_new
+                n_new = meas.n_new
                 while pos < q_len and q_t[pos] <= t_k:
                     i = q_i[pos]
                     ts = q_t[pos]
@@ -290,8 +293,12 @@ class EstimatorCore:
                     m_value[i] = q_v[pos]
                     m_stamp[i] = ts
                     m_valid[i] = True
-                    meas.add_new(i)
+                    if n_new < 4 * N_MEAS:      # Measurements.add_new(i), inlined (a call less a sample)
+                        m_new[n_new] = i
+                        n_new += 1
+                    m_is_new[i] = True
                     pos += 1
+                meas.n_new = n_new
                 self.samples += pos - self.q_pos
                 self.q_pos = pos
                 self.tf = self._fresh_until()
@@ -375,36 +382,40 @@ class EstimatorCore:
 
     def _keep(self, k: int, t_k: float, fresh: bool) -> None:
         """The step just computed is the last one: its estimate. Valid per output: fresh inputs, the
-        settling time since the start / reset, and the observer's own convergence (ok, ok_c, ok_o)."""
+        settling time since the start / reset, and the observer's own convergence (ok, ok_c, ok_o).
+        Outputs the bus cannot give: 0, never valid; `last_valid` is that of the available ones."""
         o = self.observer
         self.last_k = k
         self.last_t = t_k
         base = fresh and o.ok and t_k - self.settle_start >= self.settle_time
-        self.last_valid_c = base and o.ok_c
-        self.last_valid_s = base and o.ok_c and o.ok_s     # the split: T_c's and its own (ok_s)
-        self.last_valid_o = base and o.ok_o
-        self.last_valid_l = base and o.ok_o and o.ok_L     # the load torque: T_o's and its own (ok_L)
-        self.T_c, self.T_c1, self.T_c2, self.T_o, self.T_L = o.T_c, o.T_c1, o.T_c2, o.T_o, o.T_L
-        self.omega_t_hat, self.omega_o_hat, self.omega_w_hat = o.omega_t_hat, o.omega_o_hat, o.omega_w_hat
-        self._availability()
-
-    def _availability(self) -> None:
-        """Outputs the bus cannot give: 0, never valid; `last_valid` is that of the available ones."""
-        if not self.has_T_c:
-            self.T_c = 0.0
-        if not self.has_T_c12:
+        v_c = base and o.ok_c
+        v_s = base and o.ok_c and o.ok_s        # the split: T_c's and its own (ok_s)
+        v_o = base and o.ok_o
+        v_l = base and o.ok_o and o.ok_L        # the load torque: T_o's and its own (ok_L)
+        self.last_valid_s = v_s
+        self.last_valid_l = v_l
+        has_c, has_c12, has_o = self.has_T_c, self.has_T_c12, self.has_T_o
+        self.T_c = o.T_c if has_c else 0.0
+        if has_c12:
+            self.T_c1, self.T_c2 = o.T_c1, o.T_c2
+        else:
             self.T_c1 = self.T_c2 = 0.0
-        if not self.has_T_o:
+        self.omega_t_hat = o.omega_t_hat
+        if has_o:
+            self.T_o, self.T_L = o.T_o, o.T_L
+            self.omega_o_hat, self.omega_w_hat = o.omega_o_hat, o.omega_w_hat
+        else:
             self.T_o = self.T_L = 0.0
             self.omega_o_hat = self.omega_w_hat = 0.0
-        self.valid_T_c = self.last_valid_c and self.has_T_c
-        self.valid_T_c12 = self.last_valid_s and self.has_T_c12
-        self.valid_T_o = self.last_valid_o and self.has_T_o
-        self.valid_T_L = self.last_valid_l and self.has_T_o
-        self.last_valid_c = self.valid_T_c          # the frames' flags: available and converged
-        self.last_valid_o = self.valid_T_o
-        self.last_valid = ((self.has_T_c or self.has_T_o) and (self.valid_T_c or not self.has_T_c)
-                           and (self.valid_T_o or not self.has_T_o))
+        v_c = v_c and has_c
+        v_o = v_o and has_o
+        self.valid_T_c = v_c
+        self.valid_T_c12 = v_s and has_c12
+        self.valid_T_o = v_o
+        self.valid_T_L = v_l and has_o
+        self.last_valid_c = v_c                 # the frames' flags: available and converged
+        self.last_valid_o = v_o
+        self.last_valid = (has_c or has_o) and (v_c or not has_c) and (v_o or not has_o)
 
     def _keep_invalid(self, k: int, t_k: float) -> None:
         """A step with a stale input beyond the hold: zeros, invalid (the observer was not stepped)."""
