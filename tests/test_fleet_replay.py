@@ -424,3 +424,20 @@ def test_largest_logs_are_submitted_first(tmp_path):
     work = [(Job(files=(str(tmp_path / n),)), None, "") for n in sorted(sizes)]
     work.append((Job(files=("memory://fleet/d.log",)), None, ""))
     assert _largest_first(work) == [1, 2, 0, 3]
+
+
+def test_the_fleet_figure_groups_the_replayed_logs(logs, tmp_path, cluster):
+    pytest.importorskip("matplotlib")
+    from estimator.fleet.plot import fleet_figure
+
+    out = str(tmp_path / "out")
+    res = fleet_replay(FleetOptions(inputs=[str(logs)], out_dir=out, scheduler=cluster.scheduler_address,
+                                    progress=False), say=lambda s: None)
+    png = Path(res.files["figure"]).read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 10_000
+    ok = [r for r in res.rows if r["status"] == "ok"]
+    assert len(ok) == 3 and all(r["T_c_nrmse_shift"] is not None for r in ok)     # sim logs carry truth
+    # grouped by a column of the table: one box per car value; only failed rows: no figure at all
+    by_car = fleet_figure([dict(r, car=f"car{i % 2}") for i, r in enumerate(ok)], group_by="car")
+    assert by_car is not None and by_car.startswith(b"\x89PNG") and by_car != png
+    assert fleet_figure([r for r in res.rows if r["status"] != "ok"]) is None
