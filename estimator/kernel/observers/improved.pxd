@@ -91,7 +91,7 @@ cdef class ImprovedObserver(Observer):
                    g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
     cdef double _turbine_torque(self, double t, double* v, double h)
     @cython.locals(te=Track, tt=Track, dsr=double, e_sr=double, a=double, b=double, s=double)
-    cdef void _map_sigma(self, double T_p, double TR, double s_rel, double k, double w_e, double w_t)
+    cdef void _map_sigma(self, double T_p, double TR, double s_rel, double k, double dsr)
     @cython.locals(n=list, m=int, i=int)
     cdef tuple _coast_node(self, double sr)
     @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, kind=int, T_in=double, w0=double)

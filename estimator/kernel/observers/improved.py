@@ -612,6 +612,7 @@ class ImprovedObserver(Observer):
         ecu_fusion = false: the former capacity scale kappa learnt slowly from the ECU torque."""
         te, tt = self.tr_e, self.tr_t
         w_e, w_t = te.at(t), tt.at(t)       # t is a physical (delay-compensated) time
+        dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0    # dSR/dt
         self.tc.point(w_e, w_t)
         T_p_map, TR, sr = self.tc.T_p, self.tc.TR, self.tc.SR
         coast = sr > 1.0
@@ -653,7 +654,7 @@ class ImprovedObserver(Observer):
                     # T_c's validity (ok_m): the learnt kappa's sigma and its level, at most the map's tolerance
                     s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
                     s_t = self.tol_map_c if coast else self.tol_map
-                    self._map_sigma(k * T_p_map, TR, s_k if s_k < s_t else s_t, k, w_e, w_t)
+                    self._map_sigma(k * T_p_map, TR, s_k if s_k < s_t else s_t, k, dsr)
                     return k * T_p_map * TR
                 # the learnt map, as uncertain as kappa there and its level (the output side reads torque
                 # through the shaft's stiffness: ConverterScales.level), at most the map's prior
@@ -661,7 +662,6 @@ class ImprovedObserver(Observer):
                 s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
                 s_m = s_k if s_k < s_m else s_m
         if self.fusion:
-            dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
             T_p = self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
             self.sig_t = TR * self.sig_p if TR >= 0.0 else -TR * self.sig_p
             return TR * T_p
@@ -678,21 +678,19 @@ class ImprovedObserver(Observer):
             s_e = self.s_bias / k if k > 1.0 else self.s_bias
             s_e = sqrt(self.s_gain * self.s_gain + s_e * s_e)
             s_k = sqrt((r * self.tol_map_c) ** 2 + ((1.0 - r) * s_e) ** 2)
-            self._map_sigma(self.kappa_c * T_p_map, TR, s_k, self.kappa_c, w_e, w_t)
+            self._map_sigma(self.kappa_c * T_p_map, TR, s_k, self.kappa_c, dsr)
             return self.kappa_c * T_p_map * TR
-        self._map_sigma(self.kappa * T_p_map, TR, self.tol_map, self.kappa, w_e, w_t)
+        self._map_sigma(self.kappa * T_p_map, TR, self.tol_map, self.kappa, dsr)
         return self.kappa * T_p_map * TR
 
-    def _map_sigma(self, T_p: float, TR: float, s_rel: float, k: float, w_e: float, w_t: float) -> None:
+    def _map_sigma(self, T_p: float, TR: float, s_rel: float, k: float, dsr: float) -> None:
         """sig_t: the 1-sigma of T_t = TR T_p from the converter map's tolerances at this point (T_c's
         validity, ok_m): the capacity's relative tolerance s_rel ([validity] converter_tolerance, _coast; on the
         coast branch as much of it as the ECU's scale has not yet replaced at this SR, prior_cn, the rest the ECU's
         own gain and offset tolerance; where the adaptation has learnt kappa its sigma) and the speed ratio's error
         from the speeds' relative timing ([improved] map_timing_uncertainty x |dSR/dt|, a bias while SR moves)
         through the map's slope dT_p/dSR (steep near coupling). Not the SR's quantisation (the fusion's
-        map_speed_ratio_uncertainty): that is zero-mean noise which does not persist as an error."""
-        te, tt = self.tr_e, self.tr_t
-        dsr = (tt.slope * w_e - w_t * te.slope) / (w_e * w_e) if w_e > 1.0 else 0.0
+        map_speed_ratio_uncertainty): that is zero-mean noise which does not persist as an error. dsr: dSR/dt."""
         e_sr = self.s_time * (dsr if dsr >= 0.0 else -dsr)
         a = s_rel * T_p
         b = e_sr * k * self.tc.dT_p
