@@ -40,6 +40,7 @@ cdef class OutputFrames:
     cpdef void plausibility_frame(self, long long t_us, int mask, long long na, long long rate, long long incons,
                                   long long frozen)
     cpdef void param_frame(self, long long t_us, ParameterEstimates p)
+    @cython.locals(c=int)
     cdef void _emit(self, OurMessage m, long long t_us)
     @cython.locals(n=int, o=cython.Py_ssize_t, r=cython.p_uchar, k=int, fid=cython.longlong, head=int)
     cdef void _record(self, OurMessage m, long long t_us)

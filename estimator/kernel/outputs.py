@@ -239,8 +239,11 @@ class OutputFrames:
     def _emit(self, m: OurMessage, t_us: int) -> None:
         if cython.compiled:
             self._record(m, t_us)
-        else:
-            self.frames.append((t_us, m.frame_id, m.extended, m.frame()))
+        else:                           # m.frame(), inlined (plain Python: two calls less a frame)
+            c = m.counter
+            m.counter = (c + 1) & 0x0F
+            encode(m.layout, c, m.buf)
+            self.frames.append((t_us, m.frame_id, m.extended, bytes(m.buf[:m.layout.length])))
         self.n_tx += 1
 
     def _record(self, m: OurMessage, t_us: int) -> None:
