@@ -124,7 +124,8 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
                  _k("open_loop_max", 0.0, 60.0, "s"), _k("scale_bias_settle", 0.0, 60.0, "s"),
                  _k("claim_fraction", 0.0, 10.0), _k("claim_floor", 0.0, 1e5, "N m"),
                  _k("load_mass_tolerance", 0.0, 1.0), _k("claim_sigmas", 0.0, 100.0),
-                 _k("converter_tolerance", 0.0, 10.0), _k("converter_tolerance_coast", 0.0, 10.0)),
+                 _k("converter_tolerance", 0.0, 10.0), _k("converter_tolerance_coast", 0.0, 10.0),
+                 _k("split_timing_uncertainty", 0.0, 1.0, "s"), _k("stiffness_tolerance", 0.0, 10.0)),
     # clutch diagnostics (issue 13 item 4; estimator/kernel/diagnostics.py)
     "diagnostics": (
         _k("slip_min", 0.0, 100.0, "rad/s"), _k("max_gap", 0.001, 10.0, "s"),

@@ -10,6 +10,7 @@ from .uio cimport LumpedClutchUIO
 cdef double TWIST_HORIZON, GAP_FACTOR, BETA_PRIOR_TIME, RESEED_FACTOR, G, GAP_PERIODS
 cdef int TOUCH_TRACK, TOUCH_WHEEL, TOUCH_OUT, TOUCH_TURB, TOUCH_MODE, RELEVANT, TR_WHEEL, N_TRACKS
 cdef int MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT
+cdef double SPLIT_RATE_TAU
 
 cdef class Track:
     cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0, g1, raw, raw0, period, k_tot, scatter
@@ -41,7 +42,8 @@ cdef class ImprovedObserver(Observer):
     cdef public int n_uio_min
     cdef public double claim_frac, claim_floor, peak_1, peak_2, load_mass_tol, peak_L, a_L
     cdef public double claim_sigmas, tol_map, tol_map_c, peak_c, peak_o, sig_t, sig_p, sig_ref
-    cdef public bint ok_m
+    cdef public bint ok_m, pending
+    cdef public double split_tau, stiff_tol, pair_ia, pair_ib, rate_c, T_c_cl, u_cl, sig_s
     cdef public list prior_cn
     cdef public long long n_uio, n_reseed
     cdef public bint ok_o_state, need_ref
@@ -82,7 +84,7 @@ cdef class ImprovedObserver(Observer):
                    w_new=int, o_new=int, t_new=int, a=int, b=int, to=Track, tw=Track, tt=Track,
                    inv_fd=double, scale=double, ts=double, h=double, carrier=bint, r=double, bm=double,
                    x=double, lam=double, T_in=double, T_ref=double, T_o=double, e=double, lim=double,
-                   target=double, h_t=double, g=double, g2=double, d_th=double, tk=Track)
+                   target=double, h_t=double, g=double, g2=double, d_th=double, tk=Track, tc0=double)
     cdef void _events(self, Measurements meas)
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
@@ -99,9 +101,13 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
+    @cython.locals(ia=double, ib=double, d=double, c_c=double, c_o=double, a=double, s_rel=double, x=double,
+                   y=double, u=double, z=double, r=double)
+    cdef double _split_sigma(self)
     @cython.locals(c=double)
     cdef double _claim(self, double scale)
-    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint, a=double, u1=double, u2=double)
+    @cython.locals(g=double, late_o=bint, late_w=bint, late_t=bint, late_e=bint, a=double, u1=double, u2=double,
+                   kind=int, sc=double, claim=double)
     cdef void _validity(self, Measurements meas)
     cdef bint _ref_fresh(self, Measurements meas)
     cpdef void step(self, Measurements meas, double dt)

@@ -78,6 +78,9 @@ RESEED_FACTOR = 8.0
 GAP_PERIODS = 20.0
 #: which clutch carries T_c (ImprovedObserver.mode_kind)
 MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT = 0, 1, 2, 3
+#: s; time constant of the low-pass on dT_c_hat/dt (the split's timing term, _split_sigma): the UIO's T_c_hat
+#: moves by its innovation noise from sample to sample, its rate over ~2 turbine samples is the transient's
+SPLIT_RATE_TAU = 0.02
 
 
 class Track:
@@ -210,6 +213,8 @@ class ImprovedObserver(Observer):
         # largest of it claimed so far (its scale), at least claim_floor
         self.claim_frac, self.claim_floor = va.claim_fraction, va.claim_floor
         self.peak_1 = self.peak_2 = 0.0
+        # ... and in a shift the split's own 1-sigma (_split_sigma): T_c's lag against T_o's, the shaft stiffness
+        self.split_tau, self.stiff_tol = va.split_timing_uncertainty, va.stiffness_tolerance
         # what a valid T_L claims (_validity, ok_L): eq. (22)'s J_v domega_w with the car's mass known only to
         # load_mass_tolerance (passengers, cargo) must stay within the claim of T_L's own scale
         self.load_mass_tol = va.load_mass_tolerance
@@ -360,6 +365,11 @@ class ImprovedObserver(Observer):
         self.n_fuse = 0           # ECU samples fused since the (re)start
         self.T_L = 0.0
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
+        self.pair_ia = self.pair_ib = 0.0   # the shift's pair (clutch 1's, clutch 2's ratio) while one is pending
+        self.pending = False      # a shift pending and the current gear's clutch carrying all of T_c (_set_mode)
+        self.rate_c = 0.0         # dT_c_hat/dt, low-passed at SPLIT_RATE_TAU (N m/s)
+        self.T_c_cl = self.u_cl = 0.0   # T_c_hat and (T_o_hat + J_o domega_o)/i_f where the twist loop last closed
+        self.sig_s = 0.0          # the split's 1-sigma at the last step (_split_sigma; diagnostics)
         self._J_o_now = self.J_o[0]
         self.shifting = False
         self._t_ref_last = self._t_L_last = 0.0
@@ -379,17 +389,23 @@ class ImprovedObserver(Observer):
                 g_a = g_t
             else:
                 self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
+                self.pair_ia = self.pair_ib = 0.0
+                self.pending = False
                 return
         if not 1 <= g_t <= n:
             g_t = g_a
+        self.pending = False
         w_t = self.tr_t.y
         slip1, slip2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
         c_off = 1 if g_a % 2 else 2
         i = self.ratios
         if g_t == g_a or g_t % 2 == g_a % 2:
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
+            self.pair_ia = self.pair_ib = 0.0
             return
         c_on = 3 - c_off
+        g1, g2 = (g_a, g_t) if c_off == 1 else (g_t, g_a)
+        self.pair_ia, self.pair_ib = i[g1 - 1], i[g2 - 1]
         lock = self.slip_lock
         sgn_c = 1.0 if self.uio.T_c_hat >= 0.0 else -1.0
         # a clutch can carry T_c if it is locked or slips in the direction of T_c (a slipping clutch's
@@ -402,10 +418,13 @@ class ImprovedObserver(Observer):
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_on, i[g_t - 1], 0.0, True
             return
         if off_can and not on_can:
+            # before the torque phase: the on-coming clutch slips against T_c, but a filling clutch carries
+            # torque of its own slip's sign; that it carries nothing is claimed only as far as the split can
+            # tell (_validity: the split's 1-sigma within the claim)
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
+            self.pending = True
             return
         # both can (torque phase of an up- or downshift) or neither (transient): eqs. (16)-(17)
-        g1, g2 = (g_a, g_t) if c_off == 1 else (g_t, g_a)
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_SPLIT, i[g1 - 1], i[g2 - 1], True
 
     def _J_o_of(self, v) -> float:
@@ -475,8 +494,12 @@ class ImprovedObserver(Observer):
             ts = tt.ts - tt.delay
             h = ts - self.t_uio
             if h > 0.0:
+                tc0 = self.uio.T_c_hat
                 self.uio.predict(h, self.T_t)
                 self.uio.correct(tt.y, h)
+                # dT_c_hat/dt low-passed (the split's timing term, _split_sigma)
+                g = h / SPLIT_RATE_TAU
+                self.rate_c += (g if g < 1.0 else 1.0) * ((self.uio.T_c_hat - tc0) / h - self.rate_c)
                 # after a gap (inputs back within the hold) T_c is claimed again after n_uio_min corrections
                 h_t = meas.h_avg[OMEGA_T]
                 self.n_uio = 1 if h_t > 0.0 and h > GAP_FACTOR * h_t else self.n_uio + 1
@@ -518,6 +541,8 @@ class ImprovedObserver(Observer):
             T_ref = T_in - self._J_o_now * self.b_oo
             T_o = self.k_o * self.dth + self.b_o * self.tw_rate
             e = T_ref - T_o
+            # where the loop last closed: the split's errors common to T_c and T_o cancel against these
+            self.T_c_cl, self.u_cl = self.uio.T_c_hat, (T_o + self._J_o_now * self.b_oo) * inv_fd
             h = max(1e-4, min(0.05, to.ts - self._t_ref_last))
             self._t_ref_last = to.ts
             # the reference's own uncertainty (T_c's map sigma through the gear), followed at the loop's bandwidth:
@@ -882,6 +907,35 @@ class ImprovedObserver(Observer):
         self.omega_w_hat = self.a_w + self.b_ww * ts
         self.ok = self.mode_ok or not self.has_gears
 
+    def _split_sigma(self) -> float:
+        """1-sigma (N m) of either clutch's torque from eqs. (16)-(17) over the shift's pair (i_a, i_b) at this
+        step. An error dT_c reaches a clutch times max(i_a, i_b)/|i_a - i_b|, an error du of u = (T_o +
+        J_o domega_o)/i_f times 1/|i_a - i_b| (split.condition). Errors common to T_c and T_o cancel: the twist
+        loop made T_o agree with i_f i T_c where it last closed (T_c_cl, u_cl), so of the converter map's
+        relative error s_rel = sig_t/|T_t| only its share of T_c's change since then is left, of the shaft
+        stiffness's (stiffness_tolerance) only u's change since then (T_o integrated open loop), and the loop's
+        own residual there (res_o, the disagreement it had not yet removed). T_c_hat and T_o_hat lag the truth
+        by different amounts (sensor latencies, the UIO's poles): a timing difference dtau puts
+        i_a dtau dT_c/dt / (i_a - i_b) onto the clutches (the lag common to both only delays each clutch's
+        torque), dtau's 1-sigma split_timing_uncertainty:
+
+            sig_s^2 = c_c^2 [(s_rel (T_c - T_c_cl))^2 + (dtau dT_c/dt)^2] + c_o^2 [(s_k (u - u_cl))^2 + (res_o/i_f)^2]
+        """
+        ia, ib = self.pair_ia, self.pair_ib
+        d = ia - ib if ia > ib else ib - ia
+        if d <= 0.0:
+            return 0.0
+        c_c = (ia if ia > ib else ib) / d
+        c_o = 1.0 / d
+        a = self.T_t if self.T_t >= 0.0 else -self.T_t
+        s_rel = self.sig_t / a if a > 1.0 else self.tol_map
+        x = s_rel * (self.T_c - self.T_c_cl)
+        y = self.split_tau * self.rate_c
+        u = (self.T_o + self._J_o_now * self.b_oo) / self.i_f
+        z = self.stiff_tol * (u - self.u_cl)
+        r = self.res_o / self.i_f
+        return sqrt(c_c * c_c * (x * x + y * y) + c_o * c_o * (z * z + r * r))
+
     def _claim(self, scale: float) -> float:
         """What a valid estimate of that scale claims of its error: claim_fraction x scale, at least claim_floor."""
         c = self.claim_frac * scale
@@ -924,11 +978,23 @@ class ImprovedObserver(Observer):
         # that T_c and T_o disagree by more than that through the split's equations (a residual of the
         # structure, which moves both clutches by the same amount: the smaller clutch's claim applies); the
         # split is not claimed while it lasts
+        # ... and in a shift (a torque phase, or one pending with the current gear's clutch carrying T_c) the
+        # split's own 1-sigma (_split_sigma) times claim_sigmas within the claim of the clutches' scale: the
+        # smaller clutch's, at least |T_c| (each clutch of the pair carries all of T_c before or after the shift)
         self.ok_s = True
-        if self.mode_kind == MODE_SPLIT:
-            u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
-                                self.b_oo)
-            self.ok_s = abs(u1 - self.T_c1) <= self._claim(self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
+        self.sig_s = 0.0
+        kind = self.mode_kind
+        if kind == MODE_SPLIT or self.pending:
+            sc = self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2
+            a = self.T_c if self.T_c >= 0.0 else -self.T_c
+            claim = self._claim(sc if sc > a else a)
+            if kind == MODE_SPLIT:
+                u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
+                                    self.b_oo)
+                self.ok_s = abs(u1 - self.T_c1) <= self._claim(sc)
+            if self.claim_sigmas > 0.0:
+                self.sig_s = self._split_sigma()
+                self.ok_s = self.ok_s and self.claim_sigmas * self.sig_s <= claim
         # the load torque (ok_L, on top of ok_o): T_L = T_o - J_v domega_w (eq. 22) with J_v = m r_w^2 of the
         # calibration's mass; the car's may differ by load_mass_tolerance, so the inertia term's share of
         # T_L is uncertain by that much: T_L is claimed only while that stays within the claim of its scale
