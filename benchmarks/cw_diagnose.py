@@ -52,7 +52,8 @@ class Recorder:
         for k in ("mode_kind", "shifting", "ok", "ok_c", "ok_o", "ok_o_state", "need_ref", "res_o", "res_lim",
                   "res_mag", "n_uio", "low", "kappa", "kappa_c", "kappa_ecu", "kappa_ecu_c", "beta", "T_c", "T_c1",
                   "T_c2", "T_o", "T_L", "mode_ia", "mode_ib", "b_oo", "b_ww", "a_o", "a_w", "T_t", "t_beta",
-                  "t_closed", "drift", "dth", "sig_t", "peak_c", "ok_m", "sig_ref", "peak_o"):
+                  "t_closed", "drift", "dth", "sig_t", "peak_c", "ok_m", "sig_ref", "peak_o", "sig_s", "rate_c",
+                  "T_c_cl", "u_cl", "pending", "pair_ia", "pair_ib", "ok_s", "peak_1", "peak_2"):
             r["mode" if k == "mode_kind" else k] = float(getattr(o, k, np.nan))
         r["since_init"] = core.last_t - getattr(o, "t_init", np.nan)
         r["J_o"] = float(getattr(o, "_J_o_now", np.nan))

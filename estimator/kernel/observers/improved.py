@@ -418,11 +418,12 @@ class ImprovedObserver(Observer):
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_on, i[g_t - 1], 0.0, True
             return
         if off_can and not on_can:
-            # before the torque phase: the on-coming clutch slips against T_c, but a filling clutch carries
-            # torque of its own slip's sign; that it carries nothing is claimed only as far as the split can
-            # tell (_validity: the split's 1-sigma within the claim)
+            # the on-coming clutch slips against T_c; with the off-going one still locked (before the torque
+            # phase) the on-coming may be filling, and a filling clutch carries torque of its own slip's sign:
+            # that it carries nothing is claimed only as far as the split can tell (_validity: the split's
+            # 1-sigma within the claim)
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
-            self.pending = True
+            self.pending = abs(s_off) < lock
             return
         # both can (torque phase of an up- or downshift) or neither (transient): eqs. (16)-(17)
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_SPLIT, i[g1 - 1], i[g2 - 1], True
@@ -981,20 +982,35 @@ class ImprovedObserver(Observer):
         # ... and in a shift (a torque phase, or one pending with the current gear's clutch carrying T_c) the
         # split's own 1-sigma (_split_sigma) times claim_sigmas within the claim of the clutches' scale: the
         # smaller clutch's, at least |T_c| (each clutch of the pair carries all of T_c before or after the shift)
+        # With one clutch carrying all of T_c its torque is T_c's and as uncertain (sig_t), but claimed against
+        # that clutch's own scale (the largest torque claimed of it, taken from T_c's own claim: a clutch idle so
+        # far has no scale yet)
         self.ok_s = True
         self.sig_s = 0.0
         kind = self.mode_kind
-        if kind == MODE_SPLIT or self.pending:
+        a = self.T_c if self.T_c >= 0.0 else -self.T_c
+        if self.ok_c and kind == MODE_CLUTCH1 and a > self.peak_1:
+            self.peak_1 = a
+        elif self.ok_c and kind == MODE_CLUTCH2 and a > self.peak_2:
+            self.peak_2 = a
+        if kind == MODE_SPLIT:
             sc = self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2
-            a = self.T_c if self.T_c >= 0.0 else -self.T_c
+            u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
+                                self.b_oo)
+            self.ok_s = abs(u1 - self.T_c1) <= self._claim(sc)
             claim = self._claim(sc if sc > a else a)
-            if kind == MODE_SPLIT:
-                u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
-                                    self.b_oo)
-                self.ok_s = abs(u1 - self.T_c1) <= self._claim(sc)
-            if self.claim_sigmas > 0.0:
+        elif self.pending:          # claimed: the on-coming clutch carries nothing, on its own scale
+            claim = self._claim(self.peak_2 if kind == MODE_CLUTCH1 else self.peak_1)
+        elif kind == MODE_CLUTCH1 or kind == MODE_CLUTCH2:
+            claim = self._claim(self.peak_1 if kind == MODE_CLUTCH1 else self.peak_2)
+        else:
+            claim = 0.0
+        if self.claim_sigmas > 0.0 and kind != MODE_UNKNOWN:
+            if kind == MODE_SPLIT or self.pending:
                 self.sig_s = self._split_sigma()
-                self.ok_s = self.ok_s and self.claim_sigmas * self.sig_s <= claim
+            else:
+                self.sig_s = self.sig_t
+            self.ok_s = self.ok_s and self.claim_sigmas * self.sig_s <= claim
         # the load torque (ok_L, on top of ok_o): T_L = T_o - J_v domega_w (eq. 22) with J_v = m r_w^2 of the
         # calibration's mass; the car's may differ by load_mass_tolerance, so the inertia term's share of
         # T_L is uncertain by that much: T_L is claimed only while that stays within the claim of its scale
