@@ -3,7 +3,7 @@ from libc.math cimport exp, sqrt
 from estimator.kernel._contract cimport *
 from estimator.kernel.adaptation cimport LEARNT_SHARE, SKEW_SIGMA, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
 from .base cimport Measurements, Observer
-from .split cimport split_pair
+from .split cimport split_pair, split_sigma
 from .turbine cimport ConverterMap
 from .uio cimport LumpedClutchUIO
 
@@ -101,8 +101,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(uio=LumpedClutchUIO, T_c=double, g_t=double, tau=double, ts=double, dw0=double, db=double,
                    dth=double, T_o=double, kind=int, T_c1=double, T_c2=double, lo=double, hi=double)
     cdef void _output(self, double t)
-    @cython.locals(ia=double, ib=double, d=double, c_c=double, c_o=double, a=double, s_rel=double, x=double,
-                   y=double, u=double, z=double, r=double)
+    @cython.locals(a=double, s_rel=double, x=double, y=double, u=double, z=double, r=double)
     cdef double _split_sigma(self)
     @cython.locals(c=double)
     cdef double _claim(self, double scale)

@@ -49,7 +49,7 @@ from .base import Measurements, Observer
 from .common import wheel_indices
 if not cython.compiled:                # compiled: cimported C functions / constants (improved.pxd)
     from estimator.kernel.adaptation import LEARNT_SHARE, SKEW_SIGMA
-    from .split import split_pair
+    from .split import split_pair, split_sigma
 from .turbine import ConverterMap
 from .uio import LumpedClutchUIO
 
@@ -909,25 +909,19 @@ class ImprovedObserver(Observer):
         self.ok = self.mode_ok or not self.has_gears
 
     def _split_sigma(self) -> float:
-        """1-sigma (N m) of either clutch's torque from eqs. (16)-(17) over the shift's pair (i_a, i_b) at this
-        step. An error dT_c reaches a clutch times max(i_a, i_b)/|i_a - i_b|, an error du of u = (T_o +
-        J_o domega_o)/i_f times 1/|i_a - i_b| (split.condition). Errors common to T_c and T_o cancel: the twist
-        loop made T_o agree with i_f i T_c where it last closed (T_c_cl, u_cl), so of the converter map's
+        """1-sigma (N m) of either clutch's torque from eqs. (16)-(17) over the shift's pair at this step
+        (split.split_sigma: T_c's and u's errors through split.condition). Errors common to T_c and T_o cancel:
+        the twist loop made T_o agree with i_f i T_c where it last closed (T_c_cl, u_cl; an error common to both
+        moves only the clutch that carried T_c then, not the split between them), so of the converter map's
         relative error s_rel = sig_t/|T_t| only its share of T_c's change since then is left, of the shaft
         stiffness's (stiffness_tolerance) only u's change since then (T_o integrated open loop), and the loop's
         own residual there (res_o, the disagreement it had not yet removed). T_c_hat and T_o_hat lag the truth
-        by different amounts (sensor latencies, the UIO's poles): a timing difference dtau puts
-        i_a dtau dT_c/dt / (i_a - i_b) onto the clutches (the lag common to both only delays each clutch's
-        torque), dtau's 1-sigma split_timing_uncertainty:
+        by different amounts (sensor latencies, the UIO's poles): a timing difference dtau puts dtau dT_c/dt onto
+        T_c's side (the lag common to both only delays each clutch's torque); dtau's 1-sigma is
+        split_timing_uncertainty:
 
-            sig_s^2 = c_c^2 [(s_rel (T_c - T_c_cl))^2 + (dtau dT_c/dt)^2] + c_o^2 [(s_k (u - u_cl))^2 + (res_o/i_f)^2]
+            e_c^2 = (s_rel (T_c - T_c_cl))^2 + (dtau dT_c/dt)^2,   e_u^2 = (s_k (u - u_cl))^2 + (res_o/i_f)^2
         """
-        ia, ib = self.pair_ia, self.pair_ib
-        d = ia - ib if ia > ib else ib - ia
-        if d <= 0.0:
-            return 0.0
-        c_c = (ia if ia > ib else ib) / d
-        c_o = 1.0 / d
         a = self.T_t if self.T_t >= 0.0 else -self.T_t
         s_rel = self.sig_t / a if a > 1.0 else self.tol_map
         x = s_rel * (self.T_c - self.T_c_cl)
@@ -935,7 +929,7 @@ class ImprovedObserver(Observer):
         u = (self.T_o + self._J_o_now * self.b_oo) / self.i_f
         z = self.stiff_tol * (u - self.u_cl)
         r = self.res_o / self.i_f
-        return sqrt(c_c * c_c * (x * x + y * y) + c_o * c_o * (z * z + r * r))
+        return split_sigma(self.pair_ia, self.pair_ib, sqrt(x * x + y * y), sqrt(z * z + r * r))
 
     def _claim(self, scale: float) -> float:
         """What a valid estimate of that scale claims of its error: claim_fraction x scale, at least claim_floor."""

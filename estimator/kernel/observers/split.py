@@ -14,6 +14,14 @@ i_a/(i_a - i_b) (3.78/(3.78 - 2.18) = 2.36 for a 1-2 shift), an error dT_o/i_f b
 """
 from __future__ import annotations
 
+try:
+    import cython
+except ModuleNotFoundError:            # plain Python without Cython installed
+    from dbc import _cython_shim as cython
+
+if not cython.compiled:                # compiled: libc (split.pxd)
+    from math import sqrt
+
 
 def split_pair(T_c: float, T_o: float, i_a: float, i_b: float, i_f: float,
                J_o: float = 0.0, domega_o: float = 0.0) -> tuple[float, float]:
@@ -27,6 +35,22 @@ def condition(i_a: float, i_b: float) -> tuple[float, float]:
     """Amplification of (dT_c, dT_o/i_f) errors into T_cb: (i_a/|i_a - i_b|, 1/|i_a - i_b|)."""
     d = abs(i_a - i_b)
     return abs(i_a) / d, 1.0 / d
+
+
+def split_sigma(i_a: float, i_b: float, e_c: float, e_u: float) -> float:
+    """1-sigma of either clutch's torque from eqs. (16)-(17) when T_c is uncertain by e_c and u = (T_o + J_o
+    domega_o)/i_f by e_u (independent, N m): T_ca moves by i_b/|i_a - i_b| per N m of T_c, T_cb by i_a/|i_a - i_b|,
+    both by 1/|i_a - i_b| per N m of u (condition); the larger of the two clutches' factors is taken.
+    0 for a pair without a split (i_a == i_b)."""
+    d = i_a - i_b if i_a > i_b else i_b - i_a
+    if d <= 0.0:
+        return 0.0
+    a = i_a if i_a >= 0.0 else -i_a
+    b = i_b if i_b >= 0.0 else -i_b
+    c_c = (a if a > b else b) / d
+    x = c_c * e_c
+    y = e_u / d
+    return sqrt(x * x + y * y)
 
 
 def output_torque(T_c1: float, T_c2: float, i_1: float, i_2: float, i_f: float,
