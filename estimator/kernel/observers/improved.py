@@ -418,12 +418,14 @@ class ImprovedObserver(Observer):
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_on, i[g_t - 1], 0.0, True
             return
         if off_can and not on_can:
-            # the on-coming clutch slips against T_c; with the off-going one still locked (before the torque
-            # phase) the on-coming may be filling, and a filling clutch carries torque of its own slip's sign:
+            # the on-coming clutch slips against T_c. With the off-going one still locked (before the torque
+            # phase) it may be filling, and in an upshift against T_c (a coast upshift) it is applied to pull
+            # the input shaft down to the new gear: either way it carries torque of its own slip's sign, and
             # that it carries nothing is claimed only as far as the split can tell (_validity: the split's
-            # 1-sigma within the claim)
+            # 1-sigma within the claim). A downshift's on-coming clutch against T_c (the inertia phase of a
+            # power-on downshift) is released until it synchronises.
             self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = c_off, i[g_a - 1], 0.0, True
-            self.pending = abs(s_off) < lock
+            self.pending = abs(s_off) < lock or g_t > g_a
             return
         # both can (torque phase of an up- or downshift) or neither (transient): eqs. (16)-(17)
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_SPLIT, i[g1 - 1], i[g2 - 1], True
