@@ -302,16 +302,21 @@ def _parse_lenient(text: str):
 
 
 def _parse_checked(path, text: str):
-    """(Database, strict, warnings): strict when cantools accepts it so, else non-strict with a warning."""
+    """(Database, strict, warnings): strict when cantools accepts it so, else non-strict with a warning;
+    first what cantools would misread is read as meant (dbc/repair.py misreads: a warning says so)."""
+    from .repair import misreads
+
+    text, meant = misreads(text)
+    said = [f"DBC {path}: {n}" for n in meant]
     try:
-        return _parse(text, True), True, []
+        return _parse(text, True), True, said
     except Exception as e:  # cantools raises many kinds; give one line
         try:  # real DBCs often have overlapping signals etc.: usable, but say so
             db, notes = _parse_lenient(text)
         except Exception:
             raise CodecError(f"invalid DBC {path}: {_first_line(e)}") from None
         how = f" after repairs ({'; '.join(notes)})" if notes else ""
-        return db, False, [f"DBC {path} loaded non-strict{how}: {_first_line(e)}"]
+        return db, False, [f"DBC {path} loaded non-strict{how}: {_first_line(e)}"] + said
 
 
 # -- the cache record (dbc/codec_cache.py): the specs as JSON data ------------------------------------
@@ -406,7 +411,10 @@ class Codec:
     def db(self):
         """The cantools Database of the DBC (parsed on first use when the codec was built from its cache)."""
         if self._db is None:
-            self._db = _parse(self._text, True) if self._strict else _parse_lenient(self._text)[0]
+            from .repair import misreads
+
+            text = misreads(self._text)[0]
+            self._db = _parse(text, True) if self._strict else _parse_lenient(text)[0]
             self._text = None
         return self._db
 

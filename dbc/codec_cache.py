@@ -76,9 +76,11 @@ def _cantools_stamp() -> str:
 
 def cache_key(dbc_bytes: bytes) -> str:
     """Hex key of the record for these DBC bytes: a new key when the DBC, codec.py (which derives the
-    specs) or the installed cantools changes, so a stale record is never found."""
+    specs), repair.py (which reads the text as meant) or the installed cantools changes, so a stale record is
+    never found."""
     h = hashlib.sha256(f"cte-codec/{FORMAT}\0".encode())
-    h.update(hashlib.sha256(Path(__file__).with_name("codec.py").read_bytes()).digest())
+    for name in ("codec.py", "repair.py"):
+        h.update(hashlib.sha256(Path(__file__).with_name(name).read_bytes()).digest())
     h.update(_cantools_stamp().encode() + b"\0")
     h.update(dbc_bytes)
     return h.hexdigest()

@@ -70,3 +70,35 @@ def test_what_cannot_be_repaired_stays_a_one_line_error(tmp_path, text, why):
         Codec(_write(tmp_path, text))
     msg = str(e.value)
     assert why in msg and "\n" not in msg and msg.startswith("invalid DBC ")
+
+
+# a multiplexer switch marked `m` instead of `M` beside m0/m1 signals, as in opendbc's vw_pq.dbc Motor_2
+_BARE_M = (_HEAD + 'BO_ 648 Mot: 2 A\n SG_ Code m : 6|2@1+ (1,0) [0|3] "" B\n'
+           ' SG_ Vers m0 : 0|6@1+ (1,0) [0|63] "" B\n SG_ MaxMo m1 : 0|6@1+ (10,0) [0|630] "Nm" B\n'
+           ' SG_ Temp : 8|8@1+ (1,-40) [-40|215] "" B\n')
+
+
+def test_bare_m_switch_is_read_as_the_multiplexer_by_codec_layout_and_cantools(tmp_path):
+    from dbc.repair import misreads
+    fixed, notes = misreads(_BARE_M)
+    assert notes and "read as 'M'" in notes[0] and "Mot" in notes[0]
+    assert " SG_ Code M : " in fixed and fixed.count("\n") == _BARE_M.count("\n")
+    for _ in range(2):                                          # parsed, then from the cache record
+        c = Codec(_write(tmp_path, _BARE_M))
+        assert any("read as 'M'" in w for w in c.warnings)
+        data = bytes([0x40 | 5, 60])                            # Code 1 -> MaxMo = 5 x 10 Nm
+        assert c.decode(648, data) == {"Code": 1, "MaxMo": 50, "Temp": 20}
+        assert c.db.decode_message(648, data, decode_choices=False) == {"Code": 1, "MaxMo": 50, "Temp": 20}
+        lay = layout.MessageLayout(c.message("Mot"))
+        layout.decode_bytes(lay, data)
+        assert {s.name: s.value for s in lay.signals if s.present} == {"Code": 1.0, "MaxMo": 50.0, "Temp": 20.0}
+
+
+@pytest.mark.parametrize("text", [
+    _BARE_M.replace(" SG_ Vers m0 :", " SG_ Vers :").replace(" SG_ MaxMo m1 :", " SG_ MaxMo :"),  # no mN
+    _BARE_M.replace(" SG_ Temp :", " SG_ Temp m :"),                                             # two bare m
+    _BARE_M.replace(" SG_ Temp :", " SG_ Temp M :"),                                             # an M exists
+])
+def test_bare_m_is_left_alone_where_it_is_not_clearly_the_switch(text):
+    from dbc.repair import misreads
+    assert misreads(text) == (text, [])
