@@ -24,6 +24,7 @@ What it changes against ``paper`` (docs/observers.md has the equations and the m
    of its slip); a released one carries nothing. Outside a shift the current gear's clutch carries all
    of T_c; in a shift, if only one of the pair can carry it carries all (inertia phase), if both can
    (torque phase of an up- or downshift) eqs. (16)-(17) with J_o, both constrained to [0, T_c].
+   The split is claimed (SplitEstValid) only while its own propagated 1-sigma (_split_sigma) is within the claim.
 6. **Pump torque fused from the map and the engine balance** (eq. 8 with eq. 1): T_p,map = C(SR) n_e^2
    and the ECU's view of its error, r = T_e,ecu - lag(T_p,map + J_e domega_e) (low-passed), combined as
    T_p = T_p,map + w r with w = var_map / (var_map + var_ecu) at each operating point (_fused_pump): the
