@@ -23,6 +23,12 @@ path, replayed twice with the nominal packaged calibration: `improved` (adaptati
   the truth, over every ParameterEst frame of the drive: the (car, parameter) pairs valid but off by more
   than the claim at the end and at any time, the share of frames valid and valid but off.
 
+``--friction``: each car's clutches slip with a real friction level off the TCU's model (vehicle_sim params
+mu_level_c1/c2, drawn per car uniform in +-15 %), the TCU's ClutchCommand on the bus, and a third replay with
+the signal map ours_cmd: the learnt friction scales (the last ClutchFrictionEst frame, 0x315) against the truth,
+the time from which each stays within 3 %, and what their valid bits claim (5 %) over every frame. The two
+replays above use the map `ours`, which does not map the command (their figures are those without it).
+
 ``--logs DIR`` keeps the simulated bus logs (the plant is the slow part) and replays them on the next run;
 ``--set KEY=VALUE`` sets an [adaptation] key for the adaptive replay (e.g. ``apply_converter=false``).
 
@@ -51,8 +57,8 @@ PARAMS = {
     "mass_pct": ("VehicleMassEst", "MassValid"),
     "grade_pp": ("RoadGradeEst", "GradeValid"),
     "conv_pct": ("ConverterCapacityDev", "ConverterScaleValid"),
-    "ecu_gain_pct": ("EngineTorqueGainDev", "EngineTorqueCorrValid"),
-    "ecu_bias_Nm": ("EngineTorqueBiasEst", "EngineTorqueCorrValid"),
+    "ecu_gain_pct": ("EngineTorqueGainDev", "EngineTorqueGainValid"),
+    "ecu_bias_Nm": ("EngineTorqueBiasEst", "EngineTorqueBiasValid"),
     "wheel_pp": ("WheelSpeedScaleEst", "WheelScaleValid"),
 }
 GOALS = {"mass_pct": 5.0, "grade_pp": 0.5, "ecu_gain_pct": 2.0}
@@ -63,7 +69,7 @@ def _claims() -> dict:
     docs/observers.md "Adaptation" item 4)."""
     from estimator.kernel.adaptation import claims
 
-    m, g, k, e, b, w = claims()
+    m, g, k, e, b, w, _f = claims()
     return {"mass_pct": 100 * m, "grade_pp": 100 * g, "conv_pct": 100 * k, "ecu_gain_pct": 100 * e, "ecu_bias_Nm": b,
             "wheel_pp": 100 * w}
 
@@ -111,7 +117,40 @@ def to_scale(truth: dict, est: dict, settle: float) -> float:
     return 100.0 * (float(np.sum(xe[m] * x[m])) / den - 1.0) if den > 0 else math.nan
 
 
+def friction_levels(seed: int) -> tuple:
+    """The car's clutch friction levels against the TCU's model (--friction): uniform in +-15 %, per car."""
+    rng = np.random.default_rng([seed, 7919])
+    return tuple(float(x) for x in 1.0 + rng.uniform(-0.15, 0.15, 2))
+
+
+def replay_friction(log, adaptation: dict | None) -> list:
+    """The drive replayed with the signal map ours_cmd and [adaptation] enabled (+ `adaptation` keys): every
+    ClutchFrictionEst frame as (t, decoded)."""
+    import can
+
+    from benchmarks.harness import with_adaptation
+    from estimator.calibration import Section
+    from estimator.kernel.pipeline import Pipeline
+    from estimator.service.replay import run_replay
+    from estimator.service.setup import load_setup
+    from dataclasses import replace
+
+    s = load_setup(None, {"estimator": {"variant": "improved"}, "files": {"signal_map": "ours_cmd"}})
+    cal = with_adaptation(s.calibration)
+    if adaptation:
+        cal = replace(cal, adaptation=Section("adaptation", {**cal.adaptation.as_dict(), **adaptation}))
+    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
+    with tempfile.TemporaryDirectory(prefix="fleet-fric-") as d:
+        out = Path(d) / "est.log"
+        run_replay([str(log)], p, out_path=str(out))
+        with can.CanutilsLogReader(str(out)) as reader:
+            return [(m.timestamp, s.out_codec.decode(p.fric_id, bytes(m.data))) for m in reader
+                    if m.arbitration_id == p.fric_id]
+
+
 def run_car(job: dict) -> dict:
+    import dataclasses
+
     import vehicle_sim
     from vehicle_sim import fleet
 
@@ -119,13 +158,23 @@ def run_car(job: dict) -> dict:
     car = fleet.draw_car(seed)
     sc = fleet.fleet_scenario("random", seed, random_duration=seconds)
     row = {"car": seed, "truth": car_truth(car, sc)}
+    params, prof, tag = car.params, car.profile, ""
+    if job.get("friction"):
+        lv = friction_levels(seed)
+        params = dataclasses.replace(params, mu_level_c1=lv[0], mu_level_c2=lv[1])
+        prof = prof.replace(periods={**prof.periods, "ClutchCommand": 0.010},
+                            jitter={**prof.jitter, "ClutchCommand": 2e-4})
+        row["truth"]["friction"] = lv
+        tag = "-cmd"
     with tempfile.TemporaryDirectory(prefix="fleet-adapt-") as d:
-        log = Path(job["logs"] or d) / f"car{seed}-{seconds:g}s.log"
+        log = Path(job["logs"] or d) / f"car{seed}-{seconds:g}s{tag}.log"
         if not log.exists():            # (--logs: the bus log of a previous run is replayed again)
-            res = vehicle_sim.simulate(sc, params=car.params)
+            res = vehicle_sim.simulate(sc, params=params)
             tmp = log.with_name(log.stem + ".part.log")
-            harness.write_bus_log(res, car.profile, fleet_bench.sensor_seed(seed, "random"), tmp)
+            harness.write_bus_log(res, prof, fleet_bench.sensor_seed(seed, "random"), tmp)
             tmp.replace(log)
+        if job.get("friction"):
+            row["friction"] = replay_friction(log, job.get("set"))
         for name, variant in (("off", "improved"), ("on", "improved" + fleet_bounds.ADAPT_SUFFIX)):
             est, truth, extras = fleet_bounds.replay_with_extras(log, variant, adaptation=job.get("set"))
             row[f"tc_{name}"] = tc_error(truth, est, settle)
@@ -151,8 +200,8 @@ def errors(row: dict, p: dict | None = None) -> dict:
         "mass_pct": 100.0 * (p["VehicleMassEst"] / tr["mass_t"] - 1.0) if ok("MassValid") else None,
         "grade_pp": p["RoadGradeEst"] - tr["grade_pct"] if ok("GradeValid") else None,
         "conv_pct": p["ConverterCapacityDev"] - tr["conv_pct"] if ok("ConverterScaleValid") else None,
-        "ecu_gain_pct": p["EngineTorqueGainDev"] - tr["ecu_gain_pct"] if ok("EngineTorqueCorrValid") else None,
-        "ecu_bias_Nm": p["EngineTorqueBiasEst"] - tr["ecu_bias_Nm"] if ok("EngineTorqueCorrValid") else None,
+        "ecu_gain_pct": p["EngineTorqueGainDev"] - tr["ecu_gain_pct"] if ok("EngineTorqueGainValid") else None,
+        "ecu_bias_Nm": p["EngineTorqueBiasEst"] - tr["ecu_bias_Nm"] if ok("EngineTorqueBiasValid") else None,
         "wheel_pp": p["WheelSpeedScaleEst"] - tr["wheel_pct"] if ok("WheelScaleValid") else None,
     }
     return out
@@ -236,6 +285,52 @@ def summary(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+def friction_summary(rows: list[dict]) -> str:
+    """The learnt clutch friction scales (--friction) against the truth: per car the error at the end, the
+    time from which it stays within 3 %, the valid bits; then what the bits claim over every frame."""
+    from estimator.kernel.adaptation import claims
+
+    claim = 100.0 * claims()[6]
+    lines = ["| car | level c1 / c2 | error c1 / c2 at the end (%) | 1-sigma c1 / c2 (%) | within 3 % from (s) "
+             "| valid at the end | frames valid | frames valid but off > claim |", "|---|---|---|---|---|---|---|---|"]
+    errs, t_in, n_frames, n_valid, n_bad = [], [], 0, 0, 0
+    for r in rows:
+        fr, lv = r.get("friction") or [], r["truth"].get("friction")
+        if not fr or lv is None:
+            continue
+        tr = [100.0 * (x - 1.0) for x in lv]
+        last = fr[-1][1]
+        e = [last[f"Clutch{k}FrictionScaleDev"] - tr[k - 1] for k in (1, 2)]
+        errs += [abs(x) for x in e]
+        since = []
+        for k in (1, 2):
+            t0 = None
+            for t, p in fr:
+                ok = abs(p[f"Clutch{k}FrictionScaleDev"] - tr[k - 1]) <= 3.0
+                t0 = (t if t0 is None else t0) if ok else None
+            since.append(t0)
+            t_in.append(t0 if t0 is not None else math.inf)
+        for _t, p in fr:
+            for k in (1, 2):
+                n_frames += 1
+                if p[f"Clutch{k}FrictionValid"]:
+                    n_valid += 1
+                    n_bad += abs(p[f"Clutch{k}FrictionScaleDev"] - tr[k - 1]) > claim
+        lines.append(f"| {r['car']} | {lv[0]:.3f} / {lv[1]:.3f} | {e[0]:+.1f} / {e[1]:+.1f} | "
+                     f"{last['Clutch1FrictionSigma']:.1f} / {last['Clutch2FrictionSigma']:.1f} | "
+                     + " / ".join("—" if x is None else f"{x - fr[0][0] + 1.0:.0f}" for x in since)
+                     + f" | {last['Clutch1FrictionValid']} / {last['Clutch2FrictionValid']} | "
+                     f"{n_valid} | {n_bad} |")
+    if errs:
+        fin = [x for x in t_in if math.isfinite(x)]
+        lines.append("")
+        lines.append(f"|error| at the end over {len(errs)} clutches: median {np.median(errs):.2f} %, p90 "
+                     f"{fleet_bench.p90(errs):.2f} %, worst {max(errs):.2f} %; within 3 % (and staying) by the end: "
+                     f"{len(fin)} of {len(t_in)}; frames valid {n_valid} of {n_frames}, valid but off by more than "
+                     f"the claim ({claim:g} %): {n_bad}")
+    return "\n".join(lines)
+
+
 def _setting(text: str) -> tuple:
     """KEY=VALUE of --set: the value as TOML reads it (true, 0.17, ...)."""
     import tomllib
@@ -258,6 +353,9 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default="")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="an [adaptation] calibration key for the adaptive replay (e.g. apply_converter=true)")
+    ap.add_argument("--friction", action="store_true",
+                    help="clutch friction off the TCU's model (+-15 %) and the TCU's command on the bus: the "
+                         "clutch friction law (a third replay, signal map ours_cmd)")
     ap.add_argument("--logs", default="", help="keep the simulated bus logs in this directory and replay "
                                                "them again on the next run (the plant is the slow part)")
     a = ap.parse_args(argv)
@@ -276,7 +374,8 @@ def main(argv=None) -> int:
         return 2
     if a.logs:
         Path(a.logs).mkdir(parents=True, exist_ok=True)
-    jobs = [{"car": s, "seconds": a.seconds, "settle": a.settle, "logs": a.logs, "set": sets} for s in seeds]
+    jobs = [{"car": s, "seconds": a.seconds, "settle": a.settle, "logs": a.logs, "set": sets,
+             "friction": a.friction} for s in seeds]
     rows = harness.map_jobs(run_car, jobs, a.workers)
     print(f"## Adaptation on the fleet: {len(rows)} test cars, one {a.seconds:g} s mixed drive each, "
           f"nominal calibration; learnt - true at the end of the drive\n")
@@ -284,6 +383,9 @@ def main(argv=None) -> int:
     c = claims(rows)
     print("\n### What the valid bits claim\n")
     print(format_claims(c))
+    if a.friction:
+        print("\n### Clutch friction scales (the TCU's command on the bus)\n")
+        print(friction_summary(rows))
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1, default=float))
     return 0

@@ -470,7 +470,10 @@ def _optional_tx_ids(c) -> dict:
 
     _smap, codec = input_codec(c)
     oc = output_codec(c, codec)
-    ids = extra_ids(codec, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id))
+    from estimator.kernel.busprofile import BusProfile
+
+    ids = extra_ids(codec, oc, (c.tx.clutch_id, c.tx.output_id, c.tx.status_id),
+                    BusProfile.from_signal_map(_smap).available)
     pid = plausibility_id(oc, c.tx.plausibility_id)      # as OutputFrames sends it (issue 12)
     if pid >= 0:
         ids[PLAUS_MSG] = pid

@@ -262,12 +262,12 @@ def within_claims(row: dict, truth: dict) -> list:
     truth by more than the bit claims (adaptation.claims())."""
     from estimator.kernel.adaptation import claims
 
-    c_m, c_g, c_k, c_e, c_b, c_w = claims()
+    c_m, c_g, c_k, c_e, c_b, c_w, _c_f = claims()
     checks = [("MassValid", abs(row["VehicleMassEst"] / truth["mass_t"] - 1.0) <= c_m),
               ("GradeValid", abs(row["RoadGradeEst"] - truth["grade_pct"]) <= 100 * c_g),
               ("ConverterScaleValid", abs(row["ConverterCapacityDev"] - truth["conv_pct"]) <= 100 * c_k),
-              ("EngineTorqueCorrValid", abs(row["EngineTorqueGainDev"] - truth["gain_pct"]) <= 100 * c_e
-               and abs(row["EngineTorqueBiasEst"] - truth["bias_Nm"]) <= c_b),
+              ("EngineTorqueGainValid", abs(row["EngineTorqueGainDev"] - truth["gain_pct"]) <= 100 * c_e),
+              ("EngineTorqueBiasValid", abs(row["EngineTorqueBiasEst"] - truth["bias_Nm"]) <= c_b),
               ("WheelScaleValid", abs(row["WheelSpeedScaleEst"] - truth["wheel_pct"]) <= 100 * c_w)]
     return [bit for bit, ok in checks if row[bit] and not ok]
 
@@ -296,7 +296,7 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
     # noise's correlation, T_o's level and the tyre radius is 13 %), the grade (5.55 % vs 5.64 %, but still
     # moving: its 1-sigma with the spread of its last reports 0.54 points, the claim 1 point at 2 sigma)
     assert last["ConverterScaleValid"] == 1 and last["WheelScaleValid"] == 1
-    assert last["EngineTorqueCorrValid"] == 0 and last["MassValid"] == 0
+    assert last["EngineTorqueBiasValid"] == 0 and last["MassValid"] == 0
     assert last["RoadGradeEst"] == pytest.approx(truth["grade_pct"], abs=0.5)
     obs = p.core.observer
     assert last["WheelSpeedScaleEst"] == pytest.approx(100.0 * obs.conv.beta(), abs=0.05)
@@ -305,7 +305,8 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
     for cal, variant in ((adaptive_cal(False), "improved"), (adaptive_cal(True), "kalman")):
         rows, _ = replay_params(res, tmp_path, cal, variant)
         assert rows and all(sum(r[k] for k in ("MassValid", "GradeValid", "ConverterScaleValid",
-                                               "EngineTorqueCorrValid", "WheelScaleValid")) == 0 for _, r in rows)
+                                               "EngineTorqueGainValid", "EngineTorqueBiasValid",
+                                               "WheelScaleValid")) == 0 for _, r in rows)
         assert rows[-1][1]["VehicleMassEst"] == 1.6 and rows[-1][1]["ConverterCapacityDev"] == 0.0
 
 

@@ -301,9 +301,10 @@ class BusStream:
         lat = 0.0 if truth else float(self.p.latency.get(sig.name, 0.0))
         tq = ts - lat
         y = self.grid(source)
-        if kind in ("discrete", "truth_discrete"):
+        if kind in ("discrete", "truth_discrete", "held"):
             idx = np.clip(np.searchsorted(self.t, tq, side="right") - 1, 0, self.t.size - 1)
-            return quantise(np.rint(np.asarray(y, dtype=float)[idx]), sig)
+            x = np.asarray(y, dtype=float)[idx]
+            return quantise(x if kind == "held" else np.rint(x), sig)
         y = np.asarray(y, dtype=float)
         factor = self.factor(sig.name, factor)
         if kind == "speed":

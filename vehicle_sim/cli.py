@@ -223,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
                                  "bus or into a log")
     ap.add_argument("--list-scenarios", action="store_true")
     ap.add_argument("--scenario")
-    ap.add_argument("--profile", choices=("production", "paper"), default="production")
+    ap.add_argument("--profile", choices=("production", "paper", "production-cmd"), default="production",
+                    help="production-cmd: production + the TCU's ClutchCommand (issue 13)")
     ap.add_argument("--seed", type=int, default=0, help="sensor noise and the variation of a long drive")
     ap.add_argument("--duration", type=float, metavar="S",
                     help="drive length; longer than the scenario's own: it repeated with variation "

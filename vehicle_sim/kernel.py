@@ -35,7 +35,7 @@ from .params import (P_ABS_DUMP, P_ABS_ON, P_ABS_RISE, P_ABS_SLIP, P_B_DRAG, P_B
                      P_C_COAST, P_CAP2, P_CAP_LU, P_D_TYRE, P_SIGMA_K, P_DRV_KB, P_DRV_KI, P_DRV_KP, P_DRV_MODE, P_F_MAX, P_F_MAX_LU,
                      P_FZ_DRIVEN, P_G, P_GOV_KI, P_GOV_KP, P_GOV_MAX, P_I_F, P_J_E, P_J_O, P_J_S1,
                      P_J_S2, P_J_T, P_J_W, P_K_BRAKE, P_K_IN, P_K_O, P_LU_EN, P_M_EFF, P_M_V, P_MU_D, P_MU_K,
-                     P_MU_E, P_MU_MAX, P_MU_S, P_OMEGA_MU, P_R_W, P_RHO_CDA, P_ROAD_MU, P_T_SYN, P_TAU_ACT, P_TAU_E,
+                     P_MU_E, P_MU_LVL1, P_MU_LVL2, P_MU_MAX, P_MU_S, P_OMEGA_MU, P_R_W, P_RHO_CDA, P_ROAD_MU, P_T_SYN, P_TAU_ACT, P_TAU_E,
                      P_TAU_INT, P_TCS_KI, P_TCS_KP, P_TCS_SLIP, P_T_E_MAX, P_TCU_EVERY, P_V_FLOOR, P_W_IDLE, P_W_MAX)
 from .tcu import tcu_step
 
@@ -48,6 +48,7 @@ OUT_NAMES = (
     "W_e", "D_conv", "D_lu", "D_c1", "D_c2", "D_damp", "D_load", "D_brake", "D_tyre", "D_syn", "E_stored",
     "lock_lu", "lock_c1", "lock_c2", "gear_s1", "gear_s2", "gear_actual", "gear_target", "phase",
     "n_lock_transitions", "n_shifts", "syn_s1", "syn_s2", "kappa_t", "T_tcs", "tcu_stage",
+    "cmd_c1", "cmd_c2",
 )
 N_OUT = len(OUT_NAMES)
 
@@ -389,13 +390,14 @@ def plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, con
     gi = x[X_GOV] + dt * p[P_GOV_KI] * (p[P_W_IDLE] - we)
     x[X_GOV] = clip(gi, 0.0, p[P_GOV_MAX])
     # TCU torque-capacity commands → clamping forces with the clutch characteristic μ(ω_slip) at the
-    # measured slip (a TCU's clutch model; μ_k at zero slip)
+    # measured slip (a TCU's clutch model; μ_k at zero slip); the real lining's μ is mu_level × the model's
+    # (the clutch then transmits mu_level × the command: issue 13's friction law; 1.0 exactly by default)
     mu0 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[0], p[P_MU_E], p[P_OMEGA_MU])
     mu1 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[1], p[P_MU_E], p[P_OMEGA_MU])
     mu2 = mu_slip(p[P_MU_K], p[P_MU_D], p[P_MU_MAX], slip[2], p[P_MU_E], p[P_OMEGA_MU])
     Fc_lu = clip(u[U_CAP_LU] / (mu0 * RN0), 0.0, p[P_F_MAX_LU]) if RN0 > 0.0 else 0.0
-    Fc1 = clip(u[U_CAP1] / (mu1 * RN1), 0.0, p[P_F_MAX])
-    Fc2 = clip(u[U_CAP1 + 1] / (mu2 * RN2), 0.0, p[P_F_MAX])
+    Fc1 = clip(u[U_CAP1] * p[P_MU_LVL1] / (mu1 * RN1), 0.0, p[P_F_MAX])
+    Fc2 = clip(u[U_CAP1 + 1] * p[P_MU_LVL2] / (mu2 * RN2), 0.0, p[P_F_MAX])
     ka = dt / p[P_TAU_ACT]
     x[X_FLU] += ka * (Fc_lu - x[X_FLU])
     x[X_F1] += ka * (Fc1 - x[X_F1])
@@ -500,6 +502,8 @@ def run(x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, conv_TR, sched
             out[row, c + 37] = x[X_KAP]
             out[row, c + 38] = x[X_TCS]
             out[row, c + 39] = z[Z_STAGE]
+            out[row, c + 40] = u[U_CAP1]          # the TCU's commanded capacity of each clutch (N·m) at t
+            out[row, c + 41] = u[U_CAP1 + 1]
         plant_step(dt, x, z, u, p, ratios, eng_a, eng_w, eng_T, conv_sr, conv_C, conv_TR,
                    pedal, p_brake, grade, aux, J, F, sig, T, cap_s, cap_k0, slip, lk, dirn)
         if rec:

@@ -74,6 +74,9 @@ class VehicleParams:
     F_max: float = 5000.0                # clamping force range 0…5 kN (20-50 bar on 0.001 m²) [MW-DCT]
     tau_act: float = 0.025               # clutch actuator (hydraulic) first-order lag, s [ASSUMP]
     b_drag: float = 0.01                 # open wet-clutch viscous drag, N·m·s/rad (1 N·m at 100 rad/s) [ASSUMP]
+    mu_level_c1: float = 1.0             # clutch 1's real μ over the TCU's friction model's (which converts its
+    mu_level_c2: float = 1.0             # torque command to a clamping force): the clutch slips with
+                                         # mu_level × the commanded torque (1 = the TCU's model is right; issue 13)
     # ---- torque-converter lock-up clutch (optional; off by default = the paper's configuration) --
     lockup: bool = False
     R_lu: float = 0.12                   # [ASSUMP]
@@ -159,7 +162,7 @@ class VehicleParams:
                     "J_wheel", "k_in", "k_o", "R_c", "mu_s", "mu_k", "mu_max", "F_max", "tau_act",
                     "T_e_max", "n_idle", "n_max", "tau_e", "tau_int", "m_v", "r_w", "g", "C_kappa",
                     "v_floor", "sigma_k", "road_mu", "tcu_dt", "t_prep", "t_tp", "t_ip", "t_end",
-                    "t_timeout", "conv_capacity")
+                    "t_timeout", "conv_capacity", "mu_level_c1", "mu_level_c2")
         for name in positive:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -279,7 +282,8 @@ P_DRV_KP, P_DRV_KI, P_DRV_KB, P_DRV_MODE = range(61, 65)
 P_TCS_SLIP, P_TCS_KP, P_TCS_KI, P_T_E_MAX, P_SIGMA_K, P_D_TYRE, P_C_COAST, P_BLIP = range(65, 73)
 P_ABS_ON, P_ABS_SLIP, P_ABS_DUMP, P_ABS_RISE = range(73, 77)
 P_MU_E, P_OMEGA_MU = range(77, 79)
-N_P = 79
+P_MU_LVL1, P_MU_LVL2 = range(79, 81)
+N_P = 81
 
 
 @dataclass
@@ -361,6 +365,8 @@ def pack(params: VehicleParams, *, road_mu: float | None = None, mass: float | N
     p[P_OMEGA_MU] = params.omega_mu
     p[P_F_MAX] = params.F_max
     p[P_TAU_ACT] = params.tau_act
+    p[P_MU_LVL1] = params.mu_level_c1
+    p[P_MU_LVL2] = params.mu_level_c2
     p[P_B_DRAG] = params.b_drag
     p[P_LU_EN] = 1.0 if params.lockup else 0.0
     p[P_CAP_LU] = params.R_lu * params.n_faces_lu

@@ -76,7 +76,10 @@ __all__ = [
     "bus_errors",
 ]
 
-INPUT_MESSAGES = ("EngineData", "TransmissionSpeeds", "TransmissionOutput", "WheelSpeeds", "ChassisData")
+BASE_INPUTS = ("EngineData", "TransmissionSpeeds", "TransmissionOutput", "WheelSpeeds", "ChassisData")
+#: optional input messages: sent only by a profile that gives their period (PRODUCTION_CMD; issue 13)
+OPTIONAL_INPUTS = ("ClutchCommand",)
+INPUT_MESSAGES = BASE_INPUTS + OPTIONAL_INPUTS
 TRUTH_MESSAGES = ("SimTruthClutch", "SimTruthDriveline")
 WHEELS = ("FL", "FR", "RL", "RR")
 _AXLES = ("auto", "front", "rear", "all")
@@ -218,9 +221,10 @@ class SensorProfile:
 
     @classmethod
     def ideal(cls, period: float = 1e-3, name: str = "ideal") -> "SensorProfile":
-        """Every message every `period`, truth values at the send time, only DBC quantisation."""
-        return cls(name=name, periods={m: period for m in INPUT_MESSAGES + TRUTH_MESSAGES},
-                   phase={m: 0.0 for m in INPUT_MESSAGES + TRUTH_MESSAGES})
+        """Every message every `period` (the optional inputs not), truth values at the send time, only DBC
+        quantisation."""
+        return cls(name=name, periods={m: period for m in BASE_INPUTS + TRUTH_MESSAGES},
+                   phase={m: 0.0 for m in BASE_INPUTS + TRUTH_MESSAGES})
 
 
 _TCU_SPEED = dict(window=0.010, max_age=0.10, pitch_error=0.002, edge_jitter=2e-6)
@@ -263,11 +267,18 @@ PRODUCTION = SensorProfile(
 #: 1 ms for every message exceeds a 500 kbit/s bus: virtual / vcan only.
 PAPER = SensorProfile(
     name="paper",
-    periods={m: 0.001 for m in INPUT_MESSAGES + TRUTH_MESSAGES},
-    phase={m: 0.0 for m in INPUT_MESSAGES + TRUTH_MESSAGES},
+    periods={m: 0.001 for m in BASE_INPUTS + TRUTH_MESSAGES},
+    phase={m: 0.0 for m in BASE_INPUTS + TRUTH_MESSAGES},
 )
 
-PROFILES: dict[str, SensorProfile] = {"production": PRODUCTION, "paper": PAPER}
+#: PRODUCTION with the TCU's ClutchCommand (issue 13): each clutch's commanded torque capacity as the TCU's
+#: 10 ms clutch task holds it, sent at that period (no latency: the TCU sends its own command), quantised by
+#: the DBC (0.5 N m). The plant's mu_level_c1/c2 make the real torque differ from it.
+PRODUCTION_CMD = PRODUCTION.replace(name="production-cmd",
+                                    periods={**PRODUCTION.periods, "ClutchCommand": 0.010},
+                                    jitter={**PRODUCTION.jitter, "ClutchCommand": 2e-4})
+
+PROFILES: dict[str, SensorProfile] = {"production": PRODUCTION, "paper": PAPER, "production-cmd": PRODUCTION_CMD}
 
 
 def get_profile(profile: str | SensorProfile) -> SensorProfile:
@@ -558,7 +569,8 @@ def _param(result: SimResult | Mapping, key: str, default=None):
 
 # ---------------------------------------------------------------------------------------------- model
 # DBC signal -> (kind, source, factor to DBC units). kinds: speed (rad/s, tooth-capable), analog,
-# discrete (zero-order hold), truth / truth_discrete (no latency, no noise). Sources starting with "@"
+# discrete (zero-order hold, integers), held (zero-order hold of a value a controller holds between its
+# task steps), truth / truth_discrete (no latency, no noise). Sources starting with "@"
 # are derived on the plant grid by bus_model.BusStream._derive().
 _SIGNAL_MAP: dict[str, tuple[str, str, float]] = {
     "EngineSpeed": ("speed", "omega_e", RAD_S_TO_RPM),
@@ -573,6 +585,8 @@ _SIGNAL_MAP: dict[str, tuple[str, str, float]] = {
     **{f"WheelSpeed{w}": ("speed", f"@omega_wheel_{w}", math.nan) for w in WHEELS},
     "BrakePressure": ("analog", "p_brake", PA_TO_BAR),
     "LongitudinalAccel": ("analog", "@a_meas", 1.0),
+    "Clutch1TorqueCmd": ("held", "cmd_c1", 1.0),
+    "Clutch2TorqueCmd": ("held", "cmd_c2", 1.0),
     "TrueShiftPhase": ("truth_discrete", "phase", 1.0),
     "TrueClutch1Torque": ("truth", "T_c1", 1.0),
     "TrueClutch2Torque": ("truth", "T_c2", 1.0),

@@ -2,7 +2,7 @@ cimport cython
 from libc.math cimport exp, log, sqrt
 
 cdef double LEARNT_SHARE, OFFSET_PRIOR, FILTER_SETTLE, REPORT_SHARE, SKEW_LIMIT, SKEW_SIGMA
-cdef double CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL, CLAIM_Z
+cdef double CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL, CLAIM_Z, CLAIM_FRICTION
 cdef double TO_LEVEL_SIGMA, RADIUS_SIGMA, ACCEL_GRADE_SIGMA, ROLLING_SIGMA, KAPPA_SHAPE_SIGMA
 cdef int SPREAD_N, N_PARAMS
 
@@ -51,6 +51,20 @@ cdef class EngineTorqueBias:
     cpdef void update(self, double t, double T_p, double y, double r)
     cpdef double corrected(self, double T_ecu)
 
+cdef class ClutchFriction:
+    cdef public double sigma0, tau, r_abs, r_rel, min_torque, settle, u1, u2, t_u, t_in, t_last
+    cdef public list info, sys
+    cdef public ScalarKF kf
+    cpdef void reset(self)
+    cpdef void restart(self)
+    @cython.locals(k=double)
+    cpdef void command(self, double t, double c1, double c2)
+    @cython.locals(kf=ScalarKF, h1=double, h2=double, h=double, r=double, i1=double, i2=double)
+    cpdef bint observe(self, double t, double T_c, double s1, double s2, double rel_var)
+    cpdef double scale(self, int k)
+    @cython.locals(P=double, c=double)
+    cpdef double sigma(self, int k)
+
 cdef class RoadLoad:
     cdef public double m0, f_r, w_grade, sigma_m, sigma_s, t_last, grade_ax, t_ax, w_filter, interval, y_f, v_f, t_f, t_start
     cdef public double var_grade
@@ -75,7 +89,8 @@ cdef class RoadLoad:
 cdef class ParameterEstimates:
     cdef public double m_nominal, f_r, mass, grade, kappa, gain, bias, wheel_scale
     cdef public double sigma_mass, sigma_grade, sigma_kappa, sigma_gain, sigma_bias, sigma_wheel
-    cdef public bint mass_ok, grade_ok, kappa_ok, ecu_ok, wheel_ok
+    cdef public double friction1, friction2, sigma_f1, sigma_f2
+    cdef public bint mass_ok, grade_ok, kappa_ok, gain_ok, bias_ok, wheel_ok, f1_ok, f2_ok
     cdef public list spread, mean, n_pe
     cdef public long long n_rep
     cpdef void clear(self)
@@ -84,5 +99,6 @@ cdef class ParameterEstimates:
     cpdef bint _excited(self, int k, bint learnt, int n)
     @cython.locals(conv=ConverterScales, ecu=EngineTorqueBias, road=RoadLoad, rs=double, z=double,
                    ekf=ScalarKF, ckf=ScalarKF, have_ax=bint, v=double, gam=double, s0=double, d=double,
-                   m=double, sm=double, sb=double, c=double, sw=double)
+                   m=double, sm=double, sb=double, c=double, sw=double, fr=ClutchFriction, fkf=ScalarKF,
+                   sf=double)
     cpdef void update_from(self, object observer)

@@ -23,6 +23,15 @@ outside it:
 * `ParameterEstimates` — what the ParameterEst message carries (issue 13 item 3), each with its validity:
   a claim that its error is within CLAIM_* (2 sigma of the whole error, the filter's own and what it
   cannot see, after its persistence-of-excitation counter).
+* `ClutchFriction` — the friction scale c_k of each clutch, real torque / the TCU's commanded torque
+  (optional: the bus carries the TCU's ClutchCommand). A slipping clutch transmits
+  T_ck = sgn(omega_slip,k) mu_true(slip) R N F_n,k (eq. 12), F_n,k the TCU's command through its friction
+  model and the actuator lag; so with both clutches slipping (neither locked: a locked clutch carries an
+  unknown torque) the lumped torque of eq. (14) is
+      T_c = c_1 sgn(slip_1) L(T_cmd,1) + c_2 sgn(slip_2) L(T_cmd,2)
+  (L the actuator's first-order lag): linear in (c_1, c_2), T_c the UIO's estimate. Observed on each
+  turbine sample in that condition (the inertia phase of a shift, the torque phase once the off-going
+  clutch slips), at least `settle` s after it was entered, with the command large enough; frozen outside.
 * `RoadLoad` — mass m and effective grade s = sin(theta) + f_r cos(theta) from the longitudinal dynamics
   (eq. 22 with eq. 7): T_o - J_w domega_w - r_w F_aero(v) = m r_w (r_w domega_w + g s); with the
   accelerometer (LongitudinalAccel a_x = dv/dt + g sin(theta)) the grade is a_x - dv/dt and f_r separable.
@@ -52,13 +61,15 @@ SKEW_SIGMA = 0.01
 #: what a set ParameterEst valid bit claims, |learnt - true| within (ParameterEstimates): mass (share), grade
 #: (sin theta), converter level (share), ECU gain (share), ECU bias (N m), wheel-speed scale
 CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL = 0.15, 0.015, 0.15, 0.10, 5.0, 0.005
+#: ... a clutch friction scale (share)
+CLAIM_FRICTION = 0.05
 #: ... claimed at this many sigma of the whole error (the filter's own and the references' it cannot see)
 CLAIM_Z = 2.0
 #: ... the spread of its last SPREAD_N reports (exponentially weighted) counted in its error, and learnt
 #: (excited) for SPREAD_N reports in a row (the converter level and the ECU gain, which learn against each
 #: other through the level rho: twice that)
 SPREAD_N = 10
-N_PARAMS = 6
+N_PARAMS = 8
 #: what the filters cannot see (1-sigma): the output torque's level (T_o's least-squares scale on the fleet
 #: with adaptation off, -5 .. +9 %: benchmarks/fleet_adapt.py), the tyre's rolling radius against the
 #: calibration's (wear, pressure, make: +-3 %), the accelerometer's grade (its offset 0.05 m/s^2 and the scatter
@@ -69,9 +80,10 @@ KAPPA_SHAPE_SIGMA = 0.05
 
 
 def claims() -> tuple:
-    """(mass share, grade, converter share, ECU gain share, ECU bias N m, wheel-speed scale): what a set
-    ParameterEst valid bit claims (the CLAIM_* constants, readable from Python when compiled)."""
-    return CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL
+    """(mass share, grade, converter share, ECU gain share, ECU bias N m, wheel-speed scale, clutch friction
+    share): what a set ParameterEst / ClutchFrictionEst valid bit claims (the CLAIM_* constants, readable
+    from Python when compiled)."""
+    return CLAIM_MASS, CLAIM_GRADE, CLAIM_KAPPA, CLAIM_GAIN, CLAIM_BIAS, CLAIM_WHEEL, CLAIM_FRICTION
 
 
 class ScalarKF:
@@ -302,6 +314,80 @@ class EngineTorqueBias:
         return (T_ecu - self.kf.x[1]) / self.kf.x[0]
 
 
+class ClutchFriction:
+    """The friction scales x = (c_1, c_2) of the two clutches against the TCU's commanded torque (module
+    docstring): a bounded random walk (q per second, within 1 +- limit), the commands through the actuator's
+    first-order lag `tau` (s), observed in the condition only (`observe`), frozen outside it (`restart`)."""
+
+    def __init__(self, sigma0: float, q: float, limit: float, tau: float, r_abs: float, r_rel: float,
+                 min_torque: float, settle: float):
+        self.sigma0, self.tau = sigma0, tau
+        self.r_abs, self.r_rel, self.min_torque, self.settle = r_abs, r_rel, min_torque, settle
+        self.kf = ScalarKF([1.0, 1.0], [sigma0 * sigma0, sigma0 * sigma0], [q, q], [1.0 - limit, 1.0 - limit],
+                           [1.0 + limit, 1.0 + limit])
+        self.u1 = self.u2 = 0.0        # the commands through the actuator lag (N m) ...
+        self.t_u = -1.0                # ... at this time (< 0: not started)
+        self.t_in = -1.0               # the condition holds since (< 0: it does not)
+        self.t_last = 0.0              # the last observation
+        self.info = [0.0, 0.0]         # observation information per clutch (h^2 / r summed) ...
+        self.sys = [0.0, 0.0]          # ... and the information-weighted mean of the converter map's relative
+        #                                variance in them (an error of T_t the filter cannot average out)
+
+    def reset(self) -> None:
+        """Forget everything learnt (a new car)."""
+        self.kf.reset()
+        self.info[0] = self.info[1] = self.sys[0] = self.sys[1] = 0.0
+        self.t_u = -1.0
+        self.restart()
+
+    def restart(self) -> None:
+        """The condition was left: the next observation waits for `settle` again."""
+        self.t_in = -1.0
+
+    def command(self, t: float, c1: float, c2: float) -> None:
+        """The actuator lag advanced to t with the commands held since its last call."""
+        if self.t_u < 0.0 or t - self.t_u > 10.0 * self.tau:
+            self.u1, self.u2 = c1, c2
+        elif t > self.t_u:
+            k = 1.0 - exp(-(t - self.t_u) / self.tau) if self.tau > 0.0 else 1.0
+            self.u1 += k * (c1 - self.u1)
+            self.u2 += k * (c2 - self.u2)
+        self.t_u = t
+
+    def observe(self, t: float, T_c: float, s1: float, s2: float, rel_var: float) -> bool:
+        """One sample with both clutches slipping (s1, s2 the signs of their slips): T_c = c_1 s1 u_1 +
+        c_2 s2 u_2; rel_var the converter map's relative variance of T_t at the point. True if taken."""
+        if self.t_in < 0.0:
+            self.t_in = t
+        h1, h2 = s1 * self.u1, s2 * self.u2
+        if t - self.t_in < self.settle or abs(h1) + abs(h2) < self.min_torque:
+            return False
+        kf = self.kf
+        h = t - self.t_last if kf.n_upd else 0.0
+        self.t_last = t
+        kf.walk(h if h > 0.0 else 0.0)
+        r = self.r_abs + self.r_rel * abs(T_c)
+        r = r * r
+        kf.update5(0, h1, 1, h2, 0, 0.0, 0, 0.0, 0, 0.0, T_c, r)
+        i1, i2 = h1 * h1 / r, h2 * h2 / r
+        if i1 > 0.0:
+            self.info[0] += i1
+            self.sys[0] += i1 / self.info[0] * (rel_var - self.sys[0])
+        if i2 > 0.0:
+            self.info[1] += i2
+            self.sys[1] += i2 / self.info[1] * (rel_var - self.sys[1])
+        return True
+
+    def scale(self, k: int) -> float:
+        return self.kf.x[k]
+
+    def sigma(self, k: int) -> float:
+        """1-sigma of c_k: the filter's and the converter map's share it cannot average out."""
+        P = self.kf.P[k * 3]
+        c = self.kf.x[k]
+        return sqrt(P + c * c * self.sys[k])
+
+
 class RoadLoad:
     """Mass m and effective grade s = sin(theta) + f_r cos(theta) (module docstring): x = (m, p = m s),
     y = T_o - J_w domega_w - r_w F_aero = m (r_w^2 domega_w) + p (r_w g); with the accelerometer, the grade
@@ -412,7 +498,8 @@ class ParameterEstimates:
     with its validity. A valid bit is a claim about the error: |learnt - true| within the parameter's CLAIM_*,
     sent only when (a) the parameter has been excited (its filter's 1-sigma below REPORT_SHARE of its prior)
     for SPREAD_N reports in a row (its persistence-of-excitation counter),
-    (b) CLAIM_Z times the 1-sigma of its whole error is within the claim — the filter's own variance, the
+    (b) CLAIM_Z times the 1-sigma of its whole error is within the claim (the ECU's gain and bias each
+    their own), — the filter's own variance, the
     references the filter cannot see (the output torque's level and the tyre radius for the mass, the
     accelerometer's offset and the rolling resistance for the grade, the shaft's stiffness and the map's
     level for the converter and the ECU gain) and the spread of its recent reports (a value that still
@@ -430,9 +517,12 @@ class ParameterEstimates:
     def clear(self) -> None:
         self.mass, self.grade, self.kappa, self.gain, self.bias, self.wheel_scale = \
             self.m_nominal, 0.0, 1.0, 1.0, 0.0, 0.0
-        self.mass_ok = self.grade_ok = self.kappa_ok = self.ecu_ok = self.wheel_ok = False
+        self.mass_ok = self.grade_ok = self.kappa_ok = self.gain_ok = self.bias_ok = self.wheel_ok = False
         self.sigma_mass = self.sigma_grade = self.sigma_kappa = self.sigma_gain = self.sigma_bias = \
             self.sigma_wheel = 0.0
+        self.friction1 = self.friction2 = 1.0      # the clutch friction scales (ClutchFrictionEst)
+        self.sigma_f1 = self.sigma_f2 = 0.0
+        self.f1_ok = self.f2_ok = False
 
     def _spread(self, k: int, v: float) -> float:
         """The variance of parameter k's recent reports (exponentially weighted over SPREAD_N reports; a
@@ -477,8 +567,11 @@ class ParameterEstimates:
         self.sigma_gain = sqrt(self.gain * self.gain / (1.0 / (s0 * s0) + 1.0 / v) + self._spread(1, self.gain))
         sb = ekf.sigma(1)           # (a learnt node off by KAPPA_SHAPE_SIGMA moves T_p by that share: b takes it)
         self.sigma_bias = sqrt(sb * sb + (KAPPA_SHAPE_SIGMA * ecu.T_p_mean) ** 2 + self._spread(2, self.bias))
-        self.ecu_ok = (self._excited(1, ekf.n_upd > 0 and ekf.sigma(0) < rs * s0 and sb < rs * ecu.sigma_bias, 2 * SPREAD_N)
-                       and z * self.sigma_gain <= CLAIM_GAIN * self.gain and z * self.sigma_bias <= CLAIM_BIAS)
+        # each with its own claim (EngineTorqueGainValid, EngineTorqueBiasValid)
+        self.gain_ok = (self._excited(1, ekf.n_upd > 0 and ekf.sigma(0) < rs * s0, 2 * SPREAD_N)
+                        and z * self.sigma_gain <= CLAIM_GAIN * self.gain)
+        self.bias_ok = (self._excited(2, ekf.n_upd > 0 and sb < rs * ecu.sigma_bias, 2 * SPREAD_N)
+                        and z * self.sigma_bias <= CLAIM_BIAS)
         # wheel-speed scale: the filter's beta, agreeing with the speed ratio's (two estimates)
         ckf = conv.kf
         self.wheel_scale = conv.beta()
@@ -506,3 +599,16 @@ class ParameterEstimates:
         self.sigma_grade = sqrt(v + self._spread(5, self.grade))
         self.grade_ok = (self._excited(5, road.kf.n_upd > 0 and road.sigma_slope() < rs * road.sigma_s, SPREAD_N)
                          and z * self.sigma_grade <= CLAIM_GRADE)
+        # clutch friction scales (the bus carries the TCU's command): the filter's 1-sigma with the converter
+        # map's share it cannot average out, and the spread of the recent reports
+        fr = observer.fric
+        fkf = fr.kf
+        self.friction1, self.friction2 = fkf.x[0], fkf.x[1]
+        sf = fr.sigma(0)
+        self.sigma_f1 = sqrt(sf * sf + self._spread(6, self.friction1))
+        self.f1_ok = (self._excited(6, fkf.n_upd > 0 and fkf.sigma(0) < rs * fr.sigma0, SPREAD_N)
+                      and z * self.sigma_f1 <= CLAIM_FRICTION)
+        sf = fr.sigma(1)
+        self.sigma_f2 = sqrt(sf * sf + self._spread(7, self.friction2))
+        self.f2_ok = (self._excited(7, fkf.n_upd > 0 and fkf.sigma(1) < rs * fr.sigma0, SPREAD_N)
+                      and z * self.sigma_f2 <= CLAIM_FRICTION)

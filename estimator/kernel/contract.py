@@ -4,7 +4,7 @@ members (dbc/_compiled.py writes estimator/kernel/_contract.pxd from this file).
 
 Canonical measurements (docs/architecture.md "Bus -> estimator", docs/conventions.md for shafts and signs):
 speeds in rad/s, wheel circumferential speeds in m/s, torque N·m, pedal 0..1, gears as integers, brake
-pressure Pa, acceleration m/s².
+pressure Pa, acceleration m/s², clutch commands N·m (a torque capacity, >= 0).
 """
 from __future__ import annotations
 
@@ -24,14 +24,17 @@ GEAR_ACTUAL = 11
 GEAR_TARGET = 12
 P_BRAKE = 13
 A_X = 14             # longitudinal acceleration
-N_MEAS = 15
+CLUTCH_CMD1 = 15     # the TCU's commanded torque capacity of clutch 1 (optional: ClutchCommand, issue 13)
+CLUTCH_CMD2 = 16     # ... of clutch 2
+N_MEAS = 17
 MAX_SAMPLES = 64     # samples one input frame can give (measurements + invalid marks)
 QUEUE_CAPACITY = 16384   # samples the core holds between two advances
 QUEUE_DROP = 2048        # oldest samples dropped at once when a flood fills the queue (core._make_room)
 MAX_NODES = 64       # speed-ratio nodes of a converter map (calibration)
 MAX_GEARS = 16       # forward gears of a transmission (calibration)
 MEASUREMENT_NAMES = ("omega_e", "omega_t", "omega_s1", "omega_s2", "omega_out", "v_w_fl", "v_w_fr", "v_w_rl",
-                     "v_w_rr", "T_e_ecu", "pedal", "gear_actual", "gear_target", "p_brake", "a_x")
+                     "v_w_rr", "T_e_ecu", "pedal", "gear_actual", "gear_target", "p_brake", "a_x", "clutch_cmd1",
+                     "clutch_cmd2")
 MEASUREMENT_INDEX = {n: i for i, n in enumerate(MEASUREMENT_NAMES)}
 
 # ---- receive-check kinds (counted per message; docs/dbc.md "Receive checks")
@@ -80,6 +83,7 @@ CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG = "ClutchTorqueEst", "OutputTorqueEst", "Esti
 BOUNDS_MSG, DIAG_MSG = "TorqueEstBounds", "ClutchDiagnostics"
 PLAUS_MSG = "EstimatorPlausibility"     # optional in an output DBC (sent with every status frame)
 PARAM_MSG = "ParameterEst"       # issue 13 item 3: the learnt parameters (estimator/kernel/adaptation.py)
+FRICTION_MSG = "ClutchFrictionEst"   # ... the learnt clutch friction scales (sent when the bus has ClutchCommand)
 
 # ---- frame flags (input frames of the kernel)
 F_EXTENDED = 1

@@ -23,8 +23,9 @@ cdef class OutputFrames:
     cdef public SignalLayout c_valid, c_step, c_T_c, c_T_c1, c_T_c2, o_valid, o_step, o_T_o, o_T_L
     cdef public SignalLayout s_state, s_variant, s_mask, s_e2e, s_dbc, s_cal
     cdef public SignalLayout s_drop, c_split, o_load
-    cdef public OurMessage bounds, diag, params
+    cdef public OurMessage bounds, diag, params, friction
     cdef public SignalLayout p_m_ok, p_g_ok, p_k_ok, p_e_ok, p_w_ok, p_mass, p_grade, p_kappa, p_gain, p_bias, p_wheel
+    cdef public SignalLayout p_b_ok, f_ok1, f_ok2, f_c1, f_c2, f_s1, f_s2
     cdef public SignalLayout b_step, b_T_c, b_T_c1, b_T_c2, b_T_o, b_T_L
     cdef public SignalLayout d_e_ok, d_th_ok, d_count, d_E1, d_E2, d_th1, d_th2
     cdef public list frames

@@ -16,7 +16,8 @@ from dbc.layout import MessageLayout
 
 if not cython.compiled:                # compiled: cimported C functions (outputs.pxd)
     from dbc.layout import encode
-from estimator.kernel.contract import BOUNDS_MSG, CLUTCH_MSG, DIAG_MSG, OUTPUT_MSG, PARAM_MSG, PLAUS_MSG, STATUS_MSG
+from estimator.kernel.contract import (BOUNDS_MSG, CLUTCH_CMD1, CLUTCH_CMD2, CLUTCH_MSG, DIAG_MSG, FRICTION_MSG,
+                                       OUTPUT_MSG, PARAM_MSG, PLAUS_MSG, STATUS_MSG)
 from estimator.kernel.adaptation import ParameterEstimates
 from estimator.kernel.bounds import EstimateBounds
 from estimator.kernel.diagnostics import ClutchDiagnostics
@@ -61,17 +62,21 @@ class OurMessage:
         return bytes(self.buf[:n])
 
 
-def extra_ids(codec, out_codec, tx_ids) -> dict:
+def extra_ids(codec, out_codec, tx_ids, available=()) -> dict:
     """{name: ID} of the optional messages (issue 13) the output DBC has, when the configured IDs of our
     three messages (`tx_ids`, in CLUTCH, OUTPUT, STATUS order) are the output DBC's own (a bus that moved
     them has its own ID plan: the optional IDs may not be free there), except one whose ID is a different
-    message of the input DBC (never collide with the car's own frames)."""
+    message of the input DBC (never collide with the car's own frames). ClutchFrictionEst only when the bus
+    carries both clutch commands (`available`: the measurement indices the signal map maps): a map without
+    them sends what it sent before."""
     out = {}
     for name, fid in zip((CLUTCH_MSG, OUTPUT_MSG, STATUS_MSG), tx_ids):
         if name not in out_codec or out_codec.message(name).frame_id != fid:
             return out
-    for name in (BOUNDS_MSG, DIAG_MSG, PARAM_MSG):
+    for name in (BOUNDS_MSG, DIAG_MSG, PARAM_MSG, FRICTION_MSG):
         if name not in out_codec:
+            continue
+        if name == FRICTION_MSG and not (CLUTCH_CMD1 in available and CLUTCH_CMD2 in available):
             continue
         fid = out_codec.message(name).frame_id
         if fid in tx_ids or (codec is not out_codec and fid in codec and codec.message(fid).name != name):
@@ -111,7 +116,7 @@ class OutputFrames:
         self.s_drop = s.by_name.get("RxDropCount")      # (an older output DBC lacks it)
         # ---- optional messages (issue 13): None when not sent
         extra_ids = extra_ids or {}
-        self.bounds = self.diag = self.params = None
+        self.bounds = self.diag = self.params = self.friction = None
         if BOUNDS_MSG in extra_ids and BOUNDS_MSG in codec:
             b = self.bounds = OurMessage(codec, BOUNDS_MSG, extra_ids[BOUNDS_MSG])
             self.b_step, self.b_T_c = b.signal("BoundsStep"), b.signal("ClutchTorqueLumpedSigma")
@@ -134,11 +139,17 @@ class OutputFrames:
         if PARAM_MSG in extra_ids and PARAM_MSG in codec:
             q = self.params = OurMessage(codec, PARAM_MSG, extra_ids[PARAM_MSG])
             self.p_m_ok, self.p_g_ok = q.signal("MassValid"), q.signal("GradeValid")
-            self.p_k_ok, self.p_e_ok = q.signal("ConverterScaleValid"), q.signal("EngineTorqueCorrValid")
+            self.p_k_ok, self.p_e_ok = q.signal("ConverterScaleValid"), q.signal("EngineTorqueGainValid")
+            self.p_b_ok = q.signal("EngineTorqueBiasValid")
             self.p_w_ok, self.p_mass = q.signal("WheelScaleValid"), q.signal("VehicleMassEst")
             self.p_grade, self.p_kappa = q.signal("RoadGradeEst"), q.signal("ConverterCapacityDev")
             self.p_gain, self.p_bias = q.signal("EngineTorqueGainDev"), q.signal("EngineTorqueBiasEst")
             self.p_wheel = q.signal("WheelSpeedScaleEst")
+        if FRICTION_MSG in extra_ids and FRICTION_MSG in codec:     # (sent with ParameterEst: param_frame)
+            f = self.friction = OurMessage(codec, FRICTION_MSG, extra_ids[FRICTION_MSG])
+            self.f_ok1, self.f_ok2 = f.signal("Clutch1FrictionValid"), f.signal("Clutch2FrictionValid")
+            self.f_c1, self.f_c2 = f.signal("Clutch1FrictionScaleDev"), f.signal("Clutch2FrictionScaleDev")
+            self.f_s1, self.f_s2 = f.signal("Clutch1FrictionSigma"), f.signal("Clutch2FrictionSigma")
         self.frames = []            # (t_us, arbitration_id, is_extended, data) in emission order (plain Python)
         self.records = bytearray(4096)  # compiled: the same frames as records (RECORD_HEAD), no object each
         self.rec_len = 0
@@ -218,7 +229,7 @@ class OutputFrames:
 
     def param_frame(self, t_us: int, p: ParameterEstimates) -> None:
         """The learnt parameters (issue 13 item 3), each with its validity; mass in t; grade, the scales'
-        deviations from 1 in %."""
+        deviations from 1 in %; then the clutch friction scales (ClutchFrictionEst) when it is sent."""
         if self.params is None:
             return
         self.p_mass.value = 1e-3 * p.mass
@@ -231,10 +242,19 @@ class OutputFrames:
         self.p_m_ok.value = 1 if p.mass_ok and self.p_mass.in_range(self.p_mass.value) else 0
         self.p_g_ok.value = 1 if p.grade_ok and self.p_grade.in_range(self.p_grade.value) else 0
         self.p_k_ok.value = 1 if p.kappa_ok and self.p_kappa.in_range(self.p_kappa.value) else 0
-        self.p_e_ok.value = 1 if (p.ecu_ok and self.p_gain.in_range(self.p_gain.value)
-                                  and self.p_bias.in_range(self.p_bias.value)) else 0
+        self.p_e_ok.value = 1 if p.gain_ok and self.p_gain.in_range(self.p_gain.value) else 0
+        self.p_b_ok.value = 1 if p.bias_ok and self.p_bias.in_range(self.p_bias.value) else 0
         self.p_w_ok.value = 1 if p.wheel_ok and self.p_wheel.in_range(self.p_wheel.value) else 0
         self._emit(self.params, t_us)
+        if self.friction is None:
+            return
+        self.f_c1.value = 100.0 * (p.friction1 - 1.0)
+        self.f_c2.value = 100.0 * (p.friction2 - 1.0)
+        self.f_s1.value = 100.0 * p.sigma_f1
+        self.f_s2.value = 100.0 * p.sigma_f2
+        self.f_ok1.value = 1 if p.f1_ok and self.f_c1.in_range(self.f_c1.value) else 0
+        self.f_ok2.value = 1 if p.f2_ok and self.f_c2.in_range(self.f_c2.value) else 0
+        self._emit(self.friction, t_us)
 
     def _emit(self, m: OurMessage, t_us: int) -> None:
         if cython.compiled:
@@ -299,7 +319,7 @@ class OutputFrames:
     @property
     def counters(self) -> dict[str, int]:
         out = {CLUTCH_MSG: self.clutch.counter, OUTPUT_MSG: self.output.counter, STATUS_MSG: self.status.counter}
-        for m in (self.bounds, self.diag, self.params):
+        for m in (self.bounds, self.diag, self.params, self.friction):
             if m is not None:
                 out[m.name] = m.counter
         if self.plaus is not None:
@@ -311,7 +331,7 @@ class OutputFrames:
         self.clutch.counter = values.get(CLUTCH_MSG, 0) & 0x0F
         self.output.counter = values.get(OUTPUT_MSG, 0) & 0x0F
         self.status.counter = values.get(STATUS_MSG, 0) & 0x0F
-        for m in (self.bounds, self.diag, self.params):
+        for m in (self.bounds, self.diag, self.params, self.friction):
             if m is not None:
                 m.counter = values.get(m.name, 0) & 0x0F
         if self.plaus is not None:
@@ -319,7 +339,8 @@ class OutputFrames:
 
     def saturations(self) -> dict[str, int]:
         out = {}
-        for m in (self.clutch, self.output, self.status, self.bounds, self.diag, self.plaus, self.params):
+        for m in (self.clutch, self.output, self.status, self.bounds, self.diag, self.plaus, self.params,
+                  self.friction):
             if m is None:
                 continue
             for s in m.layout.payload:

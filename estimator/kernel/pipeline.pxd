@@ -16,7 +16,7 @@ cdef class Pipeline:
     cdef public bint has_frame
     cdef public str variant
     cdef public int param_every
-    cdef public long param_id
+    cdef public long param_id, fric_id
     cdef public ParameterEstimates params
     cdef public int variant_code, status_every, dbc_hash, cal_hash, state, timeout_mask, required_mask
     cdef public InputStage inputs

@@ -97,11 +97,12 @@ class Pipeline:
         self.tx_ids = {CLUTCH_MSG: tx.clutch_id, OUTPUT_MSG: tx.output_id, STATUS_MSG: tx.status_id}
         self.clutch_id, self.output_id, self.status_id = tx.clutch_id, tx.output_id, tx.status_id
         # ---- issue 13: optional bound + clutch-diagnostic messages (IDs from the output DBC)
-        extra = extra_ids(codec, out_codec, (tx.clutch_id, tx.output_id, tx.status_id))
+        extra = extra_ids(codec, out_codec, (tx.clutch_id, tx.output_id, tx.status_id), self.bus.available)
         self.bounds_id, self.diag_id = extra.get("TorqueEstBounds", -1), extra.get("ClutchDiagnostics", -1)
         self.tx_ids.update(extra)          # (SecOC signs them too: estimator/service/secoc.py LINK_NAMES)
         self.diag = ClutchDiagnostics.from_calibration(calibration)
         self.param_id = extra.get("ParameterEst", -1)       # issue 13: the learnt parameters
+        self.fric_id = extra.get("ClutchFrictionEst", -1)   # ... the clutch friction scales (sent with them)
         self.params = ParameterEstimates(calibration)
         self.bounds = EstimateBounds.from_calibration(calibration, self.variant)
         self.out = OutputFrames(out_codec, tx.clutch_id, tx.output_id, tx.status_id, extra, tx.plausibility_id)
@@ -109,7 +110,7 @@ class Pipeline:
         if self.plaus_id >= 0:
             self.tx_ids[PLAUS_MSG] = self.plaus_id
         own = [i for i in (self.clutch_id, self.output_id, self.status_id, self.bounds_id, self.diag_id,
-                           self.plaus_id, self.param_id) if i >= 0]
+                           self.plaus_id, self.param_id, self.fric_id) if i >= 0]
         self.own_lo, self.own_hi = min(own), max(own)     # our IDs lie in [own_lo, own_hi] (take_raw)
         self.every_input = tx.mode == "every_input"
         self.period_us = round(tx.period * 1e6)
@@ -309,7 +310,7 @@ class Pipeline:
         if self.own_lo <= aid <= self.own_hi and (aid == self.clutch_id or aid == self.output_id
                                                   or aid == self.status_id or aid == self.bounds_id
                                                   or aid == self.diag_id or aid == self.plaus_id
-                                                  or aid == self.param_id):
+                                                  or aid == self.param_id or aid == self.fric_id):
             # our own estimates (a recording's ` T` lines, a twin on the bus): never inputs, and they
             # do not move the time base (live, the daemon never receives its own frames)
             self.n_frames_own += 1

@@ -91,7 +91,7 @@ class Mac:
 
 #: AuthLink value of each of our messages (the optional ones of issue 13 when the pipeline sends them)
 LINK_NAMES = ("ClutchTorqueEst", "OutputTorqueEst", "EstimatorStatus", "TorqueEstBounds", "ClutchDiagnostics",
-              "EstimatorPlausibility", "ParameterEst")
+              "EstimatorPlausibility", "ParameterEst", "ClutchFrictionEst")
 
 
 def auth_payload(link: int, fv: int, mac: int) -> bytes:

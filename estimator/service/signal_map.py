@@ -41,7 +41,7 @@ MEASUREMENTS: dict[str, str] = {
     "omega_s2": "angular_speed", "omega_out": "angular_speed",
     "v_w_fl": "speed", "v_w_fr": "speed", "v_w_rl": "speed", "v_w_rr": "speed",
     "T_e_ecu": "torque", "pedal": "fraction", "gear_actual": "gear", "gear_target": "gear",
-    "p_brake": "pressure", "a_x": "acceleration",
+    "p_brake": "pressure", "a_x": "acceleration", "clutch_cmd1": "torque", "clutch_cmd2": "torque",
 }
 INTEGER_MEASUREMENTS = frozenset({"gear_actual", "gear_target"})
 WHEELS = ("v_w_fl", "v_w_fr", "v_w_rl", "v_w_rr")
@@ -92,6 +92,9 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
     "gear_target": (False, "no target gear: the split pairs the current gear with its pre-selected neighbour"),
     "p_brake": (False, "no brake pressure: braking is not detected; brake torque ends up in the load estimate T_L"),
     "a_x": (False, "no longitudinal acceleration: the improved variant's grade term (improved.use_a_x) is off"),
+    "clutch_cmd1": (False, "no TCU clutch-1 command: the clutch friction law does not run (optional, "
+                    "[adaptation]; docs/observers.md Adaptation)"),
+    "clutch_cmd2": (False, "no TCU clutch-2 command: the clutch friction law does not run (it needs both)"),
 }
 
 

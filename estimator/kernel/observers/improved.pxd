@@ -1,7 +1,8 @@
 cimport cython
 from libc.math cimport exp, sqrt
 from estimator.kernel._contract cimport *
-from estimator.kernel.adaptation cimport LEARNT_SHARE, SKEW_SIGMA, ConverterScales, EngineTorqueBias, RoadLoad, ScalarKF
+from estimator.kernel.adaptation cimport (LEARNT_SHARE, SKEW_SIGMA, ClutchFriction, ConverterScales, EngineTorqueBias,
+                                         RoadLoad, ScalarKF)
 from .base cimport Measurements, Observer
 from .split cimport split_pair
 from .turbine cimport ConverterMap
@@ -59,6 +60,12 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(je=double, a=double, g=double, e_sr=double, vm=double, dl=double, ve=double, w=double)
     cdef double _fused_pump(self, double T_p_map, double acc_e, double T_ecu, double h, double s_m, double dsr)
     cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
+    cdef public ClutchFriction fric
+    cdef public double fric_slip
+    cdef public bint fric_on
+    @cython.locals(fr=ClutchFriction, v=cython.p_double, w_t=double, s1=double, s2=double, lim=double, T_c=double,
+                   a=double, rel=double)
+    cdef void _adapt_clutch(self, Measurements meas, double t)
     @cython.locals(v=cython.p_double, road=RoadLoad, pb=double, a=double, vv=double, y=double, r=double, ax=double)
     cdef void _adapt_road(self, Measurements meas, double t, double h)
     @cython.locals(tau=double, ts=double, W=double, conv=ConverterScales)

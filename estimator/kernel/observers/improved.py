@@ -42,9 +42,9 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, improved.pxd)
     from math import exp, sqrt
 
-    from estimator.kernel.contract import (A_X, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
-                                           OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
-from estimator.kernel.adaptation import ConverterScales, EngineTorqueBias, RoadLoad
+    from estimator.kernel.contract import (A_X, CLUTCH_CMD1, CLUTCH_CMD2, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E,
+                                           OMEGA_OUT, OMEGA_S1, OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
+from estimator.kernel.adaptation import ClutchFriction, ConverterScales, EngineTorqueBias, RoadLoad
 from .base import Measurements, Observer
 from .common import wheel_indices
 if not cython.compiled:                # compiled: cimported C functions / constants (improved.pxd)
@@ -282,6 +282,11 @@ class ImprovedObserver(Observer):
                              ad.grade_accel_filter, ad.road_filter, ad.road_interval)
         self.J_w, self.c_aero = d.J_w, 0.5 * ve.rho_air * ve.C_d * ve.A_f
         self.rl_r_abs, self.rl_r_rel, self.rl_brake = ad.road_noise_abs, ad.road_noise_rel, ad.brake_pressure_max
+        # clutch friction scales against the TCU's commanded torque (optional input: _adapt_clutch)
+        self.fric = ClutchFriction(ad.clutch_sigma, ad.clutch_walk, ad.clutch_limit, ad.clutch_lag,
+                                   ad.clutch_noise_abs, ad.clutch_noise_rel, ad.clutch_min_torque, ad.clutch_settle)
+        self.fric_slip = ad.clutch_slip_min
+        self.fric_on = False        # the bus carries both clutch commands (configure)
         self.d_pt = self.d_w = 0.0          # the bus's sensor latencies: configure()
         self.track_mask = (1 << N_TRACKS) - 1   # the speed channels the bus carries (bit per track)
         self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
@@ -303,6 +308,7 @@ class ImprovedObserver(Observer):
         if has_out:
             mask |= 1 << TR_WHEEL
         self.track_mask = mask
+        self.fric_on = self.adapt_on and CLUTCH_CMD1 in bus.available and CLUTCH_CMD2 in bus.available
         if not has_out:
             self.settle_time = self.settle_uio
         self.reset()
@@ -315,6 +321,7 @@ class ImprovedObserver(Observer):
         self.uio.reset()
         self.conv.restart()         # adaptation: the open-loop twist restarts, what was learnt is kept
         self.road.restart()
+        self.fric.restart()
         self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min, self.g_stamp) for _ in range(N_TRACKS - 1)]
         self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min, self.g_stamp))
         self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
@@ -482,6 +489,8 @@ class ImprovedObserver(Observer):
                 self.n_uio = 1 if h_t > 0.0 and h > GAP_FACTOR * h_t else self.n_uio + 1
                 self.t_uio = ts
                 self.T_t = self._turbine_torque(ts, v, h)
+                if self.fric_on:
+                    self._adapt_clutch(meas, ts)
         if mask & TOUCH_MODE:       # gears, slips or the sign of T_c may have changed
             self._set_mode(v)
             self._J_o_now = self._J_o_of(v)
@@ -779,6 +788,33 @@ class ImprovedObserver(Observer):
             self.ecu_ad.update(t, conv.scale(sr) * self.tc.T_p, T_ecu - self.J_e * te.slope, r * r)
         ekf = self.ecu_ad.kf
         conv.level(ekf.x[0], ekf.P[0] if ekf.n_upd else 0.0, self.ad_s_gain, self.ad_s_map, self.ad_s_stiff)
+
+    def _adapt_clutch(self, meas: Measurements, t: float) -> None:
+        """Clutch friction (docs/observers.md "Adaptation"; adaptation.ClutchFriction), on a turbine sample
+        (the UIO's T_c at t): with both clutch commands fresh, the UIO converged and both clutches slipping
+        (|slip| >= clutch_slip_min: neither carries an unknown locked torque), T_c = c_1 sgn(slip_1) L(cmd_1)
+        + c_2 sgn(slip_2) L(cmd_2). Frozen otherwise (the settling restarts)."""
+        fr = self.fric
+        v = meas.value
+        if (not meas.valid[CLUTCH_CMD1] or not meas.valid[CLUTCH_CMD2] or meas.late(CLUTCH_CMD1)
+                or meas.late(CLUTCH_CMD2)):
+            fr.t_u = -1.0               # the lag restarts from the next fresh command
+            fr.restart()
+            return
+        fr.command(t, v[CLUTCH_CMD1], v[CLUTCH_CMD2])
+        if self.n_uio < self.n_uio_min or (self.track_mask >> OMEGA_S1 & 3) != 3:
+            fr.restart()
+            return
+        w_t = self.tr_t.y
+        s1, s2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
+        lim = self.fric_slip
+        if abs(s1) < lim or abs(s2) < lim:
+            fr.restart()
+            return
+        T_c = self.uio.T_c_hat
+        a = T_c if T_c >= 0.0 else -T_c
+        rel = self.sig_t * self.sig_t / (a * a) if a > self.sig_t else 1.0     # the map's share of T_c's variance
+        fr.observe(t, T_c, 1.0 if s1 > 0.0 else -1.0, 1.0 if s2 > 0.0 else -1.0, rel)
 
     def _adapt_road(self, meas: Measurements, t: float, h: float) -> None:
         """Road load (docs/observers.md "Adaptation"): on a wheel sample, with T_o converged, outside a
