@@ -115,6 +115,7 @@ def runs(map_name: str) -> dict:
 
 EXPECTED = {      # what each shipped map can estimate (the maps' own comments say why)
     "ours": {"T_c": True, "T_c1/T_c2": True, "T_o": True, "T_L": True},
+    "ours_cmd": {"T_c": True, "T_c1/T_c2": True, "T_o": True, "T_L": True},   # ours + the TCU's clutch commands
     "hyundai_2015_ccan": {"T_c": True, "T_c1/T_c2": False, "T_o": False, "T_L": False},
     "ford_lincoln_base_pt": {"T_c": False, "T_c1/T_c2": False, "T_o": False, "T_L": False},
 }

@@ -23,11 +23,22 @@ def test_packaged_maps():
 
 
 def test_ours_maps_everything_and_checks_clean():
+    """`ours` maps every measurement but the optional TCU clutch commands; `ours_cmd` maps those too. Both check
+    clean (an unmapped optional input is no warning) and check-config says whether the friction law can run."""
+    from estimator.service.signal_map import OPTIONAL, format_problems
+
     smap = load_signal_map()
-    assert set(smap.mappings) == set(MEASUREMENTS)
+    assert set(smap.mappings) == set(MEASUREMENTS) - set(OPTIONAL)
     probs = check_signal_map(smap, Codec())
     assert probs == [], [str(p) for p in probs]
     assert all(smap.capabilities().values())
+    assert "clutch friction law: cannot run" in format_problems(smap, probs)
+    cmd = load_signal_map("ours_cmd")
+    assert set(cmd.mappings) == set(MEASUREMENTS)
+    assert {n: m for n, m in cmd.mappings.items() if n not in OPTIONAL} == smap.mappings
+    probs = check_signal_map(cmd, Codec())
+    assert probs == [], [str(p) for p in probs]
+    assert "clutch friction law: can run" in format_problems(cmd, probs)
 
 
 def test_ours_conversion_to_si():

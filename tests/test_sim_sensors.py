@@ -43,7 +43,7 @@ def test_names_match_dbc_and_sorted(prod):
     seen = {}
     for s in prod:
         seen.setdefault(s.message, set(s.signals))
-    assert set(seen) == set(S.INPUT_MESSAGES + S.TRUTH_MESSAGES)
+    assert set(seen) == set(S.BASE_INPUTS + S.TRUTH_MESSAGES)       # (ClutchCommand: production-cmd only)
     for m, sigs in seen.items():
         expected = {x.name for x in db.get_message_by_name(m).signals
                     if not (x.name.endswith("CRC") or x.name.endswith("Counter"))}
@@ -88,7 +88,8 @@ def test_production_periods_and_jitter(prod):
 
 def test_paper_profile_every_ms(res):
     out = S.bus_sample_arrays(res, "paper", seed=0)
-    for m in S.INPUT_MESSAGES + S.TRUTH_MESSAGES:
+    assert "ClutchCommand" not in out.messages
+    for m in S.BASE_INPUTS + S.TRUTH_MESSAGES:
         d = np.diff(out.messages[m].t)
         assert np.allclose(d, 1e-3, atol=1e-12)
     # ideal sampling: engine speed equals truth at the send time up to the 0.25 rpm resolution
@@ -247,7 +248,7 @@ def test_truth_is_exact_at_send_time(res, prod):
     np.testing.assert_array_equal(ph, res["phase"][idx])
     assert set(ph) == {0, 1, 2}
     no_truth = S.bus_samples(res, "production", seed=1, truth=False)
-    assert {s.message for s in no_truth} == set(S.INPUT_MESSAGES)
+    assert {s.message for s in no_truth} == set(S.BASE_INPUTS)
 
 
 def test_gears_are_held_not_interpolated(res, prod):

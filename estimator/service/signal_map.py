@@ -92,10 +92,9 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
     "gear_target": (False, "no target gear: the split pairs the current gear with its pre-selected neighbour"),
     "p_brake": (False, "no brake pressure: braking is not detected; brake torque ends up in the load estimate T_L"),
     "a_x": (False, "no longitudinal acceleration: the improved variant's grade term (improved.use_a_x) is off"),
-    "clutch_cmd1": (False, "no TCU clutch-1 command: the clutch friction law does not run (optional, "
-                    "[adaptation]; docs/observers.md Adaptation)"),
-    "clutch_cmd2": (False, "no TCU clutch-2 command: the clutch friction law does not run (it needs both)"),
 }
+#: optional inputs: not warned about when unmapped; check-config says what they enable
+OPTIONAL = ("clutch_cmd1", "clutch_cmd2")
 
 
 #: [delays] keys of a signal map: sensor latency of the powertrain speeds / the wheel speeds (s)
@@ -389,4 +388,10 @@ def format_problems(smap: SignalMap, problems: list[Problem], driven_axle: str |
     lines = [str(p) for p in problems]
     caps = smap.capabilities(driven_axle)
     lines.append("can estimate: " + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in caps.items()))
+    if all(n in smap.mappings for n in OPTIONAL):
+        lines.append("clutch friction law: can run (the TCU's clutch commands are mapped; [adaptation] enabled "
+                     "learns them, ClutchFrictionEst)")
+    else:
+        lines.append("clutch friction law: cannot run (the map has no TCU clutch command: clutch_cmd1, "
+                     "clutch_cmd2; optional)")
     return "\n".join(lines)
