@@ -4,12 +4,7 @@ x 1/0.85^2 = 1.384) and whose ECU engine torque is biased (gain 1.06, +4 N m), 6
 (the seeded random drive: throttle steps and ramps, brakes, coasting, up- and downshifts)."""
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +14,6 @@ from estimator.calibration import calibration_from_dict, default_calibration_pat
 from estimator.kernel.adaptation import ConverterScales, ScalarKF
 from estimator.kernel.core import EstimatorCore
 
-ROOT = Path(__file__).resolve().parents[1]
 DRIVE_SEED, DURATION = 3, 60.0
 ECU_GAIN, ECU_BIAS = 1.06, 4.0
 
@@ -170,25 +164,16 @@ def test_node_interpolation():
 def test_compiled_equals_plain_with_adaptation(tmp_path):
     """tests/test_kernel_replay.py runs the packaged calibration (adaptation off): the adaptive path, compiled
     and as plain Python (a subprocess with CTE_PURE_PYTHON=1), gives the same estimates bit for bit."""
-    script = tmp_path / "run.py"
-    script.write_text(
-        "import json, sys\n"
-        f"sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]\n"
-        "import test_obs_adaptation as A\n"
-        "from dbc import _compiled\n"
-        "res, meas = A.drive(0.15)\n"
-        "meas = [m for m in meas if m[0] < 15.0]\n"
-        "core, est = A.run(meas, A.adaptive_cal(True, **A.APPLIED))\n"
-        "o = core.observer\n"
-        "print(json.dumps({'status': _compiled.status(), 'est': [list(e) for e in est],\n"
-        "                  'x': o.conv.kf.x + o.ecu_ad.kf.x}))\n")
-    got = {}
-    for pure in ("0", "1"):
-        r = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=900,
-                           env=dict(os.environ, CTE_PURE_PYTHON=pure))
-        assert r.returncode == 0, r.stderr[-2000:]
-        got[pure] = json.loads(r.stdout.splitlines()[-1])
-    assert got["0"]["status"].startswith("compiled") and got["1"]["status"].startswith("plain")
+    from kernel_util import compiled_and_plain
+
+    got = compiled_and_plain(tmp_path,
+                             "import test_obs_adaptation as A\n"
+                             "res, meas = A.drive(0.15)\n"
+                             "meas = [m for m in meas if m[0] < 15.0]\n"
+                             "core, est = A.run(meas, A.adaptive_cal(True, **A.APPLIED))\n"
+                             "o = core.observer\n"
+                             "print(json.dumps({'status': _compiled.status(), 'est': [list(e) for e in est],\n"
+                             "                  'x': o.conv.kf.x + o.ecu_ad.kf.x}))\n")
     assert got["0"]["x"] == got["1"]["x"]
     assert got["0"]["est"] == got["1"]["est"]
 

@@ -7,12 +7,13 @@ own valid bits."""
 from __future__ import annotations
 
 from dataclasses import replace
-
 import numpy as np
 import pytest
 
+from dbc import _compiled
 from estimator.kernel.adaptation import ClutchFriction, ParameterEstimates
 from estimator.kernel.core import EstimatorCore
+from kernel_util import compiled_and_plain
 from test_obs_adaptation import DRIVE_SEED, DURATION, adaptive_cal
 
 LEVELS = (0.15, -0.15)
@@ -237,3 +238,19 @@ def test_a_map_without_the_command_runs_exactly_as_before(runs, tmp_path):
         for k, tr in (("1", 15.0), ("2", -15.0)):
             if r[f"Clutch{k}FrictionValid"]:
                 assert abs(r[f"Clutch{k}FrictionScaleDev"] - tr) <= 5.0
+
+
+@pytest.mark.skipif(not _compiled.compiled(), reason=f"kernel not compiled: {_compiled.status()}")
+def test_compiled_equals_plain_with_the_friction_law(tmp_path):
+    """The friction law compiled and as plain Python (a subprocess with CTE_PURE_PYTHON=1): the same scales,
+    covariance and estimates bit for bit (the first 25 s of the +15 % drive: its first shifts)."""
+    got = compiled_and_plain(tmp_path,
+                             "import test_obs_friction as F\n"
+                             "res, meas = F.drive(0.15)\n"
+                             "meas = [m for m in meas if m[0] < 25.0]\n"
+                             "core, track, est = F.run_tracking(meas, F.adaptive_cal(True))\n"
+                             "fr = core.observer.fric\n"
+                             "print(json.dumps({'status': _compiled.status(), 'est': [list(e) for e in est],\n"
+                             "                  'x': fr.kf.x + fr.kf.P + fr.sys, 'n': fr.kf.n_upd}))\n")
+    assert got["0"]["n"] > 0 and got["0"]["x"] == got["1"]["x"] and got["0"]["n"] == got["1"]["n"]
+    assert got["0"]["est"] == got["1"]["est"]
