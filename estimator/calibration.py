@@ -167,7 +167,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("clutch_sigma", 0.001, 1.0), _k("clutch_limit", 0.0, 0.9), _k("clutch_walk", 0.0, 1.0, "1/s"),
         _k("clutch_lag", 0.0, 1.0, "s"), _k("clutch_noise_abs", 0.1, 1e5, "N m"), _k("clutch_noise_rel", 0.0, 10.0),
         _k("clutch_min_torque", 0.0, 1e4, "N m"), _k("clutch_settle", 0.0, 10.0, "s"),
-        _k("clutch_slip_min", 0.0, 1000.0, "rad/s"),
+        _k("clutch_slip_min", 0.0, 1000.0, "rad/s"), _BOOL("clutch_split_prior"),
     ),
 }
 #: keys that moved out of the calibration: (section, key) -> (range, where they are now). Still read (range

@@ -115,8 +115,8 @@ def test_friction_frozen_outside_its_condition(runs):
 
 def test_no_command_on_the_bus_learns_nothing(runs):
     """The same drive without the ClutchCommand samples (a bus without the message): not one observation, the
-    scales stay at their prior 1.0, and every estimate equals the one of the drive with the commands (the law
-    only reads them; nothing else uses the command)."""
+    scales stay at their prior 1.0, and every estimate equals the one of the drive with the commands but the
+    split prior off (the law only reads them; only the split prior, item 5, uses the command)."""
     meas = runs[0.15]["meas"]
     t0 = next(m[0] for m in meas if not m[1].startswith("clutch_cmd"))
     meas = [m for m in meas if m[0] >= t0]              # (the same first sample: the same step grid)
@@ -124,9 +124,10 @@ def test_no_command_on_the_bus_learns_nothing(runs):
     core, track, est = run_tracking(plain, adaptive_cal(True))
     fr = core.observer.fric
     assert fr.kf.n_upd == 0 and fr.kf.x == [1.0, 1.0] and core.observer.fric_on
-    core2, track2, est2 = run_tracking(meas, adaptive_cal(True))
-    assert core2.observer.fric.kf.n_upd > 0
+    core2, track2, est2 = run_tracking(meas, adaptive_cal(True, clutch_split_prior=False))
+    assert core2.observer.fric.kf.n_upd > 0 and not core2.observer.fric_split
     assert est == est2
+    assert core.observer.fric_split          # (packaged: on, but without a command it changes nothing)
 
 
 def test_law_settles_and_needs_excitation():
@@ -254,3 +255,30 @@ def test_compiled_equals_plain_with_the_friction_law(tmp_path):
                              "                  'x': fr.kf.x + fr.kf.P + fr.sys, 'n': fr.kf.n_upd}))\n")
     assert got["0"]["n"] > 0 and got["0"]["x"] == got["1"]["x"] and got["0"]["n"] == got["1"]["n"]
     assert got["0"]["est"] == got["1"]["est"]
+
+
+def torque_phase_nrmse(res, est, signal):
+    """RMS error of a clutch torque over the plant's torque phases where the split is claimed valid, over the
+    drive's peak |truth|; and the number of those instants."""
+    t, ph = np.asarray(res.t), np.asarray(res["phase"])
+    te = np.array([e.t for e in est])
+    x = np.interp(t, te, np.array([getattr(e, signal) for e in est]))
+    m = (ph == 1) & (np.interp(t, te, np.array([e.valid_T_c12 for e in est], float)) > 0.5)
+    tr = np.asarray(res[signal])
+    return float(np.sqrt(np.mean((x[m] - tr[m]) ** 2)) / np.max(np.abs(tr))), int(m.sum())
+
+
+@pytest.mark.parametrize("name", ["upshift-1-2", "tip-out"])
+def test_split_prior_from_the_command(name):
+    """The torque-phase split (eqs. 16-17: ill-conditioned, 1/|i_1 - i_2|) fused with the slipping clutch's
+    c_k x command (clutch 1 at +15 %, clutch 2 at -15 %, the scales barely learnt in a 3-5 s drive: their prior
+    1 +- 15 %): T_c2's torque-phase error measured 6.3 -> 3.2 % (upshift 1-2), 58.3 -> 14.0 % (tip-out), T_c1's
+    3.4 -> 1.7 % / 6.6 -> 6.4 %; the split claimed valid at least 85 % as often (210 -> 210, 330 -> 287)."""
+    from vehicle_sim import scenarios
+
+    res, meas = drive(0.15, scenarios.get(name))
+    off = run_tracking(meas, adaptive_cal(True, clutch_split_prior=False))[2]
+    on = run_tracking(meas, adaptive_cal(True))[2]
+    (e2_off, n_off), (e2_on, n_on) = torque_phase_nrmse(res, off, "T_c2"), torque_phase_nrmse(res, on, "T_c2")
+    assert e2_on < 0.6 * e2_off and n_on >= 0.85 * n_off
+    assert torque_phase_nrmse(res, on, "T_c1")[0] <= torque_phase_nrmse(res, off, "T_c1")[0] + 0.002

@@ -35,7 +35,8 @@ from .params import (P_ABS_DUMP, P_ABS_ON, P_ABS_RISE, P_ABS_SLIP, P_B_DRAG, P_B
                      P_C_COAST, P_CAP2, P_CAP_LU, P_D_TYRE, P_SIGMA_K, P_DRV_KB, P_DRV_KI, P_DRV_KP, P_DRV_MODE, P_F_MAX, P_F_MAX_LU,
                      P_FZ_DRIVEN, P_G, P_GOV_KI, P_GOV_KP, P_GOV_MAX, P_I_F, P_J_E, P_J_O, P_J_S1,
                      P_J_S2, P_J_T, P_J_W, P_K_BRAKE, P_K_IN, P_K_O, P_LU_EN, P_M_EFF, P_M_V, P_MU_D, P_MU_K,
-                     P_MU_E, P_MU_LVL1, P_MU_LVL2, P_MU_MAX, P_MU_S, P_OMEGA_MU, P_R_W, P_RHO_CDA, P_ROAD_MU, P_T_SYN, P_TAU_ACT, P_TAU_E,
+                     P_MU_E, P_MU_LVL1, P_MU_LVL2, P_MU_MAX, P_MU_S, P_OMEGA_MU, P_R_W, P_RHO_CDA, P_ROAD_MU,
+                     P_T_SYN, P_TAU_ACT, P_TAU_E,
                      P_TAU_INT, P_TCS_KI, P_TCS_KP, P_TCS_SLIP, P_T_E_MAX, P_TCU_EVERY, P_V_FLOOR, P_W_IDLE, P_W_MAX)
 from .tcu import tcu_step
 

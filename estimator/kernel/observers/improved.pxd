@@ -62,7 +62,11 @@ cdef class ImprovedObserver(Observer):
     cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
     cdef public ClutchFriction fric
     cdef public double fric_slip
-    cdef public bint fric_on
+    cdef public bint fric_on, fric_split, fric_split_cal
+    cdef public double T_c1_eq
+    @cython.locals(fr=ClutchFriction, w_t=double, s1=double, s2=double, lim=double, u=double, x=double, sc=double,
+                   r=double, v_cmd=double, d=double, e_o=double, e_c=double, v_split=double)
+    cdef double _split_prior(self, double t, double T_c, double T_c1, double T_o)
     @cython.locals(fr=ClutchFriction, v=cython.p_double, w_t=double, s1=double, s2=double, lim=double, T_c=double,
                    a=double, rel=double)
     cdef void _adapt_clutch(self, Measurements meas, double t)

@@ -287,6 +287,9 @@ class ImprovedObserver(Observer):
                                    ad.clutch_noise_abs, ad.clutch_noise_rel, ad.clutch_min_torque, ad.clutch_settle)
         self.fric_slip = ad.clutch_slip_min
         self.fric_on = False        # the bus carries both clutch commands (configure)
+        self.fric_split_cal = ad.clutch_split_prior     # ... and they are a source of the split (_split_prior)
+        self.fric_split = False
+        self.T_c1_eq = 0.0
         self.d_pt = self.d_w = 0.0          # the bus's sensor latencies: configure()
         self.track_mask = (1 << N_TRACKS) - 1   # the speed channels the bus carries (bit per track)
         self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
@@ -309,6 +312,7 @@ class ImprovedObserver(Observer):
             mask |= 1 << TR_WHEEL
         self.track_mask = mask
         self.fric_on = self.adapt_on and CLUTCH_CMD1 in bus.available and CLUTCH_CMD2 in bus.available
+        self.fric_split = self.fric_on and self.fric_split_cal
         if not has_out:
             self.settle_time = self.settle_uio
         self.reset()
@@ -816,6 +820,36 @@ class ImprovedObserver(Observer):
         rel = self.sig_t * self.sig_t / (a * a) if a > self.sig_t else 1.0     # the map's share of T_c's variance
         fr.observe(t, T_c, 1.0 if s1 > 0.0 else -1.0, 1.0 if s2 > 0.0 else -1.0, rel)
 
+    def _split_prior(self, t: float, T_c: float, T_c1: float, T_o: float) -> float:
+        """T_c1 of a torque phase (eqs. 16-17) fused with the TCU's command (issue 13; docs/observers.md
+        "Adaptation" item 5): a slipping clutch k carries c_k sgn(slip_k) L(cmd_k) (the friction law's learnt
+        scale and lag), so with one of the pair slipping its torque is known from the command to the scale's
+        1-sigma; eqs. 16-17 know it to T_o's and T_c's errors through 1/|i_1 - i_2| (their ill-conditioning).
+        Fused by inverse variance; T_c1 unchanged without a fresh command or with neither clutch slipping."""
+        fr = self.fric
+        if fr.t_u < 0.0 or t - fr.t_u > 0.05:
+            return T_c1
+        w_t = self.tr_t.y
+        s1, s2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
+        lim = self.fric_slip
+        if s1 >= lim or s1 <= -lim:
+            u = fr.u1 if s1 > 0.0 else -fr.u1
+            x = fr.kf.x[0] * u
+            sc = fr.sigma(0)
+        elif s2 >= lim or s2 <= -lim:
+            u = fr.u2 if s2 > 0.0 else -fr.u2
+            x = T_c - fr.kf.x[1] * u
+            sc = fr.sigma(1)
+        else:
+            return T_c1
+        r = fr.r_abs + fr.r_rel * (u if u >= 0.0 else -u)
+        v_cmd = sc * sc * u * u + r * r
+        d = self.mode_ia - self.mode_ib
+        e_o = (self.res_abs + self.res_rel * (T_o if T_o >= 0.0 else -T_o)) / self.i_f
+        e_c = self.mode_ib * (self.sig_t + fr.r_abs)
+        v_split = (e_o * e_o + e_c * e_c) / (d * d)
+        return T_c1 + v_split / (v_split + v_cmd) * (x - T_c1)
+
     def _adapt_road(self, meas: Measurements, t: float, h: float) -> None:
         """Road load (docs/observers.md "Adaptation"): on a wheel sample, with T_o converged, outside a
         shift, not braking (the brake pressure on the bus and below brake_pressure_max: a brake torque is
@@ -909,6 +943,10 @@ class ImprovedObserver(Observer):
                                     self.b_oo)   # eqs. (16)-(17) + J_o
             lo, hi = (0.0, T_c) if T_c >= 0.0 else (T_c, 0.0)
             T_c1 = lo if T_c1 < lo else (hi if T_c1 > hi else T_c1)
+            self.T_c1_eq = T_c1     # (eqs. 16-17's, clipped: the split's validity, ok_s)
+            if self.fric_split:     # the TCU's command as a second source (issue 13: _split_prior)
+                T_c1 = self._split_prior(t, T_c, T_c1, T_o)
+                T_c1 = lo if T_c1 < lo else (hi if T_c1 > hi else T_c1)
             T_c2 = T_c - T_c1
         else:
             T_c1 = T_c2 = 0.0
@@ -964,7 +1002,7 @@ class ImprovedObserver(Observer):
         if self.mode_kind == MODE_SPLIT:
             u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
                                 self.b_oo)
-            self.ok_s = abs(u1 - self.T_c1) <= self._claim(self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
+            self.ok_s = abs(u1 - self.T_c1_eq) <= self._claim(self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2)
         # the load torque (ok_L, on top of ok_o): T_L = T_o - J_v domega_w (eq. 22) with J_v = m r_w^2 of the
         # calibration's mass; the car's may differ by load_mass_tolerance, so the inertia term's share of
         # T_L is uncertain by that much: T_L is claimed only while that stays within the claim of its scale
