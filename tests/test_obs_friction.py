@@ -258,27 +258,29 @@ def test_compiled_equals_plain_with_the_friction_law(tmp_path):
 
 
 def torque_phase_nrmse(res, est, signal):
-    """RMS error of a clutch torque over the plant's torque phases where the split is claimed valid, over the
-    drive's peak |truth|; and the number of those instants."""
+    """RMS error of a clutch torque over the plant's torque phases (every step), over the drive's peak |truth|;
+    and the number of those instants where the split is claimed valid."""
     t, ph = np.asarray(res.t), np.asarray(res["phase"])
     te = np.array([e.t for e in est])
     x = np.interp(t, te, np.array([getattr(e, signal) for e in est]))
-    m = (ph == 1) & (np.interp(t, te, np.array([e.valid_T_c12 for e in est], float)) > 0.5)
+    m = ph == 1
+    v = np.interp(t, te, np.array([e.valid_T_c12 for e in est], float)) > 0.5
     tr = np.asarray(res[signal])
-    return float(np.sqrt(np.mean((x[m] - tr[m]) ** 2)) / np.max(np.abs(tr))), int(m.sum())
+    return float(np.sqrt(np.mean((x[m] - tr[m]) ** 2)) / np.max(np.abs(tr))), int((m & v).sum())
 
 
 @pytest.mark.parametrize("name", ["upshift-1-2", "tip-out"])
 def test_split_prior_from_the_command(name):
     """The torque-phase split (eqs. 16-17: ill-conditioned, 1/|i_1 - i_2|) fused with the slipping clutch's
     c_k x command (clutch 1 at +15 %, clutch 2 at -15 %, the scales barely learnt in a 3-5 s drive: their prior
-    1 +- 15 %): T_c2's torque-phase error measured 6.3 -> 3.2 % (upshift 1-2), 58.3 -> 14.0 % (tip-out), T_c1's
-    3.4 -> 1.7 % / 6.6 -> 6.4 %; the split claimed valid at least 85 % as often (210 -> 210, 330 -> 287)."""
+    1 +- 15 %), every step of the torque phases: T_c2's error measured 6.3 -> 3.2 % (upshift 1-2), 55.2 ->
+    12.5 % (tip-out), T_c1's 3.4 -> 1.7 % / 6.7 -> 6.3 %; the split claimed valid as often (202 -> 199 steps;
+    the tip-out's torque phase is never claimed, with or without: the split's own 1-sigma)."""
     from vehicle_sim import scenarios
 
     res, meas = drive(0.15, scenarios.get(name))
     off = run_tracking(meas, adaptive_cal(True, clutch_split_prior=False))[2]
     on = run_tracking(meas, adaptive_cal(True))[2]
     (e2_off, n_off), (e2_on, n_on) = torque_phase_nrmse(res, off, "T_c2"), torque_phase_nrmse(res, on, "T_c2")
-    assert e2_on < 0.6 * e2_off and n_on >= 0.85 * n_off
+    assert e2_on < 0.6 * e2_off and n_on >= 0.95 * n_off
     assert torque_phase_nrmse(res, on, "T_c1")[0] <= torque_phase_nrmse(res, off, "T_c1")[0] + 0.002
