@@ -43,9 +43,9 @@ except ModuleNotFoundError:            # plain Python without Cython installed
 if not cython.compiled:                # compiled: C enum members / libc (_contract.pxd, improved.pxd)
     from math import exp, sqrt
 
-    from estimator.kernel.contract import (A_X, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E, OMEGA_OUT, OMEGA_S1,
-                                           OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
-from estimator.kernel.adaptation import ConverterScales, EngineTorqueBias, RoadLoad
+    from estimator.kernel.contract import (A_X, CLUTCH_CMD1, CLUTCH_CMD2, GEAR_ACTUAL, GEAR_TARGET, N_MEAS, OMEGA_E,
+                                           OMEGA_OUT, OMEGA_S1, OMEGA_S2, OMEGA_T, P_BRAKE, T_E_ECU)
+from estimator.kernel.adaptation import ClutchFriction, ConverterScales, EngineTorqueBias, RoadLoad
 from .base import Measurements, Observer
 from .common import wheel_indices
 if not cython.compiled:                # compiled: cimported C functions / constants (improved.pxd)
@@ -288,6 +288,14 @@ class ImprovedObserver(Observer):
                              ad.grade_accel_filter, ad.road_filter, ad.road_interval)
         self.J_w, self.c_aero = d.J_w, 0.5 * ve.rho_air * ve.C_d * ve.A_f
         self.rl_r_abs, self.rl_r_rel, self.rl_brake = ad.road_noise_abs, ad.road_noise_rel, ad.brake_pressure_max
+        # clutch friction scales against the TCU's commanded torque (optional input: _adapt_clutch)
+        self.fric = ClutchFriction(ad.clutch_sigma, ad.clutch_walk, ad.clutch_limit, ad.clutch_lag,
+                                   ad.clutch_noise_abs, ad.clutch_noise_rel, ad.clutch_min_torque, ad.clutch_settle)
+        self.fric_slip = ad.clutch_slip_min
+        self.fric_on = False        # the bus carries both clutch commands (configure)
+        self.fric_split_cal = ad.clutch_split_prior     # ... and they are a source of the split (_split_prior)
+        self.fric_split = False
+        self.T_c1_eq = 0.0
         self.d_pt = self.d_w = 0.0          # the bus's sensor latencies: configure()
         self.track_mask = (1 << N_TRACKS) - 1   # the speed channels the bus carries (bit per track)
         self.settle_uio = max(cal.validity.settle_time, 4.0 / (im.zeta_c * im.omega_n_c))
@@ -309,6 +317,8 @@ class ImprovedObserver(Observer):
         if has_out:
             mask |= 1 << TR_WHEEL
         self.track_mask = mask
+        self.fric_on = self.adapt_on and CLUTCH_CMD1 in bus.available and CLUTCH_CMD2 in bus.available
+        self.fric_split = self.fric_on and self.fric_split_cal
         if not has_out:
             self.settle_time = self.settle_uio
         self.reset()
@@ -321,6 +331,7 @@ class ImprovedObserver(Observer):
         self.uio.reset()
         self.conv.restart()         # adaptation: the open-loop twist restarts, what was learnt is kept
         self.road.restart()
+        self.fric.restart()
         self.tr = [Track(self.slope_alpha_pt, self.d_pt, self.h_min, self.g_stamp) for _ in range(N_TRACKS - 1)]
         self.tr.append(Track(self.slope_alpha_w, self.d_w, self.h_min, self.g_stamp))
         self.tr_e, self.tr_t, self.tr_s1, self.tr_s2 = self.tr[OMEGA_E], self.tr[OMEGA_T], self.tr[OMEGA_S1], \
@@ -509,6 +520,8 @@ class ImprovedObserver(Observer):
                 self.n_uio = 1 if h_t > 0.0 and h > GAP_FACTOR * h_t else self.n_uio + 1
                 self.t_uio = ts
                 self.T_t = self._turbine_torque(ts, v, h)
+                if self.fric_on:
+                    self._adapt_clutch(meas, ts)
         if mask & TOUCH_MODE:       # gears, slips or the sign of T_c may have changed
             self._set_mode(v)
             self._J_o_now = self._J_o_of(v)
@@ -809,6 +822,63 @@ class ImprovedObserver(Observer):
         ekf = self.ecu_ad.kf
         conv.level(ekf.x[0], ekf.P[0] if ekf.n_upd else 0.0, self.ad_s_gain, self.ad_s_map, self.ad_s_stiff)
 
+    def _adapt_clutch(self, meas: Measurements, t: float) -> None:
+        """Clutch friction (docs/observers.md "Adaptation"; adaptation.ClutchFriction), on a turbine sample
+        (the UIO's T_c at t): with both clutch commands fresh, the UIO converged and both clutches slipping
+        (|slip| >= clutch_slip_min: neither carries an unknown locked torque), T_c = c_1 sgn(slip_1) L(cmd_1)
+        + c_2 sgn(slip_2) L(cmd_2). Frozen otherwise (the settling restarts)."""
+        fr = self.fric
+        v = meas.value
+        if (not meas.valid[CLUTCH_CMD1] or not meas.valid[CLUTCH_CMD2] or meas.late(CLUTCH_CMD1)
+                or meas.late(CLUTCH_CMD2)):
+            fr.t_u = -1.0               # the lag restarts from the next fresh command
+            fr.restart()
+            return
+        fr.command(t, v[CLUTCH_CMD1], v[CLUTCH_CMD2])
+        if self.n_uio < self.n_uio_min or (self.track_mask >> OMEGA_S1 & 3) != 3:
+            fr.restart()
+            return
+        w_t = self.tr_t.y
+        s1, s2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
+        lim = self.fric_slip
+        if abs(s1) < lim or abs(s2) < lim:
+            fr.restart()
+            return
+        T_c = self.uio.T_c_hat
+        a = T_c if T_c >= 0.0 else -T_c
+        rel = self.sig_t * self.sig_t / (a * a) if a > self.sig_t else 1.0     # the map's share of T_c's variance
+        fr.observe(t, T_c, 1.0 if s1 > 0.0 else -1.0, 1.0 if s2 > 0.0 else -1.0, rel)
+
+    def _split_prior(self, t: float, T_c: float, T_c1: float, T_o: float) -> float:
+        """T_c1 of a torque phase (eqs. 16-17) fused with the TCU's command (issue 13; docs/observers.md
+        "Adaptation" item 5): a slipping clutch k carries c_k sgn(slip_k) L(cmd_k) (the friction law's learnt
+        scale and lag), so with one of the pair slipping its torque is known from the command to the scale's
+        1-sigma; eqs. 16-17 know it to T_o's and T_c's errors through 1/|i_1 - i_2| (their ill-conditioning).
+        Fused by inverse variance; T_c1 unchanged without a fresh command or with neither clutch slipping."""
+        fr = self.fric
+        if fr.t_u < 0.0 or t - fr.t_u > 0.05:
+            return T_c1
+        w_t = self.tr_t.y
+        s1, s2 = w_t - self.tr_s1.y, w_t - self.tr_s2.y
+        lim = self.fric_slip
+        if s1 >= lim or s1 <= -lim:
+            u = fr.u1 if s1 > 0.0 else -fr.u1
+            x = fr.kf.x[0] * u
+            sc = fr.sigma(0)
+        elif s2 >= lim or s2 <= -lim:
+            u = fr.u2 if s2 > 0.0 else -fr.u2
+            x = T_c - fr.kf.x[1] * u
+            sc = fr.sigma(1)
+        else:
+            return T_c1
+        r = fr.r_abs + fr.r_rel * (u if u >= 0.0 else -u)
+        v_cmd = sc * sc * u * u + r * r
+        d = self.mode_ia - self.mode_ib
+        e_o = (self.res_abs + self.res_rel * (T_o if T_o >= 0.0 else -T_o)) / self.i_f
+        e_c = self.mode_ib * (self.sig_t + fr.r_abs)
+        v_split = (e_o * e_o + e_c * e_c) / (d * d)
+        return T_c1 + v_split / (v_split + v_cmd) * (x - T_c1)
+
     def _adapt_road(self, meas: Measurements, t: float, h: float) -> None:
         """Road load (docs/observers.md "Adaptation"): on a wheel sample, with T_o converged, outside a
         shift, not braking (the brake pressure on the bus and below brake_pressure_max: a brake torque is
@@ -902,6 +972,10 @@ class ImprovedObserver(Observer):
                                     self.b_oo)   # eqs. (16)-(17) + J_o
             lo, hi = (0.0, T_c) if T_c >= 0.0 else (T_c, 0.0)
             T_c1 = lo if T_c1 < lo else (hi if T_c1 > hi else T_c1)
+            self.T_c1_eq = T_c1     # (eqs. 16-17's, clipped: the split's validity, ok_s)
+            if self.fric_split:     # the TCU's command as a second source (issue 13: _split_prior)
+                T_c1 = self._split_prior(t, T_c, T_c1, T_o)
+                T_c1 = lo if T_c1 < lo else (hi if T_c1 > hi else T_c1)
             T_c2 = T_c - T_c1
         else:
             T_c1 = T_c2 = 0.0
@@ -994,7 +1068,7 @@ class ImprovedObserver(Observer):
             sc = self.peak_1 if self.peak_1 < self.peak_2 else self.peak_2
             u1, u2 = split_pair(self.T_c, self.T_o, self.mode_ia, self.mode_ib, self.i_f, self._J_o_now,
                                 self.b_oo)
-            self.ok_s = abs(u1 - self.T_c1) <= self._claim(sc)
+            self.ok_s = abs(u1 - self.T_c1_eq) <= self._claim(sc)    # (eqs. 16-17's own, before _split_prior)
             claim = self._claim(sc if sc > a else a)
         elif self.pending:          # claimed: the on-coming clutch carries nothing, on its own scale
             claim = self._claim(self.peak_2 if kind == MODE_CLUTCH1 else self.peak_1)
