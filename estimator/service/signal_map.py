@@ -41,7 +41,7 @@ MEASUREMENTS: dict[str, str] = {
     "omega_s2": "angular_speed", "omega_out": "angular_speed",
     "v_w_fl": "speed", "v_w_fr": "speed", "v_w_rl": "speed", "v_w_rr": "speed",
     "T_e_ecu": "torque", "pedal": "fraction", "gear_actual": "gear", "gear_target": "gear",
-    "p_brake": "pressure", "a_x": "acceleration",
+    "p_brake": "pressure", "a_x": "acceleration", "clutch_cmd1": "torque", "clutch_cmd2": "torque",
 }
 INTEGER_MEASUREMENTS = frozenset({"gear_actual", "gear_target"})
 WHEELS = ("v_w_fl", "v_w_fr", "v_w_rl", "v_w_rr")
@@ -93,6 +93,8 @@ REQUIREMENTS: dict[str, tuple[bool, str]] = {
     "p_brake": (False, "no brake pressure: braking is not detected; brake torque ends up in the load estimate T_L"),
     "a_x": (False, "no longitudinal acceleration: the improved variant's grade term (improved.use_a_x) is off"),
 }
+#: optional inputs: not warned about when unmapped; check-config says what they enable
+OPTIONAL = ("clutch_cmd1", "clutch_cmd2")
 
 
 #: [delays] keys of a signal map: sensor latency of the powertrain speeds / the wheel speeds (s)
@@ -386,4 +388,10 @@ def format_problems(smap: SignalMap, problems: list[Problem], driven_axle: str |
     lines = [str(p) for p in problems]
     caps = smap.capabilities(driven_axle)
     lines.append("can estimate: " + ", ".join(f"{k} {'yes' if v else 'no'}" for k, v in caps.items()))
+    if all(n in smap.mappings for n in OPTIONAL):
+        lines.append("clutch friction law: can run (the TCU's clutch commands are mapped; [adaptation] enabled "
+                     "learns them, ClutchFrictionEst)")
+    else:
+        lines.append("clutch friction law: cannot run (the map has no TCU clutch command: clutch_cmd1, "
+                     "clutch_cmd2; optional)")
     return "\n".join(lines)
