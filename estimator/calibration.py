@@ -112,7 +112,7 @@ SCHEMA: dict[str, tuple[Key, ...]] = {
         _k("slope_filter_powertrain", 0.0, 1.0, lo_open=True), _k("slope_filter_wheels", 0.0, 1.0, lo_open=True),
         _k("slope_min_interval", 0.0, 0.1, "s"),
         # the engine-side balance (eq. 1) fused with the map (eq. 8) by their variances; the stamp filter
-        _BOOL("ecu_fusion"), _k("fusion_map_uncertainty", 0.0, 10.0), _k("fusion_map_uncertainty_coast", 0.0, 10.0),
+        _BOOL("ecu_fusion"), _BOOL("ecu_fusion_coast"), _k("fusion_map_uncertainty", 0.0, 10.0), _k("fusion_map_uncertainty_coast", 0.0, 10.0),
         _k("ecu_bias_uncertainty", 0.0, 1000.0, "N m"), _k("ecu_inertia_uncertainty", 0.0, 10.0),
         _k("ecu_lag", 0.0, 1.0, "s"), _k("ecu_lag_uncertainty", 0.0, 10.0), _k("ecu_fusion_rate", 0.0, 1000.0, "1/s"),
         _k("map_speed_ratio_uncertainty", 0.0, 1.0), _k("map_timing_uncertainty", 0.0, 1.0, "s"),

@@ -12,7 +12,7 @@ cdef int TOUCH_TRACK, TOUCH_WHEEL, TOUCH_OUT, TOUCH_TURB, TOUCH_MODE, RELEVANT, 
 cdef int MODE_UNKNOWN, MODE_CLUTCH1, MODE_CLUTCH2, MODE_SPLIT
 
 cdef class Track:
-    cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0, g1, raw, raw0, period, k_tot, scatter
+    cdef public double alpha, delay, h_min, ts, y, slope, ts0, y0, tb, yb, g1, raw, raw0, period, k_tot, scatter
     cdef public long long n, n_far
     @cython.locals(P=double, d=double, k=double, pred=double, e=double, a=double, t=double)
     cdef double _time(self, double st)
@@ -52,12 +52,16 @@ cdef class ImprovedObserver(Observer):
     cdef public double ad_interval, ad_r_abs, ad_r_rel, ad_ecu_accel, ad_ecu_r, ad_s_gain, ad_s_map, ad_s_stiff
     cdef public RoadLoad road
     # engine-side balance fused with the map (_fused_pump)
-    cdef public bint fusion
+    cdef public bint fusion, fusion_c
     cdef public double s_map, s_map_c, s_gain, s_bias, s_inertia, ecu_lag, s_lag, s_sr, s_time, fuse_rate
-    cdef public double a_lag, d_p, w_fuse
+    cdef public double a_lag, d_p, w_fuse, q_ecu
     cdef public long long n_fuse
-    @cython.locals(je=double, a=double, g=double, e_sr=double, vm=double, dl=double, ve=double, w=double)
-    cdef double _fused_pump(self, double T_p_map, double acc_e, double T_ecu, double h, double s_m, double dsr)
+    @cython.locals(je=double, a=double, g=double, e_sr=double, vm=double, dl=double, ve=double, w=double,
+                   vc=double, vj=double, den=double, c=double)
+    cdef double _fused_pump(self, double T_p_map, double acc_e, double T_ecu, double h, double s_m, double dsr,
+                            double r, double k)
+    @cython.locals(lc=double, r=double, kn=list, pn=list, iw2=double, j=int, d=double, phi=double)
+    cdef void _learn_coast(self, double sr, double T_p_map, double T_p_ecu, double g)
     cdef public double J_w, c_aero, rl_r_abs, rl_r_rel, rl_brake
     @cython.locals(v=cython.p_double, road=RoadLoad, pb=double, a=double, vv=double, y=double, r=double, ax=double)
     cdef void _adapt_road(self, Measurements meas, double t, double h)
@@ -87,7 +91,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(j=int, tk=Track)
     cdef bint _all_tracked(self)
     @cython.locals(te=Track, tt=Track, w_e=double, w_t=double, T_p_map=double, TR=double, sr=double,
-                   coast=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, pn=list, T_p=double, s_e=double, s_t=double, dsr=double, s_m=double, k=double, s_k=double,
+                   coast=bint, fuse=bint, adapted=bint, T_ecu=double, T_p_ecu=double, lim=double, lc=double, r=double, kn=list, pn=list, T_p=double, s_e=double, s_t=double, dsr=double, s_m=double, k=double, s_k=double,
                    g=double, iw2=double, j=int, d=double, phi=double, i=int, w=double)
     cdef double _turbine_torque(self, double t, double* v, double h)
     @cython.locals(te=Track, tt=Track, dsr=double, e_sr=double, a=double, b=double, s=double)

@@ -85,7 +85,9 @@ class Track:
 
     The slope is a difference quotient over at least ``h_min`` (issue 11 cause 5: two frames 10 us apart
     made a slope of 0.026 rad/s / 10 us and T_o jump to 14.5 kN m): a sample closer than that to the last
-    one takes the one before it as the base, or leaves the slope as it is. A sample stamped before the
+    one takes the one before it as the base, or the last sample a slope was taken at if that is h_min old
+    (samples faster than h_min / 2, e.g. 1 ms: otherwise no slope would ever be taken), or leaves the slope as
+    it is. A sample stamped before the
     last one (a late frame) is older news and is not taken (the track never moves back in time).
 
     Receive-stamp jitter (``g_stamp`` > 0): a frame is stamped when it is received, late by a buffering
@@ -103,6 +105,7 @@ class Track:
         self.g1 = g_stamp
         self.ts = self.y = self.slope = 0.0
         self.ts0 = self.y0 = 0.0        # the sample before the last
+        self.tb = self.yb = 0.0         # the last sample a slope was taken at (the base of samples < h_min apart)
         self.raw = self.raw0 = 0.0      # the last stamp and the first one
         self.period = 0.0               # the sender's period (stamp filter): mean interval since raw0 ...
         self.k_tot = 0.0                # ... over this many periods
@@ -154,8 +157,14 @@ class Track:
             h = ts - self.ts
             if h >= self.h_min and h > 0.0:
                 s = (y - self.y) / h
+                self.tb, self.yb = ts, y
             elif self.n > 1 and ts - self.ts0 >= self.h_min:
                 s = (y - self.y0) / (ts - self.ts0)
+                self.tb, self.yb = ts, y
+            elif ts - self.tb >= self.h_min and ts > self.tb:
+                # samples faster than h_min / 2 (1 ms): over the last sample a slope was taken at
+                s = (y - self.yb) / (ts - self.tb)
+                self.tb, self.yb = ts, y
             else:
                 s = self.slope
             self.slope += self.alpha * (s - self.slope) if self.n > 1 else s
@@ -163,6 +172,7 @@ class Track:
         else:
             ts = st
             self.raw0 = st
+            self.tb, self.yb = st, y
         self.raw = st
         self.ts, self.y = ts, y
         self.n += 1
@@ -248,6 +258,7 @@ class ImprovedObserver(Observer):
         self.kappa_lim_c = im.kappa_limit_coast
         # engine-side balance fused with the map (eq. 1 with eq. 8), each weighted by its own variance
         self.fusion = bool(im.ecu_fusion)
+        self.fusion_c = self.fusion or bool(im.ecu_fusion_coast)     # ... on the coast branch (SR > 1) only
         self.s_map, self.s_map_c = im.fusion_map_uncertainty, im.fusion_map_uncertainty_coast
         self.s_gain = s_e
         self.s_bias = im.ecu_bias_uncertainty
@@ -357,6 +368,7 @@ class ImprovedObserver(Observer):
         self.a_lag = 0.0          # the map's engine torque T_p,map + J_e domega_e through the ECU's lag
         self.d_p = 0.0            # the ECU's view of the map's pump-torque error (low-passed)
         self.w_fuse = 0.0         # the ECU's weight at the last point
+        self.q_ecu = 0.0          # ... and the share of the live balance's variance that is the ECU's own
         self.n_fuse = 0           # ECU samples fused since the (re)start
         self.T_L = 0.0
         self.mode_kind, self.mode_ia, self.mode_ib, self.mode_ok = MODE_UNKNOWN, 0.0, 0.0, False
@@ -616,7 +628,8 @@ class ImprovedObserver(Observer):
         self.tc.point(w_e, w_t)
         T_p_map, TR, sr = self.tc.T_p, self.tc.TR, self.tc.SR
         coast = sr > 1.0
-        if not self.fusion and self.use_ecu and abs(te.slope) < 400.0 and (self.mode_kind == MODE_CLUTCH1
+        fuse = self.fusion or (coast and self.fusion_c)
+        if not fuse and self.use_ecu and abs(te.slope) < 400.0 and (self.mode_kind == MODE_CLUTCH1
                                                        or self.mode_kind == MODE_CLUTCH2):
             T_ecu = v[T_E_ECU]
             T_p_ecu = T_ecu - self.J_e * te.slope          # eq. (1)
@@ -627,30 +640,20 @@ class ImprovedObserver(Observer):
                 # error there is one of shape (a scale learnt at idle, SR 1.4, is not the one of a
                 # rev-matching blip at SR 1.1-1.3); each node moves towards the ECU's ratio with a
                 # Gaussian weight of its SR distance, the scale used is interpolated between the nodes
-                if T_ecu == T_ecu and T_p_map < -10.0 and T_p_ecu < -5.0 and sr > 1.02:
-                    lc = self.kappa_lim_c
-                    r = max(1.0 - lc, min(1.0 + lc, T_p_ecu / T_p_map))
-                    kn = self.kappa_ecu_cn
-                    pn = self.prior_cn
-                    g = min(1.0, h * self.ecu_rate_coast)
-                    iw2 = self.coast_iw2
-                    for j in range(len(self.sr_c)):
-                        d = sr - self.sr_c[j]
-                        phi = exp(-d * d * iw2)
-                        if phi > 1e-3:
-                            kn[j] += g * phi * (r - kn[j])
-                            pn[j] *= 1.0 - g * phi
+                if T_ecu == T_ecu:
+                    self._learn_coast(sr, T_p_map, T_p_ecu, h * self.ecu_rate_coast)
             elif T_ecu == T_ecu and T_ecu > 30.0 and T_p_map > 30.0 and sr < self.sr_max_ecu:
                 r = max(1.0 - lim, min(1.0 + lim, T_p_ecu / T_p_map))
                 self.kappa_ecu += min(1.0, h * self.ecu_rate) * (r - self.kappa_ecu)
                 # fuse map (prior 1 +- s_map) and ECU (kappa_ecu +- s_ecu): inverse-variance weight
                 self.kappa = 1.0 + self.w_ecu * (self.kappa_ecu - 1.0)
         s_m = self.s_map_c if coast else self.s_map
+        adapted = False
         if self.adapt_kappa:        # adaptation: kappa(SR) learnt from the output side, applied only where
             s_k = self.conv.sigma_at(sr)            # its node has learnt (elsewhere as without adaptation)
             if s_k < LEARNT_SHARE * self.conv.sigma0:
                 k = self.conv.kappa(sr)
-                if not self.fusion:
+                if not fuse:
                     # T_c's validity (ok_m): the learnt kappa's sigma and its level, at most the map's tolerance
                     s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
                     s_t = self.tol_map_c if coast else self.tol_map
@@ -661,10 +664,30 @@ class ImprovedObserver(Observer):
                 T_p_map = k * T_p_map
                 s_k = sqrt(s_k * s_k + self.ad_s_map * self.ad_s_map)
                 s_m = s_k if s_k < s_m else s_m
-        if self.fusion:
-            T_p = self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr)
+                adapted = True
+        if fuse:
+            if coast and not self.fusion and not adapted:
+                # coast (ecu_fusion_coast): the map is the per-node coast scale learnt from the ECU's drag at a
+                # steady engine, k(SR) C n_e^2, whose error is the map's share r left at this SR plus (1 - r)
+                # of the ECU's own gain/bias error, common with the live balance's (_fused_pump)
+                i, w = self._coast_node(sr)
+                kn, pn = self.kappa_ecu_cn, self.prior_cn
+                k = kn[i] + w * (kn[i + 1] - kn[i])
+                r = pn[i] + w * (pn[i + 1] - pn[i])
+                self.kappa_ecu_c = self.kappa_c = k
+                T_ecu = v[T_E_ECU]
+                T_p = self._fused_pump(k * T_p_map, te.slope, T_ecu, h, s_m, dsr, r, k)
+                if (T_ecu == T_ecu and self.use_ecu and (self.mode_kind == MODE_CLUTCH1
+                                                         or self.mode_kind == MODE_CLUTCH2)):
+                    # each drag sample weighted by the share of its variance that is the ECU's own (a steady
+                    # engine): J_e's error times domega_e and the lag do not enter the learnt scale
+                    self._learn_coast(sr, T_p_map, T_ecu - self.J_e * te.slope, h * self.ecu_rate_coast * self.q_ecu)
+            else:
+                T_p = self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr, 1.0, 1.0)
             self.sig_t = TR * self.sig_p if TR >= 0.0 else -TR * self.sig_p
             return TR * T_p
+        if self.fusion_c:           # the balance's filter runs on the drive branch too (ready when SR crosses 1)
+            self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr, 1.0, 1.0)
         if coast:                   # the coast scale at this operating point
             i, w = self._coast_node(sr)
             kn = self.kappa_ecu_cn
@@ -683,6 +706,26 @@ class ImprovedObserver(Observer):
         self._map_sigma(self.kappa * T_p_map, TR, self.tol_map, self.kappa, dsr)
         return self.kappa * T_p_map * TR
 
+    def _learn_coast(self, sr: float, T_p_map: float, T_p_ecu: float, g: float) -> None:
+        """One ECU drag sample (eq. 1: T_p = T_e,ecu - J_e domega_e) for the coast scale's SR nodes: each node moves
+        towards T_p_ecu / T_p_map with a Gaussian weight of its SR distance (COAST_SR_WIDTH), and the map's share
+        left in it (prior_cn) falls by the same weight. g: the gain of this sample (rate x interval)."""
+        if not (T_p_map < -10.0 and T_p_ecu < -5.0 and sr > 1.02):
+            return
+        lc = self.kappa_lim_c
+        r = T_p_ecu / T_p_map
+        r = 1.0 - lc if r < 1.0 - lc else (1.0 + lc if r > 1.0 + lc else r)
+        kn = self.kappa_ecu_cn
+        pn = self.prior_cn
+        g = g if g < 1.0 else 1.0
+        iw2 = self.coast_iw2
+        for j in range(len(self.sr_c)):
+            d = sr - self.sr_c[j]
+            phi = exp(-d * d * iw2)
+            if phi > 1e-3:
+                kn[j] += g * phi * (r - kn[j])
+                pn[j] *= 1.0 - g * phi
+
     def _map_sigma(self, T_p: float, TR: float, s_rel: float, k: float, dsr: float) -> None:
         """sig_t: the 1-sigma of T_t = TR T_p from the converter map's tolerances at this point (T_c's
         validity, ok_m): the capacity's relative tolerance s_rel ([validity] converter_tolerance, _coast; on the
@@ -697,24 +740,35 @@ class ImprovedObserver(Observer):
         s = sqrt(a * a + b * b)
         self.sig_t = TR * s if TR >= 0.0 else -TR * s
 
-    def _fused_pump(self, T_p_map: float, acc_e: float, T_ecu: float, h: float, s_m: float, dsr: float) -> float:
+    def _fused_pump(self, T_p_map: float, acc_e: float, T_ecu: float, h: float, s_m: float, dsr: float,
+                    r: float, k: float) -> float:
         """T_p from the converter map (eq. 8) and the engine-side balance (eq. 1, J_e domega_e = T_e - T_p with
         the ECU's T_e), each weighted by the inverse of its variance at this operating point.
 
         The ECU's torque lags the engine (its filter and the frame's latency), the speeds do not: the map's
         engine torque a = T_p,map + J_e domega_e goes through the same first-order lag (ecu_lag) before it
-        is compared, so r = T_e,ecu - lag(a) is the ECU's view of the map's error (plus the ECU's own gain
-        and bias, and J_e's error times domega_e), low-passed at fuse_rate. T_p = T_p,map + w r with
-        w = var_map / (var_map + var_ecu):
-          var_map = (s_map T_p,map)^2 + ((s_sr + s_time |dSR/dt|) dT_p/dSR)^2
+        is compared, so d = T_e,ecu - lag(a) is the ECU's view of the map's error (plus the ECU's own gain
+        and bias, and J_e's error times domega_e), low-passed at fuse_rate. T_p = T_p,map + w d with
+          var_map = (r s_map T_p,map)^2 + ((s_sr + s_time |dSR/dt|) k dT_p/dSR)^2
                     (the car's own curve; the speed ratio's error from the speeds' timing, steep near coupling)
-          var_ecu = (s_gain T_e,ecu)^2 + s_bias^2 + (s_J J_e domega_e)^2 + (s_lag (a - lag(a)))^2
-        so the ECU leads where the engine is steady and the map is steep or uncertain (near coupling, coast),
-        the map where the engine accelerates fast (inertia phases: J_e's error) or the torque moves (lag)."""
+          var_c   = (s_gain T_e,ecu)^2 + s_bias^2          (the ECU's gain and offset)
+          var_j   = (s_J J_e domega_e)^2 + (s_lag (a - lag(a)))^2   (J_e's error, the lag: the live balance's own)
+        The map may be a scale k learnt from the same ECU (the coast nodes): then it carries (1 - r) of the ECU's
+        gain/bias error, common with the live balance's, and r of its prior (r = 1, k = 1: the map as such).
+        Errors map = T + (1 - r) c + m, live = T + c + j; F = (1 - w) map + w live minimises
+          var(F - T) = (1 - r (1 - w))^2 var_c + (1 - w)^2 var_map + w^2 var_j
+        at w = (var_map - r (1 - r) var_c) / (var_map + var_j + r^2 var_c), in [0, 1] (r = 1: var_map / (var_map
+        + var_ecu), var_ecu = var_c + var_j; r = 0: the learnt map alone, as uncertain as the ECU's gain/bias).
+        So the ECU leads where the engine is steady and the map is steep or uncertain (near coupling, coast),
+        the map where the engine accelerates fast (inertia phases: J_e's error) or the torque moves (lag).
+        sig_p: that 1-sigma; q_ecu = var_c / (var_c + var_j), the share of the live balance's variance that is the
+        ECU's own (1: a steady engine)."""
         if not (self.use_ecu and T_ecu == T_ecu):
             self.w_fuse = 0.0
+            self.q_ecu = 0.0
             e_sr = self.s_sr + self.s_time * (dsr if dsr >= 0.0 else -dsr)
-            self.sig_p = sqrt((s_m * T_p_map) ** 2 + (e_sr * self.tc.dT_p) ** 2)
+            self.sig_p = sqrt((r * s_m * T_p_map) ** 2 + (e_sr * k * self.tc.dT_p) ** 2 +
+                              ((1.0 - r) * self.s_gain * T_p_map) ** 2 + (1.0 - r) ** 2 * self.s_bias * self.s_bias)
             return T_p_map
         je = self.J_e * acc_e
         a = T_p_map + je
@@ -728,13 +782,22 @@ class ImprovedObserver(Observer):
             self.d_p += (g if g < 1.0 else 1.0) * (T_ecu - self.a_lag - self.d_p)
         self.n_fuse += 1
         e_sr = self.s_sr + self.s_time * (dsr if dsr >= 0.0 else -dsr)
-        vm = s_m * s_m * T_p_map * T_p_map + (e_sr * self.tc.dT_p) ** 2
+        vm = r * r * s_m * s_m * T_p_map * T_p_map + (e_sr * k * self.tc.dT_p) ** 2
         dl = a - self.a_lag
-        ve = ((self.s_gain * T_ecu) ** 2 + self.s_bias * self.s_bias + (self.s_inertia * je) ** 2
-              + (self.s_lag * dl) ** 2)
-        w = vm / (vm + ve) if vm + ve > 0.0 else 0.0
+        vc = (self.s_gain * T_ecu) ** 2 + self.s_bias * self.s_bias
+        vj = (self.s_inertia * je) ** 2 + (self.s_lag * dl) ** 2
+        self.q_ecu = vc / (vc + vj) if vc + vj > 0.0 else 1.0
+        if r >= 1.0:
+            ve = vc + vj
+            w = vm / (vm + ve) if vm + ve > 0.0 else 0.0
+            self.sig_p = sqrt(vm * ve / (vm + ve)) if vm + ve > 0.0 else 0.0   # the fused estimate's 1-sigma
+        else:
+            den = vm + vj + r * r * vc
+            w = (vm - r * (1.0 - r) * vc) / den if den > 0.0 else 0.0
+            w = 0.0 if w < 0.0 else (1.0 if w > 1.0 else w)
+            c = 1.0 - r * (1.0 - w)
+            self.sig_p = sqrt(c * c * vc + (1.0 - w) * (1.0 - w) * vm + w * w * vj)
         self.w_fuse = w
-        self.sig_p = sqrt(vm * ve / (vm + ve)) if vm + ve > 0.0 else 0.0   # the fused estimate's 1-sigma
         return T_p_map + w * self.d_p
 
     def _open_twist(self, t: float, d_th: float) -> None:
