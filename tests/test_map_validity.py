@@ -4,9 +4,10 @@ the 1-sigma of the turbine torque from the map's tolerances at the operating poi
 exceeds the claim of T_c's scale; T_o not while that sigma through the gear (the twist loop's reference) exceeds
 T_o's. Tuning car 1000 (not a test car), a coast downshift: right after the 2-1 the speed ratio is 1.07-1.09, on
 the coast branch where the ECU's drag has not yet replaced the map's scale; before (claim_sigmas = 0) T_c1 was
-flagged valid 17 N·m off a 53 N·m peak and T_o 254 N·m off a 743 N·m peak (benchmarks/cw_diagnose.py)."""
+flagged valid 17 N·m off a 53 N·m peak and T_o 254 N·m off a 743 N·m peak (benchmarks/cw_diagnose.py).
+These tests take the coast branch's map path (`[improved] ecu_fusion_coast = false`); the packaged coast fusion,
+whose estimate is right there, is tests/test_coast_fusion.py."""
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,23 +16,14 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks import fleet, harness  # noqa: E402
+from replay_util import replay_with  # noqa: E402
 
 SIGNALS = ("T_c", "T_c1", "T_c2", "T_o")
 
 
 def _replay(log, **validity):
-    from estimator.calibration import Section
-    from estimator.kernel.pipeline import Pipeline
-    from estimator.service.replay import run_replay
-    from estimator.service.setup import load_setup
-
-    s = load_setup(None, {"estimator": {"variant": "improved"}})
-    cal = s.calibration
-    if validity:
-        cal = replace(cal, validity=Section("validity", {**cal.validity.as_dict(), **validity}))
-    p = Pipeline(s.config, cal, s.codec, out_codec=s.out_codec)
-    res = run_replay([str(log)], p, collect=True)
-    return res.estimates, res.truth
+    """The coast branch's map path (ecu_fusion_coast = false) with these [validity] keys."""
+    return replay_with(log, improved={"ecu_fusion_coast": False}, validity=validity)
 
 
 @pytest.fixture(scope="module")

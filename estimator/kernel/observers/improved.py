@@ -28,8 +28,10 @@ What it changes against ``paper`` (docs/observers.md has the equations and the m
    and the ECU's view of its error, r = T_e,ecu - lag(T_p,map + J_e domega_e) (low-passed), combined as
    T_p = T_p,map + w r with w = var_map / (var_map + var_ecu) at each operating point (_fused_pump): the
    ECU leads where the engine is steady and the map uncertain (near coupling, coast), the map where the
-   engine accelerates (J_e's error) or the torque moves (the ECU's lag). Opt-in (``ecu_fusion``; the
-   packaged false): a capacity scale learnt slowly from the ECU (per SR node on the coast branch).
+   engine accelerates (J_e's error) or the torque moves (the ECU's lag). On the whole map opt-in
+   (``ecu_fusion``; the packaged false: a capacity scale learnt slowly from the ECU on the drive branch); on the
+   coast branch the packaged default (``ecu_fusion_coast``), the map there being the per-node coast scale learnt
+   from the ECU's drag at a steady engine, its gain/bias error common with the live balance's (_fused_pump).
 7. **T_L** = T_o_hat - J_v domega_w (eq. 22), low-passed.
 """
 from __future__ import annotations
