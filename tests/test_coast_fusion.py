@@ -1,11 +1,11 @@
-"""The coast branch's pump torque from the ECU's drag (issue 11 item 3; docs/observers.md "Validity" and "The improved
-variant" item 6, `[improved] ecu_fusion_coast`): where the calibration's converter map is a guess (SR > 1), T_t is the
-per-node coast scale learnt from the ECU's drag at a steady engine, fused with the live engine balance (eq. 1,
-J_e domega_e = T_e - T_p) by their variances, the ECU's gain/bias error counted once (it is in both). T_c's claim
-(ok_m) and T_o's (its eq. 21 reference) use that fused 1-sigma: the estimate is better known on coast, the claim is
-not loosened. Tuning car 1000 (not a test car), a coast downshift 2-1: before (ecu_fusion_coast = false) T_c was
-claimed in 71 % of its shift window, T_o in 67 % (the map's 50 % tolerance until the ECU's scale had replaced it,
-~0.7 s, and again at the speed ratios of the rev-matching blip).
+"""The coast branch's pump torque from the ECU's drag (issue 11 item 3; docs/observers.md "Validity" and "The
+improved variant" item 6, `[improved] ecu_fusion_coast = true`, opt-in): where the calibration's converter map is a
+guess (SR > 1), T_t is the per-node coast scale learnt from the ECU's drag at a steady engine, fused with the live
+engine balance (eq. 1, J_e domega_e = T_e - T_p) by their variances, the ECU's gain/bias error counted once (it is in
+both). T_c's claim (ok_m) and T_o's (its eq. 21 reference) use that fused 1-sigma: the estimate is better known on
+coast, the claim is not loosened. Tuning car 1000 (not a test car), a coast downshift 2-1: before
+(ecu_fusion_coast = false, packaged) T_c was claimed in 71 % of its shift window, T_o in 67 % (the map's 50 %
+tolerance until the ECU's scale had replaced it, ~0.7 s, and again at the speed ratios of the rev-matching blip).
 
 Also the speed tracks' slope with samples faster than half its floor on the interval (1 ms, the `paper` sensor
 profile): it stayed 0, so J_e domega_e was missing from the engine balance."""
@@ -32,7 +32,7 @@ def coast_downshift(tmp_path_factory):
     log = tmp_path_factory.mktemp("coast-fusion") / "drive.log"
     fleet.write_drive_log(1000, "coast downshift", log)
     before = _replay(log, ecu_fusion_coast=False)
-    after = _replay(log)
+    after = _replay(log, ecu_fusion_coast=True)
     return before, after
 
 
@@ -42,11 +42,14 @@ def _share(est, truth, signal):
     return w[0]["share"]
 
 
-def test_the_packaged_calibration_fuses_on_coast():
+def test_the_coast_fusion_is_opt_in():
+    """Packaged false: on the own plant (its ECU +4 %, -4 N m) the coast branch would be the ECU's error (the coast
+    downshift's steady T_c 10.2 -> 14.7 %, tests/test_obs_plant.py), and on test cars 5-19 the wider claim shows more
+    confidently-wrong intervals (143 -> 150; docs/accuracy.md "The coast branch")."""
     from estimator.calibration import load_calibration
 
     im = load_calibration().improved
-    assert im.ecu_fusion_coast and not im.ecu_fusion     # coast only: the drive branch keeps its map + slow scale
+    assert not im.ecu_fusion_coast and not im.ecu_fusion
 
 
 def test_coast_t_c_and_t_o_are_claimed_more_of_the_shift_window(coast_downshift):

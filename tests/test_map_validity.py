@@ -5,8 +5,8 @@ exceeds the claim of T_c's scale; T_o not while that sigma through the gear (the
 T_o's. Tuning car 1000 (not a test car), a coast downshift: right after the 2-1 the speed ratio is 1.07-1.09, on
 the coast branch where the ECU's drag has not yet replaced the map's scale; before (claim_sigmas = 0) T_c1 was
 flagged valid 17 N·m off a 53 N·m peak and T_o 254 N·m off a 743 N·m peak (benchmarks/cw_diagnose.py).
-These tests take the coast branch's map path (`[improved] ecu_fusion_coast = false`); the packaged coast fusion,
-whose estimate is right there, is tests/test_coast_fusion.py."""
+These tests take the coast branch's map path (`[improved] ecu_fusion_coast = false`, packaged); the opt-in coast
+fusion, whose estimate is right there, is tests/test_coast_fusion.py."""
 import sys
 from pathlib import Path
 

@@ -30,7 +30,7 @@ What it changes against ``paper`` (docs/observers.md has the equations and the m
    ECU leads where the engine is steady and the map uncertain (near coupling, coast), the map where the
    engine accelerates (J_e's error) or the torque moves (the ECU's lag). On the whole map opt-in
    (``ecu_fusion``; the packaged false: a capacity scale learnt slowly from the ECU on the drive branch); on the
-   coast branch the packaged default (``ecu_fusion_coast``), the map there being the per-node coast scale learnt
+   coast branch alone opt-in too (``ecu_fusion_coast``), the map there being the per-node coast scale learnt
    from the ECU's drag at a steady engine, its gain/bias error common with the live balance's (_fused_pump).
 7. **T_L** = T_o_hat - J_v domega_w (eq. 22), low-passed.
 """
