@@ -4,12 +4,7 @@ x 1/0.85^2 = 1.384) and whose ECU engine torque is biased (gain 1.06, +4 N m), 6
 (the seeded random drive: throttle steps and ramps, brakes, coasting, up- and downshifts)."""
 from __future__ import annotations
 
-import json
-import os
-import subprocess
-import sys
 import tomllib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +14,6 @@ from estimator.calibration import calibration_from_dict, default_calibration_pat
 from estimator.kernel.adaptation import ConverterScales, ScalarKF
 from estimator.kernel.core import EstimatorCore
 
-ROOT = Path(__file__).resolve().parents[1]
 DRIVE_SEED, DURATION = 3, 60.0
 ECU_GAIN, ECU_BIAS = 1.06, 4.0
 
@@ -170,25 +164,16 @@ def test_node_interpolation():
 def test_compiled_equals_plain_with_adaptation(tmp_path):
     """tests/test_kernel_replay.py runs the packaged calibration (adaptation off): the adaptive path, compiled
     and as plain Python (a subprocess with CTE_PURE_PYTHON=1), gives the same estimates bit for bit."""
-    script = tmp_path / "run.py"
-    script.write_text(
-        "import json, sys\n"
-        f"sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests')!r}]\n"
-        "import test_obs_adaptation as A\n"
-        "from dbc import _compiled\n"
-        "res, meas = A.drive(0.15)\n"
-        "meas = [m for m in meas if m[0] < 15.0]\n"
-        "core, est = A.run(meas, A.adaptive_cal(True, **A.APPLIED))\n"
-        "o = core.observer\n"
-        "print(json.dumps({'status': _compiled.status(), 'est': [list(e) for e in est],\n"
-        "                  'x': o.conv.kf.x + o.ecu_ad.kf.x}))\n")
-    got = {}
-    for pure in ("0", "1"):
-        r = subprocess.run([sys.executable, str(script)], cwd=ROOT, capture_output=True, text=True, timeout=900,
-                           env=dict(os.environ, CTE_PURE_PYTHON=pure))
-        assert r.returncode == 0, r.stderr[-2000:]
-        got[pure] = json.loads(r.stdout.splitlines()[-1])
-    assert got["0"]["status"].startswith("compiled") and got["1"]["status"].startswith("plain")
+    from kernel_util import compiled_and_plain
+
+    got = compiled_and_plain(tmp_path,
+                             "import test_obs_adaptation as A\n"
+                             "res, meas = A.drive(0.15)\n"
+                             "meas = [m for m in meas if m[0] < 15.0]\n"
+                             "core, est = A.run(meas, A.adaptive_cal(True, **A.APPLIED))\n"
+                             "o = core.observer\n"
+                             "print(json.dumps({'status': _compiled.status(), 'est': [list(e) for e in est],\n"
+                             "                  'x': o.conv.kf.x + o.ecu_ad.kf.x}))\n")
     assert got["0"]["x"] == got["1"]["x"]
     assert got["0"]["est"] == got["1"]["est"]
 
@@ -262,12 +247,12 @@ def within_claims(row: dict, truth: dict) -> list:
     truth by more than the bit claims (adaptation.claims())."""
     from estimator.kernel.adaptation import claims
 
-    c_m, c_g, c_k, c_e, c_b, c_w = claims()
+    c_m, c_g, c_k, c_e, c_b, c_w, _c_f = claims()
     checks = [("MassValid", abs(row["VehicleMassEst"] / truth["mass_t"] - 1.0) <= c_m),
               ("GradeValid", abs(row["RoadGradeEst"] - truth["grade_pct"]) <= 100 * c_g),
               ("ConverterScaleValid", abs(row["ConverterCapacityDev"] - truth["conv_pct"]) <= 100 * c_k),
-              ("EngineTorqueCorrValid", abs(row["EngineTorqueGainDev"] - truth["gain_pct"]) <= 100 * c_e
-               and abs(row["EngineTorqueBiasEst"] - truth["bias_Nm"]) <= c_b),
+              ("EngineTorqueGainValid", abs(row["EngineTorqueGainDev"] - truth["gain_pct"]) <= 100 * c_e),
+              ("EngineTorqueBiasValid", abs(row["EngineTorqueBiasEst"] - truth["bias_Nm"]) <= c_b),
               ("WheelScaleValid", abs(row["WheelSpeedScaleEst"] - truth["wheel_pct"]) <= 100 * c_w)]
     return [bit for bit, ok in checks if row[bit] and not ok]
 
@@ -296,7 +281,7 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
     # noise's correlation, T_o's level and the tyre radius is 13 %), the grade (5.55 % vs 5.64 %, but still
     # moving: its 1-sigma with the spread of its last reports 0.54 points, the claim 1 point at 2 sigma)
     assert last["ConverterScaleValid"] == 1 and last["WheelScaleValid"] == 1
-    assert last["EngineTorqueCorrValid"] == 0 and last["MassValid"] == 0
+    assert last["EngineTorqueBiasValid"] == 0 and last["MassValid"] == 0
     assert last["RoadGradeEst"] == pytest.approx(truth["grade_pct"], abs=0.5)
     obs = p.core.observer
     assert last["WheelSpeedScaleEst"] == pytest.approx(100.0 * obs.conv.beta(), abs=0.05)
@@ -305,7 +290,8 @@ def test_parameter_message_on_the_bus(runs, tmp_path):
     for cal, variant in ((adaptive_cal(False), "improved"), (adaptive_cal(True), "kalman")):
         rows, _ = replay_params(res, tmp_path, cal, variant)
         assert rows and all(sum(r[k] for k in ("MassValid", "GradeValid", "ConverterScaleValid",
-                                               "EngineTorqueCorrValid", "WheelScaleValid")) == 0 for _, r in rows)
+                                               "EngineTorqueGainValid", "EngineTorqueBiasValid",
+                                               "WheelScaleValid")) == 0 for _, r in rows)
         assert rows[-1][1]["VehicleMassEst"] == 1.6 and rows[-1][1]["ConverterCapacityDev"] == 0.0
 
 
