@@ -37,7 +37,8 @@ def test_grade_and_mass_truth_come_from_the_drive_and_the_car():
 def test_a_parameter_is_scored_only_where_its_valid_bit_is_set():
     truth = {"mass_t": 1.5, "grade_pct": 2.0, "conv_pct": -5.0, "ecu_gain_pct": 3.0, "ecu_bias_Nm": 1.0,
              "wheel_pct": 0.5}
-    learnt = {"MassValid": 1, "GradeValid": 0, "ConverterScaleValid": 1, "EngineTorqueCorrValid": 0,
+    learnt = {"MassValid": 1, "GradeValid": 0, "ConverterScaleValid": 1, "EngineTorqueGainValid": 0,
+              "EngineTorqueBiasValid": 0,
               "WheelScaleValid": 1, "VehicleMassEst": 1.65, "RoadGradeEst": 9.0, "ConverterCapacityDev": -2.0,
               "EngineTorqueGainDev": 0.0, "EngineTorqueBiasEst": 0.0, "WheelSpeedScaleEst": 0.2}
     e = fa.errors({"truth": truth, "learnt": learnt})
@@ -46,3 +47,8 @@ def test_a_parameter_is_scored_only_where_its_valid_bit_is_set():
     assert e["wheel_pp"] == pytest.approx(-0.3)
     assert e["grade_pp"] is None and e["ecu_gain_pct"] is None and e["ecu_bias_Nm"] is None
     assert all(v is None for v in fa.errors({"truth": truth, "learnt": None}).values())
+    # the ECU's gain and bias each on its own bit (ParameterEst since issue 13's clutch13)
+    e = fa.errors({"truth": truth, "learnt": {**learnt, "EngineTorqueGainValid": 1, "EngineTorqueGainDev": 5.0}})
+    assert e["ecu_gain_pct"] == pytest.approx(2.0) and e["ecu_bias_Nm"] is None
+    e = fa.errors({"truth": truth, "learnt": {**learnt, "EngineTorqueBiasValid": 1, "EngineTorqueBiasEst": 4.0}})
+    assert e["ecu_bias_Nm"] == pytest.approx(3.0) and e["ecu_gain_pct"] is None
