@@ -110,6 +110,7 @@ cdef class ImprovedObserver(Observer):
     @cython.locals(te=Track, tt=Track, dsr=double, e_sr=double, a=double, b=double, s=double)
     cdef void _map_sigma(self, double T_p, double TR, double s_rel, double k, double dsr)
     @cython.locals(n=list, m=int, i=int)
+    cdef double _coast_scale(self, double sr)
     cdef tuple _coast_node(self, double sr)
     @cython.locals(v=cython.p_double, t=double, tt=Track, to=Track, tw=Track, kind=int, T_in=double, w0=double)
     cdef void _initialise(self, Measurements meas)

@@ -714,11 +714,8 @@ class ImprovedObserver(Observer):
                 # coast (ecu_fusion_coast): the map is the per-node coast scale learnt from the ECU's drag at a
                 # steady engine, k(SR) C n_e^2, whose error is the map's share r left at this SR plus (1 - r)
                 # of the ECU's own gain/bias error, common with the live balance's (_fused_pump)
-                i, w = self._coast_node(sr)
-                kn, pn = self.kappa_ecu_cn, self.prior_cn
-                k = kn[i] + w * (kn[i + 1] - kn[i])
-                r = pn[i] + w * (pn[i + 1] - pn[i])
-                self.kappa_ecu_c = self.kappa_c = k
+                r = self._coast_scale(sr)
+                k = self.kappa_c = self.kappa_ecu_c
                 T_ecu = v[T_E_ECU]
                 T_p = self._fused_pump(k * T_p_map, te.slope, T_ecu, h, s_m, dsr, r, k)
                 if (T_ecu == T_ecu and self.use_ecu and (self.mode_kind == MODE_CLUTCH1
@@ -733,13 +730,9 @@ class ImprovedObserver(Observer):
         if self.fusion_c:           # the balance's filter runs on the drive branch too (ready when SR crosses 1)
             self._fused_pump(T_p_map, te.slope, v[T_E_ECU], h, s_m, dsr, 1.0, 1.0)
         if coast:                   # the coast scale at this operating point
-            i, w = self._coast_node(sr)
-            kn = self.kappa_ecu_cn
-            self.kappa_ecu_c = kn[i] + w * (kn[i + 1] - kn[i])
-            self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
             # the map's share left at this SR (its tolerance) and the ECU's learnt one (gain and offset)
-            pn = self.prior_cn
-            r = pn[i] + w * (pn[i + 1] - pn[i])
+            r = self._coast_scale(sr)
+            self.kappa_c = 1.0 + self.w_ecu_c * (self.kappa_ecu_c - 1.0)
             k = self.kappa_c * T_p_map
             k = k if k >= 0.0 else -k
             s_e = self.s_bias / k if k > 1.0 else self.s_bias
@@ -964,6 +957,14 @@ class ImprovedObserver(Observer):
         ax = v[A_X]
         if ax == ax and not meas.late(A_X):
             road.update_accel(h, ax, a, G)
+
+    def _coast_scale(self, sr: float) -> float:
+        """The coast scale the ECU's drag says at sr (kappa_ecu_c, interpolated between the SR nodes) and the
+        returned share of the map's prior left in it there (prior_cn; 1: not learnt yet)."""
+        i, w = self._coast_node(sr)
+        kn, pn = self.kappa_ecu_cn, self.prior_cn
+        self.kappa_ecu_c = kn[i] + w * (kn[i + 1] - kn[i])
+        return pn[i] + w * (pn[i + 1] - pn[i])
 
     def _coast_node(self, sr: float) -> tuple:
         """Segment i and weight w of sr between the coast SR nodes (clamped at the ends)."""
